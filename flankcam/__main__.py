@@ -1,0 +1,5 @@
+import sys
+
+from flankcam.cli import main
+
+sys.exit(main())

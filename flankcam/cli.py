@@ -1,0 +1,204 @@
+"""Command line: a thin layer over the library.
+
+Each command is a pair of functions, ``_add_<name>(subparsers)`` and ``_run_<name>(args)``,
+registered in ``COMMANDS``. Every :class:`~flankcam.errors.FlankcamError` becomes one line on
+stderr and its exit code; a traceback only with ``--debug``; Ctrl-C exits 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from flankcam import __version__
+from flankcam.errors import FlankcamError, UsageError
+
+UNITS_NOTE = "All lengths are millimetres (mm), feeds mm/min."
+
+EXIT_CODES = """exit codes:
+  0    success
+  2    usage or input error (bad option, unreadable or malformed file, unwritable output)
+  3    a stage could not complete (too few points left after filtering, fit failure)
+  130  interrupted (Ctrl-C)"""
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _positive_float(name):
+    def parse(text):
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not (value > 0 and value < float("inf")):
+            raise argparse.ArgumentTypeError(f"{name} must be > 0, got {text}")
+        return value
+
+    return parse
+
+
+def _emit(args, text):
+    if not getattr(args, "quiet", False):
+        print(text)
+
+
+def _write_json(path, payload, inputs=()):
+    from flankcam.atomic import atomic_write, check_output_path
+
+    check_output_path(path, inputs)
+    atomic_write(path, json.dumps(payload, indent=2) + "\n")
+
+
+# --------------------------------------------------------------------------- filter
+
+
+def _add_filter(sub):
+    p = sub.add_parser(
+        "filter",
+        help="reduce and de-noise a raw scan (paper §3)",
+        description="Adaptive filtering of a raw scan as in Joumaa et al. §3: sphere decimation "
+        "with an adaptive radius, single-noise and multi-noise removal. " + UNITS_NOTE,
+        epilog=EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("cloud", help="input cloud (.xyz .txt .asc .csv .pts .ply .pcd .stl .obj)")
+    p.add_argument("-o", "--output", required=True, help="output cloud (.xyz or .ply)")
+    p.add_argument(
+        "--accuracy",
+        type=_positive_float("--accuracy"),
+        default=None,
+        metavar="P",
+        help="digitiser accuracy p, mm (default: estimated from the point spacing)",
+    )
+    p.add_argument(
+        "--noise-multiple",
+        type=_positive_float("--noise-multiple"),
+        default=None,
+        metavar="M",
+        help="single-noise threshold k = M × p (default 4; with --accuracy 3)",
+    )
+    p.add_argument(
+        "--radius",
+        type=_positive_float("--radius"),
+        default=None,
+        metavar="R",
+        help="sphere radius r, mm (default: chosen at the knee of the remaining-count curve)",
+    )
+    p.add_argument("--json", metavar="REPORT", help="write the filter report as JSON")
+    p.add_argument("--sample", type=int, default=None, metavar="N",
+                   help="for .stl/.obj meshes: sample N points on the surface instead of vertices")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+
+
+def _run_filter(args):
+    from flankcam.atomic import check_output_path
+    from flankcam.io import read_cloud, write_cloud
+    from flankcam.recognize.filtering import filter_cloud
+
+    check_output_path(args.output, [args.cloud])
+    if args.json:
+        check_output_path(args.json, [args.cloud, args.output])
+    cloud = read_cloud(args.cloud, sample=args.sample, seed=args.seed)
+    result = filter_cloud(
+        cloud,
+        accuracy=args.accuracy,
+        noise_multiple=args.noise_multiple,
+        radius=args.radius,
+        seed=args.seed,
+        progress=not args.quiet,
+    )
+    report = result.to_dict()
+    report["input"] = str(args.cloud)
+    report["output"] = str(args.output)
+    write_cloud(result.cloud, args.output)
+    if args.json:
+        _write_json(args.json, report, [args.cloud])
+    _emit(args, format_filter_summary(result, args.cloud, args.output))
+    return 0
+
+
+def format_filter_summary(result, source, output):
+    lines = [
+        f"filtered {source} -> {output}",
+        f"  input points          {result.n_input:>10d}",
+        f"  sphere radius r       {result.radius:>10.4f} mm"
+        + ("  (knee of remaining-count curve)" if result.radius_chosen else "  (--radius)"),
+        f"  after decimation      {result.n_after_decimation:>10d}",
+        f"  single noise removed  {result.n_single_noise:>10d}  (d_min > k = "
+        f"{result.noise_threshold:.4f} mm)",
+        f"  multi-noise removed   {result.n_multi_noise:>10d}  ({len(result.chain_sizes)} chains, "
+        f"Max d_min = {result.chain_threshold:.4f} mm)",
+        f"  kept                  {len(result.cloud):>10d}  "
+        f"({100.0 * len(result.cloud) / max(result.n_input, 1):.1f} %)",
+    ]
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- main
+
+COMMANDS = [
+    ("filter", _add_filter, _run_filter),
+]
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(
+        prog="flankcam",
+        description="5-axis flank (swarf) milling from scanned point clouds. " + UNITS_NOTE,
+        epilog=EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"flankcam {__version__}")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    common.add_argument("-q", "--quiet", action="store_true", help="no progress, no summary")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    original_add = sub.add_parser
+
+    def add_parser(name, **kwargs):
+        kwargs.setdefault("parents", [common])
+        return original_add(name, **kwargs)
+
+    sub.add_parser = add_parser
+    for _name, add, _run in COMMANDS:
+        add(sub)
+    return parser
+
+
+def main(argv=None):
+    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse printed its one-line usage error
+        return int(exc.code or 0)
+    if not args.command:
+        parser.print_help()
+        return 2
+    run = {name: run for name, _add, run in COMMANDS}[args.command]
+    try:
+        return int(run(args) or 0)
+    except KeyboardInterrupt:
+        print("flankcam: interrupted", file=sys.stderr)
+        return 130
+    except FlankcamError as exc:
+        if args.debug:
+            raise
+        print(f"flankcam {args.command}: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except MemoryError:
+        if args.debug:
+            raise
+        print(f"flankcam {args.command}: error: out of memory", file=sys.stderr)
+        return 3
+    except ValueError as exc:  # a library check on a user value that the CLI did not catch
+        if args.debug:
+            raise
+        print(f"flankcam {args.command}: error: {exc}", file=sys.stderr)
+        return UsageError.exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
