@@ -1,1 +1,224 @@
-"""Stage 4: from a CL path to a machine program (kinematics, dialects, postprocessors/*.toml)."""
+"""Stage 4: from a CL path to a machine program (kinematics, dialects, postprocessors/*.toml).
+
+Library entry points::
+
+    post_program(toolpath, "linuxcnc-xyzac-trt", lin_tol=0.01, inches=False, ...) -> str
+    plan_program(toolpath, post, ...) -> Plan          # the moves behind the text, with a report
+    parse_program(text, post) -> ParsedProgram         # back to a ToolPath (verify)
+    sign_check_program(post) -> str                    # tilt to known poses on the real machine
+    list_posts(), load_post(name_or_path)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from flankcam.errors import PostError
+from flankcam.post.kinematics import Kinematics
+from flankcam.post.loader import PostDefinition, list_posts, load_post, parse_post
+from flankcam.post.motion import Move, Operation, Plan, plan_toolpath
+from flankcam.post.parser import ParsedProgram, parse_program
+from flankcam.post.writer import WriteOptions, format_number, write_program
+
+__all__ = [
+    "Kinematics",
+    "ParsedProgram",
+    "Plan",
+    "PostDefinition",
+    "WriteOptions",
+    "format_number",
+    "list_posts",
+    "load_post",
+    "parse_post",
+    "parse_program",
+    "plan_program",
+    "post_program",
+    "posts_summary",
+    "sign_check_program",
+]
+
+
+def _check_origin(origin):
+    o = np.asarray(origin, dtype=np.float64)
+    if o.shape != (3,) or not np.all(np.isfinite(o)):
+        raise PostError(f"`origin` must be three finite numbers X,Y,Z (mm), got {origin!r}")
+    return o
+
+
+def plan_program(
+    toolpath, post, tcp=None, lin_tol=0.01, origin=(0.0, 0.0, 0.0), inches=False, check_limits=True
+):
+    """Plan the moves of ``toolpath`` on ``post`` (name, path or PostDefinition)."""
+    post = load_post(post)
+    if post.dialect.kind == "apt":
+        raise PostError(f"{post.name}: the APT CLDATA post has no machine moves to plan")
+    return plan_toolpath(
+        toolpath,
+        post,
+        tcp=tcp,
+        lin_tol=lin_tol,
+        origin=_check_origin(origin),
+        inches=inches,
+        check_limits=check_limits,
+    )
+
+
+def post_program(
+    toolpath,
+    post,
+    *,
+    tcp=None,
+    lin_tol=0.01,
+    origin=(0.0, 0.0, 0.0),
+    inches=False,
+    precision=None,
+    line_numbers=False,
+    header=True,
+    comments=True,
+    modal=False,
+    program_name="FLANKCAM",
+    check_limits=True,
+):
+    """Program text for ``toolpath`` on a post — what ``flankcam plan --post`` writes.
+
+    Parameters
+    ----------
+    toolpath : flankcam.model.ToolPath
+    post : str or PostDefinition
+        Shipped name (``flankcam posts``) or path to a ``.toml`` post file.
+    tcp : bool or None
+        TCP on/off (None: the post's ``machine.tcp``).
+    lin_tol : float
+        TCP off: tool-tip linearisation tolerance, mm.
+    origin : (3,) float
+        Cloud point that becomes program zero, mm (reported in the header).
+    inches, precision, line_numbers, header, comments, modal, program_name
+        Output flags (FreeCAD-style): lengths and feeds in inches (angles never scaled),
+        decimals of lengths, N numbers, header comment block, comments at all, suppression of
+        repeated words, program name in templates.
+
+    Returns
+    -------
+    str
+    """
+    post = load_post(post)
+    if precision is not None and not (isinstance(precision, int) and 0 <= precision <= 8):
+        raise PostError(f"`precision` must be an integer in [0, 8], got {precision!r}")
+    if not re_program_name(program_name):
+        raise PostError(
+            f"`program_name` must be letters, digits, '_' or '-' (1–24), got {program_name!r}"
+        )
+    opts = WriteOptions(precision, line_numbers, header, comments, modal, program_name)
+    if post.dialect.kind == "apt":
+        from flankcam.post.apt import write_apt
+
+        return write_apt(toolpath, post, origin=_check_origin(origin), inches=inches, options=opts)
+    plan = plan_program(
+        toolpath,
+        post,
+        tcp=tcp,
+        lin_tol=lin_tol,
+        origin=origin,
+        inches=inches,
+        check_limits=check_limits,
+    )
+    return write_program(plan, opts)
+
+
+def re_program_name(name):
+    import re
+
+    return isinstance(name, str) and re.fullmatch(r"[A-Za-z0-9_-]{1,24}", name) is not None
+
+
+def posts_summary():
+    """Rows (name, family, chain, dialect, description) of the shipped posts."""
+    rows = []
+    for name in list_posts():
+        p = load_post(name)
+        chain = "/".join(p.chain) if p.chain else "-"
+        rows.append((name, p.family or "-", chain, p.dialect.kind, p.description))
+    return rows
+
+
+def sign_check_program(
+    post, test_angle=30.0, height=50.0, cutter=None, inches=False, line_numbers=False
+):
+    """A tiny program that tilts to known poses so a user confirms the axis signs.
+
+    Each rotary in turn goes to +``test_angle`` (clipped into its limits) with the other at
+    home, the tool tip held ``height`` mm above program zero (TCP on), with a program stop
+    and a comment saying which way the tool axis must point *in the workpiece* and which way
+    the table or head physically turns. A wrong ``direction`` in the post file shows at once.
+    """
+    from flankcam.model import Cutter
+
+    post = load_post(post)
+    if post.dialect.kind == "apt":
+        raise PostError(f"{post.name}: the APT CLDATA post drives no machine")
+    kin = Kinematics(post)
+    cutter = cutter or Cutter(radius=3.0, flute_length=20.0, number=1)
+    home = np.array([math.radians(post.rotaries[n].home) for n in kin.names])
+    tip = np.array([0.0, 0.0, height])
+    poses = [home]
+    notes = ["home pose"]
+    for j, name in enumerate(kin.names):
+        ax = post.rotaries[name]
+        value = min(max(test_angle, ax.min), ax.max)
+        if value == ax.home:
+            value = min(max(-test_angle, ax.min), ax.max)
+        ang = home.copy()
+        ang[j] = math.radians(value)
+        t = kin.tool_axis(ang)
+        phys = ax.direction if ax.location == "head" else -ax.direction
+        turn = (
+            "right-handed (counter-clockwise seen from +)"
+            if phys > 0
+            else ("left-handed (clockwise seen from +)")
+        )
+        notes.append(
+            f"{name}{value:+.1f}: tool axis in the workpiece ({t[0]:.3f}, {t[1]:.3f}, "
+            f"{t[2]:.3f}); the {ax.location} turns {turn} about "
+            f"({ax.vector[0]:g}, {ax.vector[1]:g}, {ax.vector[2]:g})"
+        )
+        poses.append(ang)
+    tcp = post.tcp
+    ops = []
+    for ang in poses:
+        axis = kin.tool_axis(ang)
+        xyz = tip.copy() if tcp else kin.machine_xyz(tip[None], ang[None], cutter.gauge_length)[0]
+        ops.append(
+            Operation([Move(True, "rapid", tip.copy(), axis, ang, xyz, 0.0, -1)], "sign check")
+        )
+    plan = Plan(
+        post,
+        ops,
+        tcp,
+        np.zeros(3),
+        inches,
+        cutter,
+        0.0,
+        {"reconfigurations": [], "singular_stations": []},
+    )
+    opts = WriteOptions(None, line_numbers, True, True, False, "SIGNCHK")
+    text = write_program(plan, opts)
+    # a program stop and the expected result after each pose's full-pose block
+    lines = text.splitlines()
+    out = []
+    pose = 0
+    stop = "M0"
+    for line in lines:
+        out.append(line)
+        body = line.split(" ", 1)[1] if (opts.line_numbers and line[:1] in "N0123456789") else line
+        is_pose = body.startswith(post.dialect.words["rapid"] + " " + post.dialect.words["x"]) or (
+            post.dialect.kind == "heidenhain" and body.startswith("L X")
+        )
+        if is_pose and pose < len(notes):
+            c = post.dialect.comment
+            note = f"sign check {pose}: {notes[pose]}"
+            out.append(f"({note})" if c == "parens" else f"; {note}")
+            out.append(stop)
+            pose += 1
+    return "\n".join(out) + "\n"

@@ -1,0 +1,268 @@
+"""Program parser: program text → ToolPath, through the post's forward kinematics.
+
+Used by ``flankcam verify`` and by the round-trip tests (G-code → parser → forward
+kinematics → CL equals the planned CL). It understands what flankcam's own writers emit for a
+post (the words, templates and number formats of the post file): absolute moves, G0/G1 (or
+Heidenhain ``L``/``LN`` with ``FMAX``), G93/G94, inch/metric, the post's TCP on/off and retract
+lines. Lines in machine coordinates (the retract template, ``G53``) are not CL stations.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from flankcam.errors import PostError
+from flankcam.model import Cutter, ToolPath
+from flankcam.post.kinematics import Kinematics
+from flankcam.post.loader import TEMPLATE_FIELDS, load_post
+from flankcam.post.motion import INCH
+
+
+@dataclass
+class ParsedProgram:
+    """A program read back.
+
+    Attributes
+    ----------
+    toolpath : ToolPath
+        Stations in workpiece (cloud) coordinates: kinds ``rapid`` (G0/FMAX) or ``cut``.
+    angles_deg : (n, 2) float
+        The machine angles as written (NaN for vector-orientation programs).
+    tcp : (n,) bool
+        TCP state of each station's block.
+    lines : (n,) int
+        1-based line of each station.
+    inches : bool
+    """
+
+    toolpath: ToolPath
+    angles_deg: np.ndarray
+    tcp: np.ndarray
+    lines: np.ndarray
+    inches: bool
+
+
+_NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)"
+
+
+def _template_regex(line):
+    parts = re.split(r"(\{[a-z_]+\})", line)
+    out = []
+    for p in parts:
+        if p.startswith("{") and p[1:-1] in TEMPLATE_FIELDS:
+            out.append(r".+?" if p[1:-1] == "home_rotaries" else r"\S+?")
+        else:
+            out.append(r"\s*" + r"\s*".join(re.escape(w) for w in p.split()) + r"\s*")
+    return re.compile(r"^\s*" + "".join(out) + r"\s*$", re.IGNORECASE)
+
+
+def parse_program(text, post, origin=None, cutter=None, source="<program>"):
+    """Read a program written for ``post`` back into a ToolPath.
+
+    Parameters
+    ----------
+    text : str
+    post : str or PostDefinition
+    origin : (3,) float or None
+        Cloud point of program zero; None: read from the header comment flankcam writes
+        (zero when absent).
+    cutter : Cutter or None
+        Tool (its gauge length matters with TCP off); None: a 1 mm placeholder with the tool
+        number from the program.
+
+    Raises
+    ------
+    PostError
+        A block the parser does not understand (incremental moves, unknown words), naming the
+        line.
+    """
+    post = load_post(post)
+    d = post.dialect
+    if d.kind not in ("gcode", "heidenhain"):
+        raise PostError(f"{post.name}: dialect {d.kind!r} is not a machine program")
+    kin = Kinematics(post)
+    tcp_on = [_template_regex(t) for t in d.tcp_on]
+    tcp_off = [_template_regex(t) for t in d.tcp_off]
+    retract = [_template_regex(t) for t in d.retract]
+    names = list(post.chain)
+    vec_words = list(d.vector_words)
+    addr = sorted(
+        set(
+            vec_words
+            + names
+            + ["X", "Y", "Z", "F", "G", "M", "T", "S", "H", "D", "R", "N", "O", "P", "I", "J", "K"]
+        ),
+        key=len,
+        reverse=True,
+    )
+    word_re = re.compile(
+        "(" + "|".join(re.escape(a) for a in addr) + r")\s*(" + _NUM + ")", re.IGNORECASE
+    )
+    origin_found = None
+    inches = False
+    tcp = False
+    inverse_time = False
+    motion = None
+    xyz = [None, None, None]
+    ang = [None, None]
+    vec = [None, None, None]
+    tool = 1
+    stations = []  # (tip or xyz, angles, vec, rapid, feed_word, inverse_time, tcp, line)
+    for lineno, raw in enumerate(text.splitlines(), start=1):
+        line = raw.strip()
+        m = re.search(
+            r"program zero G54 = cloud point X(" + _NUM + ") Y(" + _NUM + ") Z(" + _NUM + ")", line
+        )
+        if m:
+            origin_found = np.array([float(g) for g in m.groups()])
+        # comments
+        if d.comment == "parens":
+            line = re.sub(r"\([^)]*\)", " ", line)
+        line = line.split(";", 1)[0].strip()
+        if d.kind == "heidenhain":
+            line = re.sub(r"^\d+\s*", "", line)
+        else:
+            line = re.sub(r"^N\d+\s*", "", line, flags=re.IGNORECASE)
+        if not line or line.startswith("%"):
+            continue
+        upper = line.upper()
+        if any(r.match(line) for r in tcp_on):
+            tcp = True
+            continue
+        if any(r.match(line) for r in tcp_off):
+            tcp = False
+            continue
+        if any(r.match(line) for r in retract):
+            xyz = [None, None, None]
+            continue
+        if d.kind == "heidenhain":
+            if upper.startswith("BEGIN PGM") or upper.startswith("END PGM"):
+                inches = upper.split()[-1] == "INCH" if upper.startswith("BEGIN") else inches
+                continue
+            mt = re.match(r"TOOL CALL\s+(\d+)", upper)
+            if mt:
+                tool = int(mt.group(1))
+                continue
+            if not (upper.startswith("L ") or upper == "L" or upper.startswith("LN ")):
+                if re.fullmatch(r"(M\d+\s*)+", upper) or upper.startswith("FUNCTION"):
+                    continue
+                raise PostError(f"{source}, line {lineno}: cannot read block {raw.strip()!r}")
+            body = upper[2:] if upper.startswith("LN") else upper[1:]
+            rapid = "FMAX" in body
+            body = body.replace("FMAX", " ")
+            words = word_re.findall(body)
+            if any(w.upper() == "M" and int(float(v)) == 91 for w, v in words):
+                xyz = [None, None, None]
+                continue
+            motion_rapid = rapid
+        else:
+            words = word_re.findall(upper)
+            leftover = word_re.sub(" ", upper).strip()
+            if leftover:
+                raise PostError(
+                    f"{source}, line {lineno}: cannot read {leftover!r} in {raw.strip()!r}"
+                )
+            gcodes = [float(v) for w, v in words if w.upper() == "G"]
+            if 91 in gcodes:
+                raise PostError(f"{source}, line {lineno}: incremental moves (G91) are not read")
+            if 20 in gcodes or (d.words["inch"] == "G70" and 70 in gcodes):
+                inches = True
+            if 21 in gcodes or (d.words["metric"] == "G71" and 71 in gcodes):
+                inches = False
+            if 93 in gcodes:
+                inverse_time = True
+            if 94 in gcodes:
+                inverse_time = False
+            if 0 in gcodes:
+                motion = "rapid"
+            if 1 in gcodes:
+                motion = "feed"
+            for w, v in words:
+                if w.upper() == "T":
+                    tool = int(float(v))
+            if 53 in gcodes:
+                xyz = [None, None, None]
+                continue
+            motion_rapid = motion == "rapid"
+        feed_word = None
+        moved = False
+        for w, v in words:
+            wu = w.upper()
+            val = float(v)
+            if wu in ("X", "Y", "Z"):
+                xyz["XYZ".index(wu)] = val
+                moved = True
+            elif wu in [n.upper() for n in names]:
+                ang[[n.upper() for n in names].index(wu)] = math.radians(val)
+                moved = True
+            elif wu in [vw.upper() for vw in vec_words]:
+                vec[[vw.upper() for vw in vec_words].index(wu)] = val
+                moved = True
+            elif wu == "F":
+                feed_word = val
+        if not moved or (d.kind == "gcode" and motion is None):
+            continue
+        if any(c is None for c in xyz):
+            continue  # rotary pre-positioning with the tool retracted: not a CL station
+        use_vec = tcp and d.orientation == "vector"
+        if use_vec and any(c is None for c in vec):
+            continue
+        if not use_vec and any(a is None for a in ang):
+            continue
+        stations.append(
+            (
+                list(xyz),
+                list(ang) if not use_vec else [np.nan, np.nan],
+                list(vec) if use_vec else None,
+                motion_rapid,
+                feed_word,
+                inverse_time,
+                tcp,
+                lineno,
+            )
+        )
+
+    if not stations:
+        raise PostError(f"{source}: no tool positions found for post {post.name}")
+    scale = INCH if inches else 1.0
+    if cutter is None:
+        cutter = Cutter(radius=1.0, flute_length=1.0, gauge_length=1.0, number=tool)
+    gauge = float(cutter.gauge_length)
+    if origin is None:
+        origin = origin_found if origin_found is not None else np.zeros(3)
+    origin = np.asarray(origin, dtype=np.float64)
+    n = len(stations)
+    tips = np.empty((n, 3))
+    axes = np.empty((n, 3))
+    angles = np.full((n, 2), np.nan)
+    tcps = np.zeros(n, bool)
+    kinds = []
+    feeds = np.zeros(n)
+    lines = np.zeros(n, int)
+    for k, (p, a, v, rapid, fw, inv, t, ln) in enumerate(stations):
+        p = np.array(p) * scale
+        tcps[k] = t
+        lines[k] = ln
+        if v is not None:
+            vv = np.array(v, dtype=np.float64)
+            axes[k] = vv / np.linalg.norm(vv)
+            tips[k] = p
+        else:
+            a = np.array(a)
+            angles[k] = np.degrees(a)
+            axes[k] = kin.tool_axis(a)
+            tips[k] = p if t else kin.tips_from_machine(p[None], a[None], gauge)[0]
+        kinds.append("rapid" if rapid else "cut")
+        if not rapid and fw is not None and k > 0:
+            if inv:
+                length = float(np.linalg.norm(tips[k] - tips[k - 1]))
+                feeds[k] = length * fw
+            else:
+                feeds[k] = fw * scale
+    tips = tips + origin
+    tp = ToolPath(tips, axes, tuple(kinds), feeds, cutter, meta={"parsed_from": source})
+    return ParsedProgram(tp, angles, tcps, lines, inches)
