@@ -136,10 +136,70 @@ def format_filter_summary(result, source, output):
     return "\n".join(lines)
 
 
+# --------------------------------------------------------------------------- posts
+
+
+def _add_posts(sub):
+    p = sub.add_parser(
+        "posts",
+        help="list the shipped post-processors (machines/controllers)",
+        description="List the shipped post-processors (postprocessors/*.toml inside the "
+        "package), check a post file of your own, print one, or write a sign-check program "
+        "that tilts the machine to known poses so you can confirm the rotary directions.",
+        epilog=EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--check", metavar="FILE", help="validate a post file (.toml) and summarise it")
+    p.add_argument("--show", metavar="NAME", help="print the TOML of a shipped post")
+    p.add_argument(
+        "--sign-check",
+        metavar="POST",
+        help="write a sign-check program for POST (shipped name or .toml path)",
+    )
+    p.add_argument("-o", "--output", metavar="PROGRAM", help="with --sign-check: output file")
+
+
+def _run_posts(args):
+    from flankcam.post import load_post, posts_summary, sign_check_program
+
+    if args.output and not args.sign_check:
+        raise UsageError("-o/--output is only used with --sign-check")
+    if args.check:
+        post = load_post(args.check if args.check.endswith(".toml") else args.check)
+        chain = "/".join(post.chain) or "-"
+        _emit(args, f"{args.check}: ok — {post.name}, {post.family or 'no machine'} {chain}, "
+                    f"dialect {post.dialect.kind}")
+        return 0
+    if args.show:
+        from flankcam.post.loader import list_posts, shipped_dir
+
+        if args.show not in list_posts():
+            load_post(args.show)  # raises the error listing the shipped names
+        print((shipped_dir() / f"{args.show}.toml").read_text(encoding="utf-8"), end="")
+        return 0
+    if args.sign_check:
+        text = sign_check_program(args.sign_check)
+        if args.output:
+            from flankcam.atomic import atomic_write, check_output_path
+
+            check_output_path(args.output)
+            atomic_write(args.output, text)
+            _emit(args, f"sign-check program for {args.sign_check} -> {args.output}")
+        else:
+            print(text, end="")
+        return 0
+    rows = posts_summary()
+    width = max(len(r[0]) for r in rows)
+    for name, family, chain, dialect, description in rows:
+        print(f"{name:<{width}}  {family:<11}  {chain:<3}  {dialect:<10}  {description}")
+    return 0
+
+
 # --------------------------------------------------------------------------- main
 
 COMMANDS = [
     ("filter", _add_filter, _run_filter),
+    ("posts", _add_posts, _run_posts),
 ]
 
 

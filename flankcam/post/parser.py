@@ -82,8 +82,12 @@ def parse_program(text, post, origin=None, cutter=None, source="<program>"):
     """
     post = load_post(post)
     d = post.dialect
-    if d.kind not in ("gcode", "heidenhain"):
-        raise PostError(f"{post.name}: dialect {d.kind!r} is not a machine program")
+    if d.kind == "apt":
+        from flankcam.post.apt import read_apt
+
+        tp = read_apt(text, origin=origin, source=source)
+        n = len(tp)
+        return ParsedProgram(tp, np.full((n, 2), np.nan), np.ones(n, bool), np.zeros(n, int), False)
     kin = Kinematics(post)
     tcp_on = [_template_regex(t) for t in d.tcp_on]
     tcp_off = [_template_regex(t) for t in d.tcp_off]
