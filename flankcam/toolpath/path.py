@@ -1,0 +1,404 @@
+"""From a ruled patch and a cutter to a complete CL path: stations, passes, links, report.
+
+:func:`plan_toolpath` is the library entry point of the ``plan`` stage. The path it returns is
+made of explicit elements — rapid to safe height, rapid to the clearance point, approach (plunge
+along the tool axis), the cut (over-travel lead-in, stations, over-travel lead-out), retract along
+the axis, rapid to safe height — for every radial stock pass and every axial step-down level.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from flankcam.errors import ToolpathError, UsageError
+from flankcam.model import RuledPatch, ToolPath
+from flankcam.toolpath.cutter import check_cutter
+from flankcam.toolpath.deviation import envelope_deviation, per_position_deviation
+from flankcam.toolpath.strategies import (
+    ANALYTIC,
+    STRATEGIES,
+    _foot,
+    line_gap,
+    optimized_lines,
+)
+
+BAND_POLICIES = ("shift", "ignore")
+ON_OVERCUT = ("raise", "report")
+
+
+def _number(name, value, lo=None, hi=None, lo_open=False, unit="mm"):
+    """Validate a finite number in a range; raise UsageError naming the parameter."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise UsageError(f"`{name}` must be a number, got {value!r}") from None
+    bad = not np.isfinite(x)
+    if lo is not None:
+        bad |= x <= lo if lo_open else x < lo
+    if hi is not None:
+        bad |= x > hi
+    if bad:
+        left = "(" if lo_open else "["
+        rng = f"{left}{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}]"
+        raise UsageError(f"`{name}` must be in {rng} {unit}, got {value!r}".rstrip())
+    return x
+
+
+def _integer(name, value, lo):
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < lo:
+        raise UsageError(f"`{name}` must be an integer ≥ {lo}, got {value!r}")
+    return int(value)
+
+
+def _choice(name, value, choices):
+    if value not in choices:
+        raise UsageError(f"`{name}` must be one of {tuple(choices)}, got {value!r}")
+    return value
+
+
+# --------------------------------------------------------------------------- stations
+
+
+def adaptive_stations(patch, line_fn, chord_tol, max_stations=5000, start=None):
+    """Stations u such that the motion interpolated between neighbours (foot points linear,
+    axis on the great circle) stays within ``chord_tol`` of the strategy's pose at the middle.
+
+    Parameters
+    ----------
+    line_fn : callable
+        u (m,) ↦ AxisLines.
+    start : (k,) float, optional
+        Sorted initial stations (default 9 even ones on [0, 1]); intervals are split in halves.
+    """
+    u = np.linspace(0.0, 1.0, 9) if start is None else np.asarray(start, dtype=np.float64)
+    lines = line_fn(u)
+    p, d = lines.points, lines.directions
+    todo = np.ones(len(u) - 1, dtype=bool)
+    for _ in range(40):
+        ks = np.flatnonzero(todo)
+        if ks.size == 0:
+            break
+        mids = 0.5 * (u[ks] + u[ks + 1])
+        ml = line_fn(mids)
+        a, b = patch.rule(mids)
+        gap = line_gap((a, patch.point(mids, 0.5), b), p[ks], d[ks], p[ks + 1], d[ks + 1], 0.5,
+                       ml.points, ml.directions)
+        split = gap > chord_tol
+        if not split.any():
+            break
+        if len(u) + int(split.sum()) > max_stations:
+            raise ToolpathError(
+                f"chord tolerance {chord_tol} mm needs more than `max_stations` ({max_stations})"
+                f" stations; relax `chord_tol`"
+            )
+        flags = np.zeros(len(u) - 1, dtype=bool)
+        flags[ks[split]] = True
+        order = np.argsort(np.concatenate([u, mids[split]]), kind="stable")
+        u = np.concatenate([u, mids[split]])[order]
+        p = np.concatenate([p, ml.points[split]])[order]
+        d = np.concatenate([d, ml.directions[split]])[order]
+        todo = np.repeat(flags, np.where(flags, 2, 1))
+    return u
+
+
+# --------------------------------------------------------------------------- assembly
+
+
+def _perp_unit(vec, axes):
+    v = vec - np.sum(vec * axes, axis=1, keepdims=True) * axes
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def _pass_moves(tips, axes, u, clearance, safe_z, feed, plunge):
+    """One pass as explicit elements: (tips, axes, kinds, feeds, u).
+
+    Every move off the cut runs along the tool axis (a tilted cutter moved vertically would sweep
+    sideways into the part): rapid down the axis from safe height to the clearance point, plunge
+    (approach) to the lead-in, cut, retract up the axis, rapid up the axis to safe height.
+    """
+    first_clear = tips[0] + clearance * axes[0]
+    last_clear = tips[-1] + clearance * axes[-1]
+    above_first = first_clear + (safe_z - first_clear[2]) / axes[0, 2] * axes[0]
+    above_last = last_clear + (safe_z - last_clear[2]) / axes[-1, 2] * axes[-1]
+    t = np.vstack([above_first, first_clear, tips, last_clear, above_last])
+    a = np.vstack([axes[0], axes[0], axes, axes[-1], axes[-1]])
+    n = len(tips)
+    kinds = ["rapid", "rapid", "approach"] + ["cut"] * (n - 1) + ["retract", "rapid"]
+    feeds = np.concatenate([[0.0, 0.0, plunge], np.full(n - 1, feed), [feed, 0.0]])
+    uu = np.concatenate([[np.nan, np.nan], u, [np.nan, np.nan]])
+    return t, a, kinds, feeds, uu
+
+
+def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol=0.005,
+                  overtravel=None, tip_offset=0.0, stepdown=None, stock=0.0, passes=1,
+                  feed=1000.0, plunge_feed=None, rpm=10000.0, safe_z=None, clearance=5.0,
+                  points=None, confidence=0.95, band_policy="shift", floor_z=None,
+                  on_overcut="raise", algorithm="LD_SLSQP", maxeval=300, max_stations=5000,
+                  samples=(201, 21)):
+    """Plan the flank-milling CL path of one ruled patch.
+
+    Parameters
+    ----------
+    patch : RuledPatch
+        Design surface, normal on the tool side.
+    cutter : Cutter
+        Cylindrical end mill (radius R, flute length).
+    strategy : {"auto", "developable", "spo", "dpo", "rails", "optimized"}
+        "auto" takes the exact offset on a developable patch, else "optimized".
+    overcut_tol : float
+        Largest overcut allowed, mm, in [0, 1].
+    chord_tol : float
+        Largest distance between the interpolated motion and the planned pose, mm, (0, 1].
+    overtravel : float, optional
+        Lead-in / lead-out past both ends of the patch, mm (default R).
+    tip_offset : float
+        Tip position along the axis from the lower rail end, mm (negative: below it).
+    stepdown : float, optional
+        Axial depth per pass, mm, in (0, flute]; needed when the rule is longer than the flutes.
+    stock, passes : float, int
+        Radial stock on the surface (mm) removed in ``passes`` equal radial passes, the last
+        being the finish pass.
+    feed, plunge_feed : float
+        Cutting and approach feeds, mm/min (plunge default feed / 2).
+    rpm : float
+        Spindle speed, rev/min.
+    safe_z : float, optional
+        Height of the rapid moves, mm (default: top of the patch + clearance + flute length).
+    clearance : float
+        Approach / retract distance along the tool axis, mm.
+    points : (n, 3) float, optional
+        Measured points of the patch; with them the regression-interval band is computed.
+    confidence : float
+        Confidence level of the intervals, in (0, 1).
+    band_policy : {"shift", "ignore"}
+        "shift": plan so that no surface inside the prediction band is overcut beyond the
+        tolerance (the optimiser's overcut limit is overcut_tol − band); "ignore": plan against
+        the design surface alone.
+    floor_z : float, optional
+        Floor plane: the cutter end is checked against it (opencamlib drop-cutter) and a gouge is
+        refused.
+    on_overcut : {"raise", "report"}
+        What to do when the swept envelope overcuts beyond ``overcut_tol``.
+    algorithm, maxeval
+        nlopt algorithm and per-station budget of the optimised strategy.
+    samples : (int, int)
+        (nu, nv) grid of the envelope-deviation report.
+
+    Returns
+    -------
+    toolpath : ToolPath
+    report : dict
+        JSON-ready: stations, passes, envelope and per-position deviation, optimiser results,
+        intervals, gouge check, timings.
+    """
+    t0 = time.perf_counter()
+    if not isinstance(patch, RuledPatch):
+        raise UsageError(f"`patch` must be a RuledPatch, got {type(patch).__name__}")
+    check_cutter(cutter)
+    choices = STRATEGIES + ("auto",)
+    _choice("strategy", strategy, choices)
+    R = float(cutter.radius)
+    overcut_tol = _number("overcut_tol", overcut_tol, 0.0, 1.0)
+    chord_tol = _number("chord_tol", chord_tol, 0.0, 1.0, lo_open=True)
+    overtravel = R if overtravel is None else _number("overtravel", overtravel, 0.0, 1000.0)
+    tip_offset = _number("tip_offset", tip_offset, -cutter.flute_length, cutter.flute_length)
+    stock = _number("stock", stock, 0.0, 100.0)
+    passes = _integer("passes", passes, 1)
+    feed = _number("feed", feed, 0.0, 1e6, lo_open=True, unit="mm/min")
+    plunge = 0.5 * feed if plunge_feed is None else _number(
+        "plunge_feed", plunge_feed, 0.0, 1e6, lo_open=True, unit="mm/min")
+    rpm = _number("rpm", rpm, 0.0, 1e6, lo_open=True, unit="rev/min")
+    clearance = _number("clearance", clearance, 0.0, 1000.0, lo_open=True)
+    _choice("band_policy", band_policy, BAND_POLICIES)
+    _choice("on_overcut", on_overcut, ON_OVERCUT)
+    max_stations = _integer("max_stations", max_stations, 2)
+    if floor_z is not None:
+        floor_z = _number("floor_z", floor_z)
+    if strategy == "auto":
+        strategy = "developable" if patch.developable else "optimized"
+    timings = {}
+
+    # Orientation: the axis points up to the spindle, the tip sits at the lower rail end.
+    uu = np.linspace(0.0, 1.0, 101)
+    a_s, b_s = patch.rule(uu)
+    rule_vec = b_s - a_s
+    lengths = np.linalg.norm(rule_vec, axis=1)
+    up = 1.0 if float(np.mean(rule_vec[:, 2])) >= 0 else -1.0
+    if abs(float(np.mean(rule_vec[:, 2] / lengths))) < 1e-3:
+        raise ToolpathError("the rules are horizontal: no tool-axis direction points up to the "
+                            "spindle (flank milling needs rules with a vertical component)")
+    reach = float(lengths.max()) - tip_offset
+    if stepdown is None:
+        if reach > cutter.flute_length + 1e-9:
+            raise ToolpathError(
+                f"the rule needs {reach:.3f} mm of flute (rule length {lengths.max():.3f} mm, "
+                f"tip_offset {tip_offset} mm) but the cutter has {cutter.flute_length} mm: give "
+                f"`stepdown` in (0, {cutter.flute_length}] mm or a longer cutter"
+            )
+        levels = [0.0]
+    else:
+        stepdown = _number("stepdown", stepdown, 0.0, cutter.flute_length, lo_open=True)
+        extra = max(0.0, reach - cutter.flute_length)
+        count = int(np.ceil(extra / stepdown - 1e-9)) + 1
+        levels = [k * stepdown for k in range(count - 1, -1, -1)]
+
+    # Measurement band (regression intervals) when measured points are given.
+    intervals, band_fn = None, None
+    if points is not None:
+        from flankcam.toolpath.intervals import rule_intervals
+
+        confidence = _number("confidence", confidence, 0.0, 1.0, lo_open=True, unit="")
+        pts = np.asarray(points, dtype=np.float64)
+        nr = int(np.clip(len(pts) // 40, 3, 200))
+        intervals = rule_intervals(patch, pts, nr, confidence)
+        if not np.isfinite(intervals.pi_half).any():
+            raise UsageError("`points`: fewer than 3 measured points near every rule; "
+                             "the regression intervals need more")
+        if band_policy == "shift":
+            band_fn = intervals.band
+    timings["intervals_s"] = time.perf_counter() - t0
+
+    # Stations by chord tolerance and the axis lines of the strategy.
+    t1 = time.perf_counter()
+    seed_fn = ANALYTIC["dpo" if strategy == "optimized" else strategy]
+    # Over-travel continues the strategy's own motion past both ends on the rails' natural
+    # continuation (polynomial / B-spline extrapolation), so the end rules are cut by the same
+    # kind of pose as the inside ones.
+    speed = np.linalg.norm(patch.derivatives(np.array([0.0, 1.0]), 0.5)[0], axis=1)
+    u_ends = [-overtravel / speed[0], 1.0 + overtravel / speed[1]]
+    start = np.linspace(0.0, 1.0, 9)
+    if overtravel > 0:
+        start = np.concatenate([[u_ends[0]], start, [u_ends[1]]])
+    u = adaptive_stations(patch, lambda q: seed_fn(patch, q, R), chord_tol, max_stations, start)
+
+    def lines_for(stations):
+        if strategy == "optimized":
+            return optimized_lines(patch, stations, R, overcut_tol, band_fn, algorithm=algorithm,
+                                   maxeval=maxeval, chord_tol=chord_tol,
+                                   max_stations=max_stations)
+        return ANALYTIC[strategy](patch, stations, R)
+
+    lines = lines_for(u)
+    timings["positioning_s"] = time.perf_counter() - t1
+
+    def build(lines):
+        u = lines.u
+        d = lines.directions * up
+        low = patch.rule(u)[0 if up > 0 else 1]
+        tips = _foot(low, lines.points, d) + tip_offset * d
+        ctips, caxes, cu = tips, d, u
+        # Radial offset direction per CL point: the mid-rule normal made perpendicular to the axis.
+        radial = _perp_unit(patch.normal(np.clip(u, 0.0, 1.0), 0.5), caxes)
+        top = float(np.max(np.concatenate([a_s[:, 2], b_s[:, 2]])))
+        sz = top + clearance + cutter.flute_length if safe_z is None else float(safe_z)
+        offsets = [stock * (passes - 1 - k) / passes for k in range(passes)]
+        segs, pass_meta = [], []
+        for off in offsets:
+            for lev in levels:
+                pt = ctips + off * radial + lev * caxes
+                need = float(np.max(pt[[0, -1], 2] + clearance * caxes[[0, -1], 2]))
+                if sz < need - 1e-9:
+                    raise UsageError(f"`safe_z` ({sz} mm) is below the clearance points "
+                                     f"({need:.3f} mm): raise it or lower `clearance`")
+                segs.append(_pass_moves(pt, caxes, cu, clearance, sz, feed, plunge))
+                pass_meta.append({"radial_offset_mm": round(off, 6), "axial_level_mm":
+                                  round(lev, 6), "cut_points": int(len(pt))})
+        t = np.vstack([s[0] for s in segs])
+        a = np.vstack([s[1] for s in segs])
+        kinds = [k for s in segs for k in s[2]]
+        f = np.concatenate([s[3] for s in segs])
+        uu_ = np.concatenate([s[4] for s in segs])
+        meta = {
+            "strategy": lines.strategy,
+            "stations": int(len(u)),
+            "passes": pass_meta,
+            "overtravel_mm": overtravel,
+            "tip_offset_mm": tip_offset,
+            "tip_rail": "a" if up > 0 else "b",
+            "safe_z_mm": sz,
+            "clearance_mm": clearance,
+            "chord_tol_mm": chord_tol,
+            "overcut_tol_mm": overcut_tol,
+        }
+        meta.update(lines.meta)
+        return ToolPath(t, a, kinds, f, cutter, rpm, uu_, lines.strategy, meta)
+
+    toolpath = build(lines)
+    t2 = time.perf_counter()
+    env = envelope_deviation(patch, toolpath, nu=samples[0], nv=samples[1])
+    refinements = 0
+    while strategy == "optimized" and env.max_overcut > overcut_tol + 1e-9 and refinements < 3:
+        # Overcut between stations: split the intervals around the offending rules.
+        mn, _ = env.per_rule()
+        bad_u = env.u[mn < -overcut_tol]
+        k = np.clip(np.searchsorted(lines.u, bad_u), 1, len(lines.u) - 1)
+        ks = np.unique(np.concatenate([k - 1, k]))
+        ks = ks[(ks >= 1) & (ks < len(lines.u))]
+        mids = 0.5 * (lines.u[ks - 1] + lines.u[ks])
+        lines = lines_for(np.union1d(lines.u, mids))
+        toolpath = build(lines)
+        env = envelope_deviation(patch, toolpath, nu=samples[0], nv=samples[1])
+        refinements += 1
+    timings["deviation_s"] = time.perf_counter() - t2
+    within = env.max_overcut <= overcut_tol + 1e-9
+    if not within and on_overcut == "raise":
+        u_w, v_w, d_w = env.worst()
+        raise ToolpathError(
+            f"strategy {strategy!r} overcuts {env.max_overcut:.4f} mm (tolerance {overcut_tol} "
+            f"mm) near u={u_w:.4f}, v={v_w:.3f}; use strategy 'optimized', a smaller cutter or "
+            f"a larger `overcut_tol`"
+        )
+
+    gouge = {"checked": False}
+    if floor_z is not None:
+        from flankcam.toolpath.gouge import floor_gouge
+
+        g = floor_gouge(toolpath, floor_z)
+        gouge = g.to_dict()
+        if g.max_depth > 1e-6:
+            raise ToolpathError(
+                f"the cutter end gouges the floor z={floor_z} mm by {g.max_depth:.4f} mm at "
+                f"path point {g.worst_index} (u={toolpath.u[g.worst_index]:.4f}); raise "
+                f"`tip_offset` or the floor"
+            )
+
+    per_pos = per_position_deviation(patch, toolpath, nv=samples[1])
+    report = {
+        "strategy": strategy,
+        "developable": bool(patch.developable),
+        "stations": int(len(lines.u)),
+        "path_points": int(len(toolpath)),
+        "passes": toolpath.meta["passes"],
+        "envelope": env.to_dict(),
+        "per_position": per_pos.to_dict(),
+        "overcut_tol_mm": overcut_tol,
+        "within_tolerance": bool(within),
+        "overcut_refinements": int(refinements),
+        "gouge": gouge,
+        "timings_s": {k: round(v, 4) for k, v in timings.items()},
+    }
+    if "optimizer" in lines.meta:
+        o = lines.meta["optimizer"]
+        codes = {}
+        for c in o["return_codes"]:
+            codes[c] = codes.get(c, 0) + 1
+        report["optimizer"] = {"algorithm": o["algorithm"], "return_codes": codes,
+                               "evaluations_total": int(sum(o["evaluations"])),
+                               "smoothed_stations": o["smoothed_stations"],
+                               "inserted_stations": o["inserted_stations"],
+                               "time_s": o["time_s"]}
+    if "max_normal_twist_rad" in lines.meta:
+        report["max_normal_twist_rad"] = lines.meta["max_normal_twist_rad"]
+    if intervals is not None:
+        rule_env = envelope_deviation(patch, toolpath, u=intervals.u, nv=samples[1])
+        lo, hi = rule_env.per_rule()
+        report["intervals"] = {
+            "confidence": intervals.confidence,
+            "band_policy": band_policy,
+            "max_prediction_half_width_mm": float(np.nanmax(intervals.pi_half)),
+            "rules": intervals.rows(lo, hi),
+        }
+    report["timings_s"]["total_s"] = round(time.perf_counter() - t0, 4)
+    return toolpath, report
