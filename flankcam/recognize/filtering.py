@@ -1,0 +1,438 @@
+"""Adaptive filtering of a raw scan — Joumaa, Harik, Derigent (2009), §3.
+
+Four steps, each with O(n log n) neighbour search (``scipy.spatial.cKDTree`` or a hash grid),
+never an n × n distance matrix:
+
+1. **Adaptive sphere radius r** (:func:`knee_radius`). Trial radii r_i = s·q^i (s the median
+   nearest-neighbour spacing, q = 2^(1/4), i = 0 … 16, so r runs from s to 16 s, stopping early
+   once fewer than 5 % of the points would remain). For each r_i the decimation of step 2 is
+   run on a sample of the cloud and the remaining count N_i recorded. The paper picks r "just
+   before the number of remaining points remarkably deviates"; we make that precise as the
+   step i → i+1 where log N falls fastest against log r (:func:`steepest_fall`), and keep
+   r_i. On a profile scan this is where r passes the profile spacing and whole profiles
+   start to merge; on an unorganised cloud it is where the thinning enters its surface
+   regime (N ∝ r⁻²), a small multiple of the spacing. The sample is made of four *spatial*
+   crops (the nearest points of random seeds), not a random thinning, so the point
+   density — which the curve depends on — is the cloud's own.
+2. **Greedy decimation** (:func:`decimate`): sphere centres with the most neighbours within r
+   first; each kept centre deletes the points inside its sphere; only centres remain.
+3. **Single noise** (Eq. 3.2): with k = m·p, a kept point whose nearest kept neighbour is
+   farther than k is noise.
+4. **Multi-noise** (Eq. 3.4): points closer than Max d_min (the largest nearest-neighbour
+   distance among the remaining points) are chained; only the largest chain is kept.
+
+Why the defaults p = r, m = 2.5: after step 2 every raw point lies within r of a kept centre,
+so on a connected scanned surface each centre has another centre within 2r (+ one point
+spacing). A threshold k = 2.5 r therefore keeps every surface centre and removes isolated
+points. A user who gives the digitiser accuracy ``--accuracy p`` sets k = m·p (m = 3 unless
+given); a k below r would call every centre noise and is refused.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from flankcam.errors import FilterError, TooFewPointsError
+from flankcam.model import FilterResult
+from flankcam.progress import NullProgress, Progress
+from flankcam.recognize.neighbours import Grid, grid_available, priority_order
+
+#: Fewest input points the filter accepts (the knee curve and noise statistics need them).
+MIN_POINTS = 10
+#: Clouds with more points than this show a progress bar (when progress is enabled).
+PROGRESS_LIMIT = 200_000
+
+KNEE_RATIO = 2.0**0.25
+KNEE_STEPS = 17
+#: The knee curve stops once fewer than this fraction of the sample would remain.
+KNEE_FLOOR = 0.05
+DEFAULT_KNEE_SAMPLE = 8_000
+DEFAULT_NOISE_MULTIPLE_OF_R = 2.5
+DEFAULT_NOISE_MULTIPLE = 3.0
+
+
+def _tree(points):
+    # Unbalanced, non-compact trees build ~2x faster and query as fast on scan data.
+    return cKDTree(points, balanced_tree=False, compact_nodes=False)
+
+
+# --------------------------------------------------------------------------- step 2
+
+
+def neighbour_counts(points, radius, tree=None):
+    """Number of other points within ``radius`` of each point — the decimation priority.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    radius : float
+        mm.
+
+    Returns
+    -------
+    (n,) int
+    """
+    if grid_available(points, radius):
+        return Grid(points, radius).counts()
+    tree = _tree(points) if tree is None else tree
+    return tree.query_ball_point(points, radius, return_length=True, workers=-1) - 1
+
+
+def decimate(points, radius, tree=None, method="auto", batch=512, progress=None):
+    """Greedy sphere decimation (paper §3): densest centres first, keep only the centres.
+
+    Sequentially: take the undeleted point with the most neighbours within r (ties: the
+    lowest index), keep it, delete every point within r of it; repeat until no point is left.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    radius : float
+        Sphere radius r, mm (> 0).
+    method : {"auto", "grid", "tree"}
+        ``grid`` runs the loop compiled over a hash grid (:mod:`.neighbours`); ``tree`` runs
+        it over ``cKDTree`` queries in exact batches (slower; used when the grid cannot
+        address the cloud, e.g. survey coordinates with a tiny radius). Both give the same
+        centres. ``auto`` picks ``grid`` when it can.
+
+    Returns
+    -------
+    (m,) int
+        Indices of the kept centres, ascending.
+    """
+    if method not in ("auto", "grid", "tree"):
+        raise ValueError(f"`method` must be one of 'auto', 'grid', 'tree', got {method!r}")
+    if method == "grid" or (method == "auto" and grid_available(points, radius)):
+        grid = Grid(points, radius)
+        order = priority_order(grid.counts())
+        if progress is not None:
+            progress.update(len(points) // 2)
+        kept = grid.greedy(order)
+        if progress is not None:
+            progress.update(len(points))
+        return kept
+    return _decimate_tree(points, radius, tree=tree, batch=batch, progress=progress)
+
+
+def _decimate_tree(points, radius, tree=None, batch=512, progress=None):
+    """The greedy loop over cKDTree queries, in batches that give the sequential result.
+
+    The next ``batch`` undeleted candidates in priority order are resolved among themselves
+    with their small pairwise distance matrix (a candidate is skipped when an earlier kept
+    candidate of the batch lies within r); then the spheres of the batch's centres are
+    deleted with one bulk neighbour query.
+    """
+    n = len(points)
+    tree = _tree(points) if tree is None else tree
+    counts = tree.query_ball_point(points, radius, return_length=True, workers=-1) - 1
+    order = np.argsort(-counts, kind="stable")
+    dead = np.zeros(n, dtype=bool)
+    kept = []
+    r2 = radius * radius
+    chunk = max(batch * 16, 8192)
+    for start in range(0, n, chunk):
+        alive = order[start : start + chunk]
+        alive = alive[~dead[alive]]
+        for b in range(0, len(alive), batch):
+            cand = alive[b : b + batch]
+            cand = cand[~dead[cand]]
+            if len(cand) == 0:
+                continue
+            centres = cand[_first_fit(points[cand], r2)]
+            kept.append(centres)
+            dead[centres] = True
+            _delete_spheres(tree, points[centres], radius, counts[centres], dead)
+        if progress is not None:
+            progress.update(min(start + chunk, n))
+    if not kept:
+        return np.zeros(0, dtype=np.intp)
+    return np.sort(np.concatenate(kept))
+
+
+def _first_fit(pc, r2):
+    """Indices of the candidates kept by the sequential rule within one batch."""
+    sq = np.einsum("ij,ij->i", pc, pc)
+    conflict = (sq[:, None] + sq[None, :] - 2.0 * (pc @ pc.T)) <= r2
+    np.fill_diagonal(conflict, False)
+    if not conflict.any():
+        return np.arange(len(pc))
+    chosen = []
+    blocked = np.zeros(len(pc), dtype=bool)
+    for j in range(len(pc)):
+        if not blocked[j]:
+            chosen.append(j)
+            blocked |= conflict[j]
+    return np.array(chosen, dtype=np.intp)
+
+
+def _delete_spheres(tree, centres, radius, counts, dead):
+    """Mark every point within ``radius`` of ``centres`` as deleted."""
+    kmax = int(counts.max()) + 1
+    if kmax <= 96:
+        # fixed-width answers stay in numpy (a ball query builds Python lists)
+        _, idx = tree.query(centres, k=max(kmax, 2), distance_upper_bound=radius * (1 + 1e-12),
+                            workers=-1)
+        idx = idx[idx < len(dead)]
+    else:
+        spheres = tree.query_ball_point(centres, radius, workers=-1)
+        idx = np.fromiter(itertools.chain.from_iterable(spheres), dtype=np.intp)
+    dead[idx] = True
+
+
+# --------------------------------------------------------------------------- step 1
+
+
+def knee_radius(points, rng, sample_size=DEFAULT_KNEE_SAMPLE):
+    """Sphere radius at the knee of the remaining-count curve (see the module docstring).
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    rng : numpy.random.Generator
+        Chooses the crop seeds (the only randomness of the filter).
+    sample_size : int
+        Points the curve is counted on (all points when n is smaller).
+
+    Returns
+    -------
+    radius : float
+    radii : (k,) float
+    remaining : (k,) int
+    used : int
+        Points the curve was counted on.
+    spacing : float
+        Median nearest-neighbour spacing s of the sample, mm.
+    """
+    n = len(points)
+    if n <= sample_size:
+        sample = points
+    else:
+        crops = 4
+        per_crop = sample_size // crops
+        picked = []
+        for seed_point in points[rng.choice(n, size=crops, replace=False)]:
+            d2 = ((points - seed_point) ** 2).sum(axis=1)
+            picked.append(np.argpartition(d2, per_crop)[:per_crop])
+        sample = points[np.unique(np.concatenate(picked))]
+    stree = _tree(sample)
+    d, _ = stree.query(sample, k=2, workers=-1)
+    nn = d[:, 1]
+    spacing = float(np.median(nn[nn > 0])) if np.any(nn > 0) else 0.0
+    if not spacing > 0:
+        raise FilterError("all points coincide: no spacing to choose a sphere radius from")
+    radii, remaining = [], []
+    for i in range(KNEE_STEPS):
+        r = spacing * KNEE_RATIO**i
+        radii.append(r)
+        remaining.append(len(decimate(sample, r)))
+        if remaining[-1] < KNEE_FLOOR * len(sample):
+            break
+    radii = np.array(radii)
+    remaining = np.array(remaining, dtype=np.int64)
+    return float(radii[steepest_fall(radii, remaining)]), radii, remaining, len(sample), spacing
+
+
+def steepest_fall(radii, remaining):
+    """Index i of the knee: the step i → i+1 where log N falls fastest against log r.
+
+    This is the paper's "remarkable deviation" of the remaining count between r_i and
+    r_(i+1); the radius kept is r_i, the one just before it. On a profile scan it is where r
+    passes the profile spacing (whole profiles start to merge); on an unorganised cloud, where
+    the thinning enters its surface regime (N ∝ r⁻²), a small multiple of the spacing.
+    """
+    radii = np.asarray(radii, dtype=np.float64)
+    remaining = np.asarray(remaining, dtype=np.float64)
+    if len(radii) < 2:
+        return 0
+    slope = np.diff(np.log(np.maximum(remaining, 1.0))) / np.diff(np.log(radii))
+    return int(np.argmin(slope))
+
+
+# --------------------------------------------------------------------------- steps 3 and 4
+
+
+def nearest_distances(points):
+    """Distance of each point to its nearest other point, mm; (n,) float (inf if alone)."""
+    if len(points) < 2:
+        return np.full(len(points), np.inf)
+    d, _ = _tree(points).query(points, k=2, workers=-1)
+    return d[:, 1]
+
+
+def single_noise(points, threshold):
+    """Eq. 3.2: a point whose nearest neighbour is farther than k is noise.
+
+    Returns
+    -------
+    (n,) bool
+        True for the points kept.
+    """
+    if len(points) < 2:
+        return np.zeros(len(points), dtype=bool)
+    if grid_available(points, threshold):
+        return np.isfinite(Grid(points, threshold).nearest_within())
+    return nearest_distances(points) <= threshold
+
+
+def chains(points):
+    """Eq. 3.4: chain points closer than Max d_min; label and size of every chain.
+
+    Two points are in one chain when a sequence of points joins them with every step at most
+    Max d_min (the largest nearest-neighbour distance among ``points``).
+
+    Returns
+    -------
+    labels : (n,) int
+        Chain of each point; chains numbered by decreasing size (ties: lowest point index).
+    sizes : (c,) int
+        Size of each chain, largest first.
+    max_dmin : float
+        Max d_min, mm.
+    """
+    n = len(points)
+    if n == 0:
+        return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.int64), 0.0
+    if n == 1:
+        return np.zeros(1, dtype=np.intp), np.ones(1, dtype=np.int64), 0.0
+    max_dmin = float(np.max(nearest_distances(points)))
+    if grid_available(points, max_dmin):
+        root = Grid(points, max_dmin).components()
+    else:
+        pairs = _tree(points).query_pairs(max_dmin, output_type="ndarray")
+        graph = coo_matrix((np.ones(len(pairs), np.int8), (pairs[:, 0], pairs[:, 1])), (n, n))
+        _, raw = connected_components(graph, directed=False)
+        root = np.full(raw.max() + 1, n, dtype=np.int64)
+        np.minimum.at(root, raw, np.arange(n))
+        root = root[raw]
+    roots, raw, sizes = np.unique(root, return_inverse=True, return_counts=True)
+    rank = np.lexsort((roots, -sizes))
+    relabel = np.empty_like(rank)
+    relabel[rank] = np.arange(len(rank))
+    return relabel[raw], sizes[rank], max_dmin
+
+
+# --------------------------------------------------------------------------- the filter
+
+
+def filter_cloud(
+    cloud,
+    accuracy=None,
+    noise_multiple=None,
+    radius=None,
+    seed=0,
+    progress=False,
+    knee_sample=DEFAULT_KNEE_SAMPLE,
+    method="auto",
+):
+    """Filter a raw scan as in the paper's §3 (see the module docstring for each step).
+
+    Parameters
+    ----------
+    cloud : Cloud
+    accuracy : float, optional
+        Digitiser accuracy p, mm. Default: the sphere radius r.
+    noise_multiple : float, optional
+        m in k = m·p. Default 2.5 when p defaults to r, 3 when ``accuracy`` is given.
+    radius : float, optional
+        Sphere radius r, mm; default from the knee of the remaining-count curve.
+    seed : int
+        Seed of the knee sample; same input and seed ⇒ same output.
+    progress : bool
+        Progress bar on stderr for clouds over ``PROGRESS_LIMIT`` points.
+    knee_sample : int
+        Points the knee curve is counted on.
+    method : {"auto", "grid", "tree"}
+        Implementation of the decimation loop, see :func:`decimate`.
+
+    Returns
+    -------
+    FilterResult
+    """
+    points = cloud.points
+    n = len(points)
+    if n < MIN_POINTS:
+        raise TooFewPointsError(
+            f"{cloud.source or 'cloud'}: {n} points; the filter needs at least {MIN_POINTS}"
+        )
+    for name, value in (("accuracy", accuracy), ("noise_multiple", noise_multiple),
+                        ("radius", radius)):
+        if value is not None and not (np.isfinite(value) and value > 0):
+            raise FilterError(f"`{name}` must be a finite number > 0, got {value}")
+    if knee_sample < MIN_POINTS:
+        raise FilterError(f"`knee_sample` must be ≥ {MIN_POINTS}, got {knee_sample}")
+
+    timings = {}
+    show = progress and n > PROGRESS_LIMIT
+    bar = Progress("filter", n, enabled=True) if show else NullProgress()
+    # centre internally: survey-size coordinates keep their precision in the distance sums
+    origin = np.median(points[:: max(1, n // 1000)], axis=0)
+    local = points - origin
+
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    if radius is None:
+        radius, radii, remaining, used, _ = knee_radius(local, rng, knee_sample)
+        chosen = True
+    else:
+        radii = np.zeros(0)
+        remaining = np.zeros(0, dtype=np.int64)
+        used = 0
+        chosen = False
+    timings["knee"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    centres = decimate(local, radius, method=method, progress=bar)
+    timings["decimation"] = time.perf_counter() - t0
+    bar.close()
+
+    if accuracy is None:
+        accuracy = radius
+        m = DEFAULT_NOISE_MULTIPLE_OF_R if noise_multiple is None else noise_multiple
+    else:
+        m = DEFAULT_NOISE_MULTIPLE if noise_multiple is None else noise_multiple
+    k = m * accuracy
+    if k < radius:
+        raise FilterError(
+            f"single-noise threshold k = m×p = {m:g}×{accuracy:g} = {k:.4g} mm is below the "
+            f"sphere radius r = {radius:.4g} mm: kept centres are at least r apart, so every "
+            f"one would count as noise; give --accuracy ≥ {radius / m:.4g} or a smaller --radius"
+        )
+
+    t0 = time.perf_counter()
+    keep_single = single_noise(local[centres], k)
+    after_single = centres[keep_single]
+    timings["single_noise"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    labels, sizes, max_dmin = chains(local[after_single])
+    final = after_single[labels == 0] if len(after_single) else after_single
+    timings["multi_noise"] = time.perf_counter() - t0
+
+    if len(final) == 0:
+        raise FilterError(
+            f"{cloud.source or 'cloud'}: no point survived the noise tests (k = {k:.4g} mm); "
+            "raise --accuracy or --noise-multiple"
+        )
+    return FilterResult(
+        cloud=cloud.subset(final),
+        kept_index=final,
+        radius=float(radius),
+        radius_chosen=chosen,
+        knee_radii=radii,
+        knee_remaining=remaining,
+        knee_sample_size=int(used),
+        n_input=n,
+        n_after_decimation=int(len(centres)),
+        n_single_noise=int(len(centres) - len(after_single)),
+        n_multi_noise=int(len(after_single) - len(final)),
+        noise_threshold=float(k),
+        chain_threshold=float(max_dmin),
+        chain_sizes=sizes,
+        timings=timings,
+    )
