@@ -4,8 +4,9 @@ Four steps, each with O(n log n) neighbour search (``scipy.spatial.cKDTree`` or 
 never an n × n distance matrix:
 
 1. **Adaptive sphere radius r** (:func:`knee_radius`). Trial radii r_i = s·q^i (s the median
-   nearest-neighbour spacing, q = 2^(1/4), i = 0 … 16, so r runs from s to 16 s, stopping early
-   once fewer than 5 % of the points would remain). For each r_i the decimation of step 2 is
+   nearest-neighbour spacing, q = 2^(1/4), i = 0 … 40, so r runs from s up to 1024 s,
+   stopping before fewer than 100 centres would remain — below that the curve is shaped by
+   the sample's own boundary). For each r_i the decimation of step 2 is
    run on a sample of the cloud and the remaining count N_i recorded. The paper picks r "just
    before the number of remaining points remarkably deviates"; we make that precise as the
    step i → i+1 where log N falls fastest against log r (:func:`steepest_fall`), and keep
@@ -49,9 +50,10 @@ MIN_POINTS = 10
 PROGRESS_LIMIT = 200_000
 
 KNEE_RATIO = 2.0**0.25
-KNEE_STEPS = 17
-#: The knee curve stops once fewer than this fraction of the sample would remain.
-KNEE_FLOOR = 0.05
+KNEE_STEPS = 41
+#: The knee curve stops once fewer centres than this would remain: below ~100 centres the
+#: curve is shaped by the sample's own boundary, not by its point density.
+KNEE_FLOOR = 100
 DEFAULT_KNEE_SAMPLE = 8_000
 DEFAULT_NOISE_MULTIPLE_OF_R = 2.5
 DEFAULT_NOISE_MULTIPLE = 3.0
@@ -227,12 +229,15 @@ def knee_radius(points, rng, sample_size=DEFAULT_KNEE_SAMPLE):
     if not spacing > 0:
         raise FilterError("all points coincide: no spacing to choose a sphere radius from")
     radii, remaining = [], []
+    floor = min(KNEE_FLOOR, max(10, len(sample) // 10))
     for i in range(KNEE_STEPS):
         r = spacing * KNEE_RATIO**i
         radii.append(r)
         remaining.append(len(decimate(sample, r)))
-        if remaining[-1] < KNEE_FLOOR * len(sample):
+        if remaining[-1] < floor:
             break
+    if len(remaining) > 1 and remaining[-1] < floor:
+        radii, remaining = radii[:-1], remaining[:-1]
     radii = np.array(radii)
     remaining = np.array(remaining, dtype=np.int64)
     return float(radii[steepest_fall(radii, remaining)]), radii, remaining, len(sample), spacing

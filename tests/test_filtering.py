@@ -1,0 +1,237 @@
+"""The paper's §3 filter: each step against a case with a known answer."""
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from flankcam.errors import FilterError, TooFewPointsError
+from flankcam.model import Cloud
+from flankcam.recognize import filtering as F
+from flankcam.recognize.neighbours import Grid, priority_order
+
+
+def plane_grid(nx, ny, h, z=0.0, jitter=0.0, rng=None):
+    x, y = np.meshgrid(np.arange(nx) * h, np.arange(ny) * h)
+    pts = np.c_[x.ravel(), y.ravel(), np.full(x.size, z)]
+    if jitter:
+        pts = pts + rng.normal(0.0, jitter, pts.shape)
+    return pts
+
+
+def profile_scan(n_profiles, spacing, along, length, rng, sigma=0.005):
+    """Profiles at z = i·spacing, points at random x along each (mean pitch ``along``)."""
+    per = int(length / along)
+    x = rng.uniform(0.0, length, (n_profiles, per)).ravel()
+    z = np.repeat(np.arange(n_profiles) * spacing, per)
+    pts = np.c_[x, 0.02 * x, z]
+    return pts + rng.normal(0.0, sigma, pts.shape)
+
+
+# --------------------------------------------------------------------------- step 2
+
+
+def test_decimation_keeps_centres_apart_and_covers_every_point():
+    rng = np.random.default_rng(3)
+    pts = np.c_[rng.uniform(0, 20, (4000, 2)), rng.normal(0, 0.01, 4000)]
+    r = 0.6
+    kept = F.decimate(pts, r)
+    centres = pts[kept]
+    # no two kept centres within r (each would have deleted the other)
+    d, _ = cKDTree(centres).query(centres, k=2)
+    assert d[:, 1].min() > r
+    # every input point lies inside a kept sphere
+    d_all, _ = cKDTree(centres).query(pts)
+    assert d_all.max() <= r + 1e-12
+    assert 0.05 * len(pts) < len(kept) < 0.5 * len(pts)
+
+
+def test_decimation_grid_and_tree_give_the_same_centres():
+    rng = np.random.default_rng(4)
+    pts = np.c_[rng.uniform(0, 15, (3000, 2)), rng.normal(0, 0.05, 3000)]
+    for r in (0.3, 0.8):
+        np.testing.assert_array_equal(
+            F.decimate(pts, r, method="grid"), F.decimate(pts, r, method="tree")
+        )
+
+
+def test_decimation_takes_the_densest_centre_first():
+    # a point with 6 neighbours at 0.5 and, 0.9 away, one with 2: the dense one is kept and
+    # its sphere (r = 1) swallows the sparse one
+    star = np.array([[0, 0, 0], [0.5, 0, 0], [-0.5, 0, 0], [0, 0.5, 0], [0, -0.5, 0],
+                     [0, 0, 0.5], [0, 0, -0.5]], float)
+    sparse = np.array([[0.9, 0.4, 0.0]])
+    pts = np.vstack([sparse, star])
+    kept = F.decimate(pts, 1.0)
+    assert kept.tolist() == [1]
+
+
+def test_neighbour_counts_are_exact():
+    pts = plane_grid(5, 5, 1.0)
+    counts = F.neighbour_counts(pts, 1.0)
+    # on a unit grid, radius 1: corners 2, edges 3, inner 4
+    assert sorted(np.bincount(counts)[2:5].tolist()) == [4, 9, 12]
+    assert counts.reshape(5, 5)[2, 2] == 4
+    tree_counts = cKDTree(pts).query_ball_point(pts, 1.0, return_length=True) - 1
+    np.testing.assert_array_equal(counts, tree_counts)
+
+
+def test_priority_order_is_count_descending_then_index():
+    counts = np.array([2, 7, 2, 0, 7, 5])
+    assert priority_order(counts).tolist() == [1, 4, 5, 0, 2, 3]
+
+
+# --------------------------------------------------------------------------- step 1
+
+
+def test_steepest_fall_picks_the_radius_before_the_drop():
+    radii = np.array([1.0, 1.2, 1.44, 1.73, 2.07])
+    remaining = np.array([1000, 950, 900, 300, 250])
+    assert F.steepest_fall(radii, remaining) == 2
+
+
+def test_knee_lands_at_the_profile_spacing_of_a_profile_scan():
+    rng = np.random.default_rng(5)
+    spacing = 1.0
+    pts = profile_scan(40, spacing, 0.05, 60.0, rng)
+    r, radii, remaining, used, s = F.knee_radius(pts, np.random.default_rng(0), 8000)
+    assert used <= 8000 + 4
+    assert s < 0.1
+    # the count falls fastest once r passes the profile spacing (whole profiles merge); the
+    # knee is the trial radius just before that fall
+    assert 0.7 * spacing < r < 1.3 * spacing
+    fall = np.diff(np.log(remaining)) / np.diff(np.log(radii))
+    assert radii[np.argmin(fall)] == r
+    assert np.all(np.diff(remaining) <= 0)
+
+
+def test_knee_on_a_regular_grid_is_a_multiple_of_the_spacing():
+    rng = np.random.default_rng(6)
+    h = 0.5
+    pts = plane_grid(80, 80, h, jitter=0.005, rng=rng)
+    r, *_ = F.knee_radius(pts, np.random.default_rng(0), 20000)
+    assert h <= r <= 4 * h
+
+
+# --------------------------------------------------------------------------- steps 3 and 4
+
+
+def test_single_noise_removes_exactly_the_injected_points():
+    rng = np.random.default_rng(7)
+    surface = plane_grid(30, 30, 1.0, jitter=0.01, rng=rng)
+    noise = np.array([[10, 10, 5.0], [25, 3, -4.0], [40, 40, 0.0]])
+    pts = np.vstack([surface, noise])
+    keep = F.single_noise(pts, 2.5)
+    assert np.flatnonzero(~keep).tolist() == [900, 901, 902]
+
+
+def test_chains_find_two_groups_of_known_size_and_keep_the_largest():
+    big = plane_grid(20, 20, 1.0)  # 400 points
+    small = plane_grid(10, 10, 1.0, z=8.0)  # 100 points, 8 mm away
+    pts = np.vstack([small, big])
+    labels, sizes, max_dmin = F.chains(pts)
+    assert sizes.tolist() == [400, 100]
+    assert max_dmin == pytest.approx(1.0)
+    assert np.all(labels[100:] == 0) and np.all(labels[:100] == 1)
+
+
+def test_grid_components_match_a_scipy_graph():
+    rng = np.random.default_rng(8)
+    pts = rng.uniform(0, 10, (600, 3))
+    root = Grid(pts, 0.9).components()
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    pairs = cKDTree(pts).query_pairs(0.9, output_type="ndarray")
+    g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), (600, 600))
+    n, lab = connected_components(g, directed=False)
+    assert len(np.unique(root)) == n
+    # same partition: each of our components maps to one scipy label
+    for r in np.unique(root):
+        assert len(np.unique(lab[root == r])) == 1
+
+
+# --------------------------------------------------------------------------- whole filter
+
+
+def noisy_scan(rng):
+    pts = profile_scan(30, 0.5, 0.02, 40.0, rng, sigma=0.01)
+    lo, hi = pts.min(axis=0) - 5, pts.max(axis=0) + 5
+    outliers = rng.uniform(lo, hi, (len(pts) // 100, 3))
+    # keep only outliers well off the wall (≥ 2 mm), so every one is truly removable
+    d, _ = cKDTree(pts).query(outliers)
+    outliers = outliers[d > 2.0]
+    cluster = np.array([20.0, 8.0, 7.0]) + rng.normal(0, 0.1, (15, 3))
+    all_pts = np.vstack([pts, outliers, cluster])
+    truth = np.r_[np.zeros(len(pts), bool), np.ones(len(outliers) + 15, bool)]
+    return all_pts, truth, pts
+
+
+def test_filter_removes_outliers_and_clusters_and_keeps_the_shape():
+    rng = np.random.default_rng(9)
+    pts, is_noise, surface = noisy_scan(rng)
+    res = F.filter_cloud(Cloud(pts))
+    kept = res.kept_index
+    assert not np.any(is_noise[kept])
+    # the paper's claim: substantially reduced without changing its shape — every original
+    # surface point within r of a kept point (Hausdorff to the original ≤ r)
+    d, _ = cKDTree(res.cloud.points).query(surface)
+    assert d.max() <= res.radius + 1e-9
+    assert len(res.cloud) < 0.25 * len(pts)
+    assert res.n_input == len(pts)
+    assert res.n_after_decimation - res.n_single_noise - res.n_multi_noise == len(res.cloud)
+    assert res.chain_sizes[0] == len(res.cloud)
+    np.testing.assert_array_equal(res.cloud.points, pts[kept])
+
+
+def test_filter_is_deterministic():
+    rng = np.random.default_rng(10)
+    pts, _, _ = noisy_scan(rng)
+    a = F.filter_cloud(Cloud(pts), seed=3)
+    b = F.filter_cloud(Cloud(pts), seed=3)
+    np.testing.assert_array_equal(a.kept_index, b.kept_index)
+    assert a.radius == b.radius
+
+
+def test_filter_with_fixed_radius_reports_no_knee():
+    rng = np.random.default_rng(11)
+    pts, _, _ = noisy_scan(rng)
+    res = F.filter_cloud(Cloud(pts), radius=0.4)
+    assert res.radius == 0.4 and not res.radius_chosen
+    assert len(res.knee_radii) == 0
+    assert res.noise_threshold == pytest.approx(2.5 * 0.4)
+    d = res.to_dict()
+    assert d["radius"] == 0.4 and d["n_kept"] == len(res.cloud)
+    assert d["decimation"]["kept"] == res.n_after_decimation
+
+
+def test_filter_keeps_normals_with_their_points():
+    pts = plane_grid(20, 20, 1.0)
+    normals = np.tile([0.0, 0.0, 1.0], (len(pts), 1))
+    normals[:, 0] = np.arange(len(pts))  # tag each row
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    res = F.filter_cloud(Cloud(pts, normals), radius=1.5)
+    np.testing.assert_allclose(res.cloud.normals, normals[res.kept_index])
+
+
+def test_survey_coordinates_filter_like_local_ones():
+    rng = np.random.default_rng(12)
+    pts = profile_scan(10, 0.5, 0.05, 10.0, rng)
+    far = pts + np.array([4.5e6, 5.2e6, 300.0])
+    a = F.filter_cloud(Cloud(pts), radius=0.3)
+    b = F.filter_cloud(Cloud(far), radius=0.3)
+    # at 5e6 mm a float64 resolves ~1e-9 mm: only ties at exactly r may flip
+    differ = np.setxor1d(a.kept_index, b.kept_index)
+    assert len(differ) <= 0.02 * len(a.kept_index)
+    assert abs(len(a.kept_index) - len(b.kept_index)) <= 2
+
+
+def test_too_few_points_and_bad_parameters_are_clear_errors():
+    with pytest.raises(TooFewPointsError, match="at least 10"):
+        F.filter_cloud(Cloud(np.zeros((5, 3)), source="tiny.xyz"))
+    pts = plane_grid(10, 10, 1.0)
+    with pytest.raises(FilterError, match="`radius` must be"):
+        F.filter_cloud(Cloud(pts), radius=-1.0)
+    with pytest.raises(FilterError, match="below the sphere radius"):
+        F.filter_cloud(Cloud(pts), radius=2.0, accuracy=0.01)
+    with pytest.raises(FilterError, match="all points coincide"):
+        F.filter_cloud(Cloud(np.ones((20, 3))))
