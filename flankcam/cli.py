@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from flankcam import __version__
 from flankcam.errors import FlankcamError, UsageError
@@ -94,9 +95,14 @@ def _add_filter(sub):
 
 def _run_filter(args):
     from flankcam.atomic import check_output_path
-    from flankcam.io import read_cloud, write_cloud
+    from flankcam.errors import OutputError
+    from flankcam.io import SUPPORTED_WRITE, read_cloud, write_cloud
     from flankcam.recognize.filtering import filter_cloud
 
+    if Path(args.output).suffix.lower() not in SUPPORTED_WRITE:
+        raise OutputError(
+            f"{args.output}: cannot write this format; use one of {', '.join(SUPPORTED_WRITE)}"
+        )
     check_output_path(args.output, [args.cloud])
     if args.json:
         check_output_path(args.json, [args.cloud, args.output])
