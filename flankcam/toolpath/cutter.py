@@ -39,22 +39,24 @@ class CylinderProfile:
         return np.where((h >= 0.0) & (h <= self.length), self.radius, np.nan)
 
     def signed_distance(self, rho, h):
-        """Signed distance of tool-frame points (rho, h) to the fluted solid, mm.
+        """Signed flank distance of tool-frame points (rho, h) to the fluted solid, mm.
 
-        Capped-cylinder distance: with q = (rho − R, |h − L/2| − L/2),
-        d = min(max(q), 0) + |max(q, 0)|. Negative inside the cutter (that point is cut
-        away), positive outside; exact on both sides for a single position.
+        Within the flutes' height (0 ≤ h ≤ L) it is the radial gap rho − R: negative inside
+        (the flank cut that deep past the point, measured across the axis as a deviation is),
+        positive outside. Below the tip or above the flutes the point is not cut and the value is
+        the Euclidean distance to the solid, √(max(rho − R, 0)² + e²) with e the axial excess.
+        (A true signed distance would let a point just inside the end face "escape" through it
+        and report no overcut at the lower rail end; the end face is the gouge check's business.)
 
         Parameters
         ----------
         rho, h : (...) float
             Distance from the axis and height above the tip, mm.
         """
-        qx = rho - self.radius
-        qy = np.abs(h - 0.5 * self.length) - 0.5 * self.length
-        inside = np.minimum(np.maximum(qx, qy), 0.0)
-        outside = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0))
-        return inside + outside
+        radial = rho - self.radius
+        excess = np.maximum(-h, h - self.length)
+        outside = np.hypot(np.maximum(radial, 0.0), excess)
+        return np.where(excess <= 0.0, radial, outside)
 
 
 def profile_of(cutter):

@@ -327,26 +327,37 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
 
     toolpath = build(lines)
     t2 = time.perf_counter()
+
+    def band_overcut(env):
+        # Overcut against the worst surface inside the measurement band (band_policy "shift"):
+        # the planned deviation minus the band half-width at that rule.
+        if band_fn is None:
+            return env.max_overcut, env.deviation.min(axis=1)
+        shifted = env.deviation - band_fn(env.u)[:, None]
+        return float(max(0.0, -shifted.min())), shifted.min(axis=1)
+
     env = envelope_deviation(patch, toolpath, nu=samples[0], nv=samples[1])
+    over, rule_min = band_overcut(env)
     refinements = 0
-    while strategy == "optimized" and env.max_overcut > overcut_tol + 1e-9 and refinements < 3:
+    while strategy == "optimized" and over > overcut_tol + 1e-9 and refinements < 3:
         # Overcut between stations: split the intervals around the offending rules.
-        mn, _ = env.per_rule()
-        bad_u = env.u[mn < -overcut_tol]
+        bad_u = env.u[rule_min < -overcut_tol]
         k = np.clip(np.searchsorted(lines.u, bad_u), 1, len(lines.u) - 1)
-        ks = np.unique(np.concatenate([k - 1, k]))
+        ks = np.unique(np.concatenate([k - 1, k, k + 1]))
         ks = ks[(ks >= 1) & (ks < len(lines.u))]
         mids = 0.5 * (lines.u[ks - 1] + lines.u[ks])
         lines = lines_for(np.union1d(lines.u, mids))
         toolpath = build(lines)
         env = envelope_deviation(patch, toolpath, nu=samples[0], nv=samples[1])
+        over, rule_min = band_overcut(env)
         refinements += 1
     timings["deviation_s"] = time.perf_counter() - t2
-    within = env.max_overcut <= overcut_tol + 1e-9
+    within = over <= overcut_tol + 1e-9
     if not within and on_overcut == "raise":
         u_w, v_w, d_w = env.worst()
+        what = "" if band_fn is None else " counting the measurement band"
         raise ToolpathError(
-            f"strategy {strategy!r} overcuts {env.max_overcut:.4f} mm (tolerance {overcut_tol} "
+            f"strategy {strategy!r} overcuts {over:.4f} mm{what} (tolerance {overcut_tol} "
             f"mm) near u={u_w:.4f}, v={v_w:.3f}; use strategy 'optimized', a smaller cutter or "
             f"a larger `overcut_tol`"
         )
@@ -374,6 +385,7 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
         "envelope": env.to_dict(),
         "per_position": per_pos.to_dict(),
         "overcut_tol_mm": overcut_tol,
+        "max_overcut_with_band_mm": round(over, 6),
         "within_tolerance": bool(within),
         "overcut_refinements": int(refinements),
         "gouge": gouge,

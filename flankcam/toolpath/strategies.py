@@ -77,7 +77,7 @@ def developable_lines(patch, u, radius):
     """
     lines = spo_lines(patch, u, radius)
     n0, n1 = patch.normal(lines.u, 0.0), patch.normal(lines.u, 1.0)
-    twist = np.arccos(np.clip(np.einsum("ij,ij->i", n0, n1), -1.0, 1.0))
+    twist = np.arctan2(np.linalg.norm(np.cross(n0, n1), axis=1), np.einsum("ij,ij->i", n0, n1))
     meta = {"max_normal_twist_rad": float(np.max(twist)) if len(twist) else 0.0}
     return AxisLines(lines.u, lines.points, lines.directions, "developable", meta)
 
