@@ -42,7 +42,12 @@ from scipy.spatial import cKDTree
 from flankcam.errors import FilterError, TooFewPointsError
 from flankcam.model import FilterResult
 from flankcam.progress import NullProgress, Progress
-from flankcam.recognize.neighbours import Grid, grid_available, priority_order
+from flankcam.recognize.neighbours import (
+    Grid,
+    grid_available,
+    priority_order,
+    squared_distances,
+)
 
 #: Fewest input points the filter accepts (the knee curve and noise statistics need them).
 MIN_POINTS = 10
@@ -219,7 +224,7 @@ def knee_radius(points, rng, sample_size=DEFAULT_KNEE_SAMPLE):
         per_crop = sample_size // crops
         picked = []
         for seed_point in points[rng.choice(n, size=crops, replace=False)]:
-            d2 = ((points - seed_point) ** 2).sum(axis=1)
+            d2 = squared_distances(points, seed_point)
             picked.append(np.argpartition(d2, per_crop)[:per_crop])
         sample = points[np.unique(np.concatenate(picked))]
     stree = _tree(sample)
@@ -285,11 +290,13 @@ def single_noise(points, threshold):
     return nearest_distances(points) <= threshold
 
 
-def chains(points):
+def chains(points, hint=None):
     """Eq. 3.4: chain points closer than Max d_min; label and size of every chain.
 
     Two points are in one chain when a sequence of points joins them with every step at most
-    Max d_min (the largest nearest-neighbour distance among ``points``).
+    Max d_min (the largest nearest-neighbour distance among ``points``). ``hint`` (mm) is a
+    distance most nearest neighbours are expected within (the single-noise k), which lets the
+    grid answer the nearest-neighbour search.
 
     Returns
     -------
@@ -305,7 +312,16 @@ def chains(points):
         return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.int64), 0.0
     if n == 1:
         return np.zeros(1, dtype=np.intp), np.ones(1, dtype=np.int64), 0.0
-    max_dmin = float(np.max(nearest_distances(points)))
+    dmin = None
+    if hint is not None and grid_available(points, hint):
+        dmin = Grid(points, hint).nearest_within()  # exact where ≤ hint, inf beyond
+        lost = ~np.isfinite(dmin)
+        if lost.any():
+            d, _ = _tree(points).query(points[lost], k=2, workers=-1)
+            dmin[lost] = d[:, 1]
+    else:
+        dmin = nearest_distances(points)
+    max_dmin = float(np.max(dmin))
     if grid_available(points, max_dmin):
         root = Grid(points, max_dmin).components()
     else:
@@ -415,7 +431,7 @@ def filter_cloud(
     timings["single_noise"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    labels, sizes, max_dmin = chains(local[after_single])
+    labels, sizes, max_dmin = chains(local[after_single], hint=k)
     final = after_single[labels == 0] if len(after_single) else after_single
     timings["multi_noise"] = time.perf_counter() - t0
 

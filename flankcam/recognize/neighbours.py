@@ -18,6 +18,9 @@ import numpy as np
 from numba import njit, prange
 
 _MAX_DIM = 2**20
+#: Below this many points the serial kernels win: a parallel loop's start-up and barrier cost
+#: more than the work, and much more on a loaded machine.
+PARALLEL_MIN = 100_000
 
 
 def grid_available(points, radius):
@@ -60,7 +63,8 @@ class Grid:
 
     def counts(self):
         """Exact number of other points within ``radius`` of each point; (n,) int."""
-        sorted_counts = _count_within(self.sorted_points, self.radius**2, self.start,
+        kernel = _count_within_par if len(self.order) >= PARALLEL_MIN else _count_within
+        sorted_counts = kernel(self.sorted_points, self.radius**2, self.start,
                                       self.block, self.cell_of)
         counts = np.empty_like(sorted_counts)
         counts[self.order] = sorted_counts
@@ -68,7 +72,8 @@ class Grid:
 
     def nearest_within(self):
         """Distance of each point to its nearest other point, or inf beyond ``radius``."""
-        d = _nearest_within(self.sorted_points, self.radius**2, self.start, self.block,
+        kernel = _nearest_within_par if len(self.order) >= PARALLEL_MIN else _nearest_within
+        d = kernel(self.sorted_points, self.radius**2, self.start, self.block,
                             self.cell_of)
         out = np.empty_like(d)
         out[self.order] = d
@@ -146,8 +151,7 @@ def _block_table(cells, steps):
     return table
 
 
-@njit(cache=True, parallel=True)
-def _count_within(points, r2, start, block, cell_of):
+def _count_within_py(points, r2, start, block, cell_of):
     n = len(points)
     counts = np.zeros(n, dtype=np.int64)
     for i in prange(n):
@@ -197,8 +201,7 @@ def _greedy(points, r2, start, block, cell_of, visit):
     return kept[:m]
 
 
-@njit(cache=True, parallel=True)
-def _nearest_within(points, r2, start, block, cell_of):
+def _nearest_within_py(points, r2, start, block, cell_of):
     n = len(points)
     out = np.empty(n, dtype=np.float64)
     for i in prange(n):
@@ -270,3 +273,22 @@ def _components(points, r2, start, block, cell_of):
     for i in range(n):
         parent[i] = _find(parent, i)
     return parent
+
+
+@njit(cache=True, parallel=True)
+def squared_distances(points, centre):
+    """|p − centre|² for every point; (n,) float."""
+    n = len(points)
+    out = np.empty(n, dtype=np.float64)
+    for i in prange(n):
+        dx = points[i, 0] - centre[0]
+        dy = points[i, 1] - centre[1]
+        dz = points[i, 2] - centre[2]
+        out[i] = dx * dx + dy * dy + dz * dz
+    return out
+
+
+_count_within = njit(cache=True)(_count_within_py)
+_count_within_par = njit(cache=True, parallel=True)(_count_within_py)
+_nearest_within = njit(cache=True)(_nearest_within_py)
+_nearest_within_par = njit(cache=True, parallel=True)(_nearest_within_py)
