@@ -162,28 +162,41 @@ def sign_check_program(
     cutter = cutter or Cutter(radius=3.0, flute_length=20.0, number=1)
     home = np.array([math.radians(post.rotaries[n].home) for n in kin.names])
     tip = np.array([0.0, 0.0, height])
-    poses = [home]
-    notes = ["home pose"]
-    for j, name in enumerate(kin.names):
+
+    def clipped(name, sign=1.0):
         ax = post.rotaries[name]
-        value = min(max(test_angle, ax.min), ax.max)
-        if value == ax.home:
-            value = min(max(-test_angle, ax.min), ax.max)
-        ang = home.copy()
-        ang[j] = math.radians(value)
+        value = min(max(sign * test_angle, ax.min), ax.max)
+        return value if value != ax.home else min(max(-sign * test_angle, ax.min), ax.max)
+
+    def describe(ang):
         t = kin.tool_axis(ang)
-        phys = ax.direction if ax.location == "head" else -ax.direction
-        turn = (
-            "right-handed (counter-clockwise seen from +)"
-            if phys > 0
-            else ("left-handed (clockwise seen from +)")
+        parts = []
+        for j, name in enumerate(kin.names):
+            ax = post.rotaries[name]
+            if ang[j] == home[j]:
+                continue
+            phys = ax.direction if ax.location == "head" else -ax.direction
+            turn = (
+                "right-handed (counter-clockwise seen from +)"
+                if phys * ang[j] > 0
+                else ("left-handed (clockwise seen from +)")
+            )
+            parts.append(
+                f"the {ax.location} of {name} turns {turn} about "
+                f"({ax.vector[0]:g}, {ax.vector[1]:g}, {ax.vector[2]:g})"
+            )
+        pose = " ".join(f"{n}{math.degrees(a):+.1f}" for n, a in zip(kin.names, ang, strict=True))
+        return (
+            f"{pose}: tool axis in the workpiece must point ({t[0]:.3f}, {t[1]:.3f}, "
+            f"{t[2]:.3f}); " + ("; ".join(parts) if parts else "home")
         )
-        notes.append(
-            f"{name}{value:+.1f}: tool axis in the workpiece ({t[0]:.3f}, {t[1]:.3f}, "
-            f"{t[2]:.3f}); the {ax.location} turns {turn} about "
-            f"({ax.vector[0]:g}, {ax.vector[1]:g}, {ax.vector[2]:g})"
-        )
-        poses.append(ang)
+
+    second = home.copy()
+    second[1] = math.radians(clipped(kin.names[1]))
+    both = second.copy()
+    both[0] = math.radians(clipped(kin.names[0]))
+    poses = [home, second, both]
+    notes = [describe(p) for p in poses]
     tcp = post.tcp
     ops = []
     for ang in poses:
