@@ -2,8 +2,8 @@
 
 Three parsers share one grammar and give the same numbers:
 
-1. the C parser of :mod:`flankcam.io.native` (fast path, chunks in parallel threads);
-2. ``numpy.loadtxt`` when no C compiler is available;
+1. the compiled kernel of :mod:`flankcam.io.native` (fast path, chunks in parallel threads);
+2. ``numpy.loadtxt`` when numba is unavailable or disabled (``FLANKCAM_NO_NATIVE=1``);
 3. :func:`_parse_slow`, a line-by-line Python pass. It is the reference: whenever a fast parser
    stops or its result fails a check (non-finite value, wrong shape), the slow pass reads the
    file again from the offending place and raises the precise error (file, line, problem).
@@ -170,9 +170,11 @@ def _parse_native(fn, path, data, start, lineno, ncol, delim, max_rows, allow_na
     out = np.empty((row0[-1] + caps[-1], ncol), dtype=np.float64)
     results = [None] * (len(cuts) - 1)
 
+    buf = np.frombuffer(data, dtype=np.uint8)
+
     def work(i):
         results[i] = native.parse_rows(
-            fn, data, cuts[i], cuts[i + 1], ncol, delim, out[row0[i] :], caps[i]
+            fn, data, buf, cuts[i], cuts[i + 1], ncol, delim, out[row0[i] :], caps[i]
         )
 
     threads = [threading.Thread(target=work, args=(i,)) for i in range(1, len(results))]
@@ -302,7 +304,7 @@ def read_text(path, data):
     elif ncol >= 6:
         normal_cols = [3, 4, 5]
     arr = parse_rows(path, data, offset, lineno, ncol, delim)
-    points = arr[:, xyz]
+    points = arr[:, :3] if xyz == [0, 1, 2] else arr[:, xyz]  # a view: Cloud copies it
     normals = None
     if normal_cols is not None:
         normals = arr[:, normal_cols]

@@ -1,0 +1,217 @@
+"""The numba kernels of :mod:`flankcam.io.native` (imported only when a text file is read).
+
+See :mod:`flankcam.io.native` for the grammar and the rounding argument.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+u64 = np.uint64
+mask32 = u64(0xFFFFFFFF)
+
+
+@njit(cache=True, nogil=True)
+def mul64(a, b):
+    """(high, low) of the 128-bit product of two uint64."""
+    a_lo, a_hi = a & mask32, a >> u64(32)
+    b_lo, b_hi = b & mask32, b >> u64(32)
+    ll = a_lo * b_lo
+    lh = a_lo * b_hi
+    hl = a_hi * b_lo
+    hh = a_hi * b_hi
+    mid = (ll >> u64(32)) + (lh & mask32) + (hl & mask32)
+    lo = (ll & mask32) | ((mid & mask32) << u64(32))
+    hi = hh + (lh >> u64(32)) + (hl >> u64(32)) + (mid >> u64(32))
+    return hi, lo
+
+
+@njit(cache=True, nogil=True)
+def less128(ah, al, bh, bl):
+    return ah < bh or (ah == bh and al < bl)
+
+
+@njit(cache=True, nogil=True)
+def below_midpoint(ah, al, c, q, p10_hi, p10_lo):
+    """(ah, al) < c * 10^q, both as 128-bit numbers; c < 2^54, q <= 21 (product < 2^124)."""
+    hi, lo = mul64(c, p10_lo[q])
+    hi = hi + c * p10_hi[q]
+    return less128(ah, al, hi, lo)
+
+
+@njit(cache=True, nogil=True)
+def above_midpoint(ah, al, c, q, p10_hi, p10_lo):
+    """(ah, al) > c * 10^q."""
+    hi, lo = mul64(c, p10_lo[q])
+    hi = hi + c * p10_hi[q]
+    return less128(hi, lo, ah, al)
+
+
+@njit(cache=True, nogil=True)
+def exact_quotient(m, q, p10_hi, p10_lo, p10_f):
+    """m / 10^q correctly rounded, for m > 2^53 and 1 <= q <= 21; returns (ok, value).
+
+    v0 = m / 10^q in floating point is within an ulp or two of the exact quotient x. A double
+    big * 2^e2 is x correctly rounded iff x lies strictly between its midpoints
+    (2 big -+ 1) * 2^(e2-1), i.e. (2 big - 1) * 10^q < m * 2^s < (2 big + 1) * 10^q with
+    s = 1 - e2, compared exactly in 128-bit integers. v0 and its two neighbours are tried;
+    anything undecided (ties, binade edges, out-of-range shifts) returns ok = False.
+    """
+    v0 = float(m) / p10_f[q]
+    f, e = math.frexp(v0)
+    big0 = u64(math.ldexp(f, 53))  # v0 = big0 * 2^e2, big0 in [2^52, 2^53)
+    e2 = e - 53
+    s = 1 - e2
+    if e2 > 0 or s > 63:  # then m * 2^s < 2^64 * 2^63 fits in 128 bits
+        return False, 0.0
+    ah = m >> u64(64 - s)
+    al = m << u64(s)
+    two = u64(2)
+    one = u64(1)
+    for k in range(3):
+        big = big0 if k == 0 else (big0 - one if k == 1 else big0 + one)
+        if big <= (one << u64(52)) or big >= (one << u64(53)):
+            return False, 0.0  # at a binade edge the gaps differ: leave it to float()
+        if above_midpoint(ah, al, two * big - one, q, p10_hi, p10_lo) and below_midpoint(
+            ah, al, two * big + one, q, p10_hi, p10_lo
+        ):
+            return True, math.ldexp(float(big), e2)
+    return False, 0.0
+
+
+@njit(cache=True, nogil=True)
+def parse_rows(buf, start, stop, ncol, delim, out, max_rows, hard, p10_hi, p10_lo, p10_f):
+    """Rows of ``ncol`` numbers from buf[start:stop] into out (see module docstring).
+
+    Returns (rows, end, err, nhard): err = start offset of the first line it cannot parse
+    (rows = -1), or -1. Tokens left to Python are ``hard[i] = (start, end, flat index)``;
+    rows = -2 when ``hard`` is full.
+    """
+    p = start
+    rows = 0
+    nhard = 0
+    while p < stop and rows < max_rows:
+        line = p
+        while p < stop and (buf[p] == 32 or buf[p] == 9):
+            p += 1
+        if p >= stop:
+            break
+        ch = buf[p]
+        if ch == 10 or ch == 13 or ch == 35 or (ch == 47 and p + 1 < stop and buf[p + 1] == 47):
+            if ch == 13 and p + 1 < stop and buf[p + 1] != 10:
+                return -1, p, line, nhard  # a bare carriage return
+            while p < stop and buf[p] != 10:
+                p += 1
+            p += 1
+            continue
+        for c in range(ncol):
+            if c > 0:
+                if delim != 0:
+                    while p < stop and (buf[p] == 32 or buf[p] == 9):
+                        p += 1
+                    if p >= stop or buf[p] != delim:
+                        return -1, p, line, nhard
+                    p += 1
+                    while p < stop and (buf[p] == 32 or buf[p] == 9):
+                        p += 1
+                else:
+                    if p >= stop or not (buf[p] == 32 or buf[p] == 9):
+                        return -1, p, line, nhard
+                    while p < stop and (buf[p] == 32 or buf[p] == 9):
+                        p += 1
+            # ---- one number
+            tok = p
+            neg = False
+            if p < stop and (buf[p] == 43 or buf[p] == 45):
+                neg = buf[p] == 45
+                p += 1
+            m = u64(0)
+            nsig = 0
+            ndig = 0
+            dropped = False
+            e10 = 0
+            while p < stop:
+                d = np.int64(buf[p]) - 48
+                if d < 0 or d > 9:
+                    break
+                if nsig < 19:
+                    if nsig > 0 or d > 0:
+                        m = m * u64(10) + u64(d)
+                        nsig += 1
+                else:
+                    dropped = True
+                    e10 += 1
+                ndig += 1
+                p += 1
+            if p < stop and buf[p] == 46:
+                p += 1
+                while p < stop:
+                    d = np.int64(buf[p]) - 48
+                    if d < 0 or d > 9:
+                        break
+                    if nsig < 19:
+                        if nsig > 0 or d > 0:
+                            m = m * u64(10) + u64(d)
+                            nsig += 1
+                        e10 -= 1
+                    else:
+                        dropped = True
+                    ndig += 1
+                    p += 1
+            if ndig == 0:
+                return -1, p, line, nhard
+            if p < stop and (buf[p] == 101 or buf[p] == 69):
+                p += 1
+                eneg = False
+                if p < stop and (buf[p] == 43 or buf[p] == 45):
+                    eneg = buf[p] == 45
+                    p += 1
+                if p >= stop or not (48 <= buf[p] <= 57):
+                    return -1, p, line, nhard
+                ex = 0
+                while p < stop and 48 <= buf[p] <= 57:
+                    if ex < 100000:
+                        ex = ex * 10 + (buf[p] - 48)
+                    p += 1
+                e10 += -ex if eneg else ex
+            ok = True
+            if m == u64(0) and not dropped:
+                v = 0.0
+            elif not dropped and m <= (u64(1) << u64(53)) and -22 <= e10 <= 22:
+                v = float(m) * p10_f[e10] if e10 >= 0 else float(m) / p10_f[-e10]
+            elif not dropped and -21 <= e10 < 0:
+                ok, v = exact_quotient(m, -e10, p10_hi, p10_lo, p10_f)
+            else:
+                ok = False
+                v = 0.0
+            if not ok:
+                if nhard >= hard.shape[0]:
+                    return -2, p, line, nhard
+                hard[nhard, 0] = tok
+                hard[nhard, 1] = p
+                hard[nhard, 2] = rows * ncol + c
+                nhard += 1
+                v = 0.0
+                neg = False
+            out[rows, c] = -v if neg else v
+        # ---- end of the row
+        while p < stop and (buf[p] == 32 or buf[p] == 9):
+            p += 1
+        if delim != 0 and p < stop and buf[p] == delim:
+            p += 1
+            while p < stop and (buf[p] == 32 or buf[p] == 9):
+                p += 1
+        if p < stop and (buf[p] == 35 or (buf[p] == 47 and p + 1 < stop and buf[p + 1] == 47)):
+            while p < stop and buf[p] != 10:
+                p += 1
+        if p < stop and buf[p] == 13:
+            p += 1
+        if p < stop:
+            if buf[p] != 10:
+                return -1, p, line, nhard
+            p += 1
+        rows += 1
+    return rows, min(p, stop), -1, nhard
