@@ -657,7 +657,9 @@ def test_heidenhain_ln_vector_blocks():
 def test_sign_check_program():
     text = sign_check_program(LCNC)
     assert text.count("M0\n") == 3
-    assert "A+30.0: tool axis in the workpiece must point (0.000, 0.500, 0.866)" in text
+    assert "A+30.0: tool axis in the workpiece must point [0.000, 0.500, 0.866]" in " ".join(
+        ln.strip("()") for ln in text.splitlines()
+    )
     # LinuxCNC trt: a positive A turns the table right-handed (direction = −1)
     assert "the table of A turns right-handed" in text
     iso = sign_check_program("fanuc-30i-ac-trt")

@@ -20,7 +20,7 @@ from flankcam.post.kinematics import Kinematics
 from flankcam.post.loader import PostDefinition, list_posts, load_post, parse_post
 from flankcam.post.motion import Move, Operation, Plan, plan_toolpath
 from flankcam.post.parser import ParsedProgram, parse_program
-from flankcam.post.writer import WriteOptions, format_number, write_program
+from flankcam.post.writer import WriteOptions, comment_lines, format_number, write_program
 
 __all__ = [
     "Kinematics",
@@ -229,9 +229,7 @@ def sign_check_program(
             post.dialect.kind == "heidenhain" and body.startswith("L X")
         )
         if is_pose and pose < len(notes):
-            c = post.dialect.comment
-            note = f"sign check {pose}: {notes[pose]}"
-            out.append(f"({note})" if c == "parens" else f"; {note}")
+            out += comment_lines(f"sign check {pose}: {notes[pose]}", post.dialect.comment)
             out.append(stop)
             pose += 1
     return "\n".join(out) + "\n"

@@ -47,6 +47,16 @@ def format_number(value, decimals, trailing_zeros=True, explicit_plus=False):
     return text
 
 
+def comment_lines(text, style, width=76):
+    """Comment line(s) for ``text``: no nested parentheses (LinuxCNC rejects them), wrapped so
+    no line exceeds a controller's block length (LinuxCNC: 256 characters)."""
+    import textwrap
+
+    text = text.replace("(", "[").replace(")", "]")
+    pieces = textwrap.wrap(text, width, break_long_words=True) or [""]
+    return [f"({p})" if style == "parens" else f"; {p}" for p in pieces]
+
+
 class _Lines:
     def __init__(self, dialect, opts):
         self.d = dialect
@@ -64,8 +74,8 @@ class _Lines:
     def comment(self, text):
         if not self.opts.comments:
             return
-        text = text.replace("(", "[").replace(")", "]")
-        self.add(f"({text})" if self.d.comment == "parens" else f"; {text}")
+        for piece in comment_lines(text, self.d.comment):
+            self.add(piece)
 
 
 class _Writer:
