@@ -154,7 +154,7 @@ M30
 GOLDEN_FANUC_AC = """\
 %
 O0001 (FLANKCAM)
-G21 G90 G94 G17 G40 G49 G80
+G21 G90 G94 G17 G40 G49 G80 G69
 G49
 G53 G0 Z0.
 T1 M6
@@ -180,7 +180,7 @@ M30
 GOLDEN_FANUC_VECTOR = """\
 %
 O0002 (FLANKCAM)
-G21 G90 G94 G17 G40 G49 G80
+G21 G90 G94 G17 G40 G49 G80 G69
 G49
 G53 G0 Z0.
 T1 M6
@@ -205,6 +205,7 @@ M30
 
 GOLDEN_SINUMERIK = """\
 G17 G40 G90 G94 G71
+CYCLE800()
 TRAFOOF
 SUPA G0 Z0.000 D0
 T1 D1
@@ -231,26 +232,27 @@ M30
 
 GOLDEN_HEIDENHAIN = """\
 0 BEGIN PGM FLANKCAM MM
-1 TOOL CALL 1 Z S12000
-2 M3
-3 M8
-4 FUNCTION RESET TCPM
-5 L Z+0.000 R0 FMAX M91
-6 ; operation 1 [start]
-7 L C+60.000 B+20.000 R0 FMAX
-8 FUNCTION TCPM F TCP AXIS POS PATHCTRL AXIS
-9 L X-4.870 Y+13.886 Z+28.191 C+60.000 B+20.000 R0 FMAX
-10 L X-10.000 Y+5.000 Z+0.000 C+60.000 B+20.000 F300
-11 L X+0.000 Y+5.000 Z+0.000 C+60.000 B+20.000 F800
-12 L X+10.000 Y+5.000 Z+0.000 C+60.000 B+20.000 F800
-13 L X+15.130 Y+13.886 Z+28.191 C+60.000 B+20.000 F2000
-14 FUNCTION RESET TCPM
-15 L Z+0.000 R0 FMAX M91
-16 M5
-17 M9
-18 L C+0.000 B+0.000 R0 FMAX
-19 M30
-20 END PGM FLANKCAM MM
+1 PLANE RESET STAY
+2 TOOL CALL 1 Z S12000
+3 M3
+4 M8
+5 FUNCTION RESET TCPM
+6 L Z+0.000 R0 FMAX M91
+7 ; operation 1 [start]
+8 L C+60.000 B+20.000 R0 FMAX
+9 FUNCTION TCPM F TCP AXIS POS PATHCTRL AXIS
+10 L X-4.870 Y+13.886 Z+28.191 C+60.000 B+20.000 R0 FMAX
+11 L X-10.000 Y+5.000 Z+0.000 C+60.000 B+20.000 F300
+12 L X+0.000 Y+5.000 Z+0.000 C+60.000 B+20.000 F800
+13 L X+10.000 Y+5.000 Z+0.000 C+60.000 B+20.000 F800
+14 L X+15.130 Y+13.886 Z+28.191 C+60.000 B+20.000 F2000
+15 FUNCTION RESET TCPM
+16 L Z+0.000 R0 FMAX M91
+17 M5
+18 M9
+19 L C+0.000 B+0.000 R0 FMAX
+20 M30
+21 END PGM FLANKCAM MM
 """
 
 GOLDEN_APT = """\
@@ -763,3 +765,75 @@ def linuxcnc_programs():
     out["rewind"] = (post_program(tp, rewind_post), plan_program(tp, rewind_post), {}, tp)
     out["sign_check"] = (sign_check_program(LCNC), None, {}, None)
     return out
+
+
+# --------------------------------------------------------------------------- more machines
+
+
+MACHINE_POSTS = [p for p in sorted(GOLDEN) if p != "apt-cl"]
+
+
+@pytest.mark.parametrize("name", MACHINE_POSTS)
+def test_round_trip_tcp_off_every_machine(name):
+    """TCP off: machine X Y Z from the chain (table pivots, head pivots with the tool gauge
+    length), linearised; read back through the chain the tips are the input's."""
+    tp = concat(cone_sweep(n=5, tilt=20.0, az0=10.0, az1=50.0), tilted_line(n=3))
+    plan = plan_program(tp, name, tcp=False, lin_tol=0.02)
+    text = post_program(tp, name, tcp=False, lin_tol=0.02)
+    back = parse_program(text, name, cutter=cutter()).toolpath
+    assert len(back) == len(plan.moves)
+    dec = load_post(name).dialect.linear_decimals
+    for t, a in zip(tp.tips, tp.axes, strict=True):
+        k = int(np.argmin(np.linalg.norm(back.tips - t, axis=1)))
+        assert np.linalg.norm(back.tips[k] - t) < 5 * 10.0**-dec
+        assert np.degrees(np.arccos(min(1.0, back.axes[k] @ a))) < 2e-3
+    kin = Kinematics(load_post(name))
+    assert tip_deviation_tcp_off(plan, kin) <= 0.02
+
+
+def test_wrapped_output_pm180():
+    post = parse_post(post_text(LCNC, {("axes.C", "wrap"): '"pm180"'}), "wrap.toml")
+    tp = spiral(turns_deg=400.0)
+    text = post_program(tp, post)
+    cs = [word(ln, "C") for ln in g1_blocks(text)]
+    assert min(cs) >= -180.0 and max(cs) <= 180.0
+    assert plan_program(tp, post).report["reconfigurations"] == []  # the control rolls over
+    back = parse_program(text, post).toolpath
+    assert np.abs(back.axes - tp.axes).max() < 1e-5
+
+
+def test_head_head_and_head_table_choose_within_limits():
+    # A/B head (±45°): a 30° tilt toward -Y is A+30 (ISO: R_x(+30) tips the tool to -Y)
+    plan = plan_program(tilted_line(tilt=30.0, az=180.0), "sinumerik-840d-traori")
+    a, b = np.degrees(plan.moves[1].angles)
+    assert a == pytest.approx(30.0) and b == pytest.approx(0.0, abs=1e-9)
+    # B head (−30..110) with C table: a tilt toward -X uses B+ with C turned 180°
+    plan = plan_program(tilted_line(tilt=40.0, az=-90.0), "fanuc-30i-vector")
+    c, b = np.degrees(plan.moves[1].angles)
+    assert b == pytest.approx(40.0) and abs(c) == pytest.approx(180.0)
+
+
+# --------------------------------------------------------------------------- command line
+
+
+def test_cli_posts_lists_checks_and_writes_sign_check(tmp_path, capsys):
+    from flankcam.cli import main
+
+    assert main(["posts"]) == 0
+    out = capsys.readouterr().out
+    for name in list_posts():
+        assert name in out
+    assert "head-head" in out and "head-table" in out
+    bad = tmp_path / "bad.toml"
+    bad.write_text(post_text(LCNC, {("axes.A", "direction"): "0"}))
+    assert main(["posts", "--check", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert err[0] == (
+        f"flankcam posts: error: {bad}: key `axes.A.direction`: expected one of 1, -1, got 0"
+    )
+    out_file = tmp_path / "sign.ngc"
+    assert main(["posts", "--sign-check", LCNC, "-o", str(out_file), "-q"]) == 0
+    assert out_file.read_text().count("M0\n") == 3
+    assert main(["posts", "--show", "apt-cl"]) == 0
+    assert 'dialect = "apt"' in capsys.readouterr().out

@@ -92,6 +92,7 @@ def parse_program(text, post, origin=None, cutter=None, source="<program>"):
     tcp_on = [_template_regex(t) for t in d.tcp_on]
     tcp_off = [_template_regex(t) for t in d.tcp_off]
     retract = [_template_regex(t) for t in d.retract]
+    fixed = [_template_regex(t) for t in d.header + d.tool_change if "{" not in t]
     names = list(post.chain)
     vec_words = list(d.vector_words)
     addr = sorted(
@@ -143,6 +144,8 @@ def parse_program(text, post, origin=None, cutter=None, source="<program>"):
         if any(r.match(line) for r in retract):
             xyz = [None, None, None]
             continue
+        if any(r.match(line) for r in fixed):
+            continue  # header / tool-change lines of the post (plane resets, cycles, ...)
         if d.kind == "heidenhain":
             if upper.startswith("BEGIN PGM") or upper.startswith("END PGM"):
                 inches = upper.split()[-1] == "INCH" if upper.startswith("BEGIN") else inches
