@@ -72,6 +72,12 @@ def test_whitespace_comments_blank_lines_crlf(tmp_path, parser_mode):
     np.testing.assert_array_equal(c.points, PTS)
 
 
+def test_bom_and_latin1_comment(tmp_path, parser_mode):
+    body = "\ufeff1.5 -2.25 3.0\n".encode() + "# 20 °C\n".encode("latin-1") + rows(PTS[1:]).encode()
+    c = read_cloud(put(tmp_path, "bom.xyz", body))
+    np.testing.assert_array_equal(c.points, PTS)
+
+
 def test_xyz_with_intensity_ignored(tmp_path, parser_mode):
     arr = np.hstack([PTS, [[10.0], [20.0], [30.0]]])
     c = read_cloud(put(tmp_path, "i.txt", rows(arr)))

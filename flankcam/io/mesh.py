@@ -36,10 +36,15 @@ def _load(path):
     finally:
         log.setLevel(level)
     if isinstance(mesh, trimesh.PointCloud):  # an OBJ of bare vertices
-        return np.asarray(mesh.vertices, dtype=np.float64), np.empty((0, 3), dtype=np.int64)
-    if not isinstance(mesh, trimesh.Trimesh):
+        faces = np.empty((0, 3), dtype=np.int64)
+    elif isinstance(mesh, trimesh.Trimesh):
+        faces = mesh.faces
+    else:
         raise CloudFormatError(path, "mesh has no vertices")
-    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64)
+    try:
+        return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64)
+    except (TypeError, ValueError):
+        raise CloudFormatError(path, "cannot read mesh: malformed vertex or face data") from None
 
 
 def _check_text(path):
@@ -66,7 +71,17 @@ def read_mesh(path, sample, seed):
     if path.suffix.lower() == ".obj":
         _check_text(path)
     vertices, faces = _load(path)
-    vertices = vertices.reshape(-1, 3)
+    if (
+        vertices.ndim != 2
+        or vertices.shape[1] != 3
+        or faces.size
+        and (faces.ndim != 2 or faces.shape[1] != 3)
+    ):
+        raise CloudFormatError(
+            path,
+            f"cannot read mesh: malformed vertex or face data (vertices {vertices.shape}, "
+            f"faces {faces.shape}; expected (n, 3) and (m, 3))",
+        )
     faces = faces.reshape(-1, 3)
     if len(vertices) == 0:
         raise CloudFormatError(path, "mesh has no vertices")

@@ -95,6 +95,13 @@ def _lzf_decompress(path, src, size):
 
 def read_pcd(path, data):
     """Points and normals of a PCD file (see module docstring)."""
+    # Random bytes may hold signalling NaNs, whose float32 -> float64 cast raises FE_INVALID:
+    # they are rejected as NaN below, the warning would only be noise.
+    with np.errstate(invalid="ignore"):
+        return _read_pcd(path, data)
+
+
+def _read_pcd(path, data):
     if len(data) == 0:
         raise CloudFormatError(path, "empty file")
     fields, body, nhead = _header(path, data)
@@ -122,9 +129,16 @@ def read_pcd(path, data):
             raise CloudFormatError(
                 path, f"{key} has {len(vals)} entries but FIELDS has {nf}", line=fields[key][1]
             )
-    width = ints("WIDTH", [0])[0]
-    height = ints("HEIGHT", [1])[0]
-    npts = ints("POINTS", [width * height])[0]
+
+    def one(key, default):
+        vals = ints(key, [default])
+        if len(vals) != 1:
+            raise CloudFormatError(path, f"{key} must be one integer", line=fields[key][1])
+        return vals[0]
+
+    width = one("WIDTH", 0)
+    height = one("HEIGHT", 1)
+    npts = one("POINTS", width * height)
     kind_words, kind_line = fields["DATA"]
     kind = kind_words[0].lower() if kind_words else ""
     if kind not in DATA_KINDS:

@@ -123,6 +123,12 @@ def _check_finite(path, points, first_line=None):
 
 def read_ply(path, data):
     """Points and normals of a PLY file (see module docstring)."""
+    # Signalling NaNs in binary data raise FE_INVALID when cast; they are rejected as NaN.
+    with np.errstate(invalid="ignore"):
+        return _read_ply(path, data)
+
+
+def _read_ply(path, data):
     if len(data) == 0:
         raise CloudFormatError(path, "empty file")
     fmt, elements, body, nhead = _header(path, data)

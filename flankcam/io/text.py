@@ -74,9 +74,13 @@ def _decode(path, raw, lineno):
     try:
         return raw.decode("utf-8")
     except UnicodeDecodeError:
-        raise CloudFormatError(
-            path, "not text: undecodable bytes (binary data in a text point file?)", line=lineno
-        ) from None
+        pass
+    text = raw.decode("utf-8", errors="replace")
+    if "\ufffd" not in _strip_comment(text):  # e.g. a Latin-1 degree sign in a comment
+        return text
+    raise CloudFormatError(
+        path, "not text: undecodable bytes (binary data in a text point file?)", line=lineno
+    )
 
 
 def _row_values(path, text, delim, lineno, ncol, first_line, allow_nan=False):
@@ -289,6 +293,8 @@ def read_text(path, data):
     if nul >= 0:
         line = data.count(b"\n", 0, nul) + 1
         raise CloudFormatError(path, "binary data (NUL byte) in a text point file", line=line)
+    if data.startswith(b"\xef\xbb\xbf"):  # UTF-8 byte-order mark
+        data = data[3:]
     if data.isspace():
         raise CloudFormatError(path, "no numeric rows (only blank lines)")
     offset, lineno, ncol, delim, header = _first_data_row(path, data)
