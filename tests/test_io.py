@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 import flankcam.io as fio
-from flankcam.errors import CloudFormatError, OutputError, TooFewPointsError
+from flankcam.errors import CloudFormatError, OutputError, TooFewPointsError, UsageError
 from flankcam.io import native, pcd, read_cloud, text, write_cloud
 from flankcam.model import Cloud
 
@@ -257,6 +257,13 @@ def test_too_few_points(tmp_path, parser_mode):
     msg = expect_error(p, None, "3 points", "at least 4", exc=TooFewPointsError, min_points=4)
     assert msg.startswith(str(p))
     assert len(read_cloud(p, min_points=3)) == 3
+
+
+def test_bad_sample_argument(tmp_path):
+    p = put(tmp_path, "s.xyz", rows(PTS))
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(UsageError, match="`sample` must be a positive integer"):
+            read_cloud(p, sample=bad)
 
 
 def test_unknown_extension_lists_supported(tmp_path):

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flankcam.errors import CloudFormatError, OutputError, TooFewPointsError
+from flankcam.errors import CloudFormatError, OutputError, TooFewPointsError, UsageError
 from flankcam.model import Cloud
 
 TEXT_EXTENSIONS = (".xyz", ".txt", ".asc", ".csv", ".pts")
@@ -69,7 +69,7 @@ def read_cloud(path, sample=None, seed=0, min_points=1):
         )
     if sample is not None:
         if isinstance(sample, bool) or not isinstance(sample, int | np.integer) or sample < 1:
-            raise ValueError(f"`sample` must be a positive integer, got {sample!r}")
+            raise UsageError(f"`sample` must be a positive integer, got {sample!r}")
     if os.path.isdir(path):
         raise CloudFormatError(path, "is a directory, not a point file")
     if ext in (".stl", ".obj"):
