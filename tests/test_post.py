@@ -255,26 +255,6 @@ GOLDEN_HEIDENHAIN = """\
 21 END PGM FLANKCAM MM
 """
 
-GOLDEN_APT = """\
-PARTNO / FLANKCAM
-UNITS / MM
-MULTAX
-CUTTER / 6.0000, 0.0000, 0.0000, 0.0000, 0.0000, 0.0000, 20.0000
-LOADTL / 1
-SPINDL / 12000.0, CLW
-RAPID
-GOTO / -4.8697, 13.8859, 28.1908, 0.171010, 0.296198, 0.939693
-FEDRAT / 300.0, MMPM
-GOTO / -10.0000, 5.0000, 0.0000, 0.171010, 0.296198, 0.939693
-FEDRAT / 800.0, MMPM
-GOTO / 0.0000, 5.0000, 0.0000, 0.171010, 0.296198, 0.939693
-GOTO / 10.0000, 5.0000, 0.0000, 0.171010, 0.296198, 0.939693
-FEDRAT / 2000.0, MMPM
-GOTO / 15.1303, 13.8859, 28.1908, 0.171010, 0.296198, 0.939693
-SPINDL / OFF
-END
-FINI
-"""
 
 GOLDEN = {
     "linuxcnc-xyzac-trt": GOLDEN_LINUXCNC,
@@ -282,12 +262,25 @@ GOLDEN = {
     "fanuc-30i-vector": GOLDEN_FANUC_VECTOR,
     "sinumerik-840d-traori": GOLDEN_SINUMERIK,
     "heidenhain-tnc640-tcpm": GOLDEN_HEIDENHAIN,
-    "apt-cl": GOLDEN_APT,
 }
 
 
 def test_every_shipped_post_has_a_golden_string():
-    assert sorted(GOLDEN) == list_posts()
+    assert sorted([*GOLDEN, "apt-cl"]) == list_posts()
+
+
+def test_apt_cl_post_writes_the_toolpath_stage_cldata():
+    """apt-cl is the toolpath stage's CLDATA (flankcam.toolpath.apt), program zero moved to
+    the origin and recorded in a `$$` comment."""
+    from flankcam.toolpath.apt import format_apt
+
+    tp = tilted_line()
+    assert post_program(tp, "apt-cl", header=False) == format_apt(tp)
+    text = post_program(tp, "apt-cl", origin=(1.0, 2.0, 3.0))
+    assert "$$ origin: program zero G54 = cloud point X1.000000 Y2.000000 Z3.000000 mm" in text
+    assert "GOTO/-11.000000,3.000000,-3.000000," in text
+    with pytest.raises(PostError, match="millimetres"):
+        post_program(tp, "apt-cl", inches=True)
 
 
 @pytest.mark.parametrize("name", sorted(GOLDEN))
@@ -295,7 +288,7 @@ def test_golden_program(name):
     assert post_program(tilted_line(), name, header=False) == GOLDEN[name]
 
 
-@pytest.mark.parametrize("name", sorted(GOLDEN))
+@pytest.mark.parametrize("name", sorted(GOLDEN) + ["apt-cl"])
 def test_round_trip_program_parser_forward_kinematics(name):
     """G-code → own parser → forward kinematics → CL equals the input (output precision)."""
     tp = concat(cone_sweep(), tilted_line(n=5, tilt=15.0, az=-60.0))
@@ -770,7 +763,7 @@ def linuxcnc_programs():
 # --------------------------------------------------------------------------- more machines
 
 
-MACHINE_POSTS = [p for p in sorted(GOLDEN) if p != "apt-cl"]
+MACHINE_POSTS = sorted(GOLDEN)
 
 
 @pytest.mark.parametrize("name", MACHINE_POSTS)

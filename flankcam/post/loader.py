@@ -449,12 +449,9 @@ def parse_post(data, path="<post>"):
 
 
 def _apt_post(top, name, description, extension, path):
-    """APT CLDATA is machine-neutral: tip + axis per GOTO; only its number format is read."""
-    fmt = top.sub("format", required=False)
-    decimals = fmt.get("linear_decimals", int, 4, lo=0, hi=8)
-    vector_decimals = fmt.get("vector_decimals", int, 6, lo=1, hi=10)
-    fmt.finish()
+    """APT CLDATA is machine-neutral (tip + axis per GOTO, the toolpath stage's records)."""
     top.finish()
+    decimals, vector_decimals = 6, 9
     dialect = Dialect(
         kind="apt",
         extension=extension,
