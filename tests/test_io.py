@@ -473,7 +473,7 @@ def lzf_literals(raw):
     return bytes(out)
 
 
-def test_pcd_binary_compressed(tmp_path):
+def test_pcd_binary_compressed(tmp_path, parser_mode):
     soa = np.ascontiguousarray(PTS.T).astype("<f4").tobytes()  # all x, then all y, then z
     comp = lzf_literals(soa)
     data = pcd_header("binary_compressed", 3).encode()
@@ -484,12 +484,17 @@ def test_pcd_binary_compressed(tmp_path):
     expect_error(put(tmp_path, "ct.pcd", cut), None, "truncated")
 
 
-def test_lzf_back_reference():
+def test_lzf_back_reference(parser_mode):
     # "abc" literal, then a back reference of length 5 at distance 3: "abcabcab".
     stream = bytes([2]) + b"abc" + bytes([(3 << 5) | 0, 2])
     assert pcd._lzf_decompress("x.pcd", stream, 8) == b"abcabcab"
     with pytest.raises(CloudFormatError, match="x.pcd: corrupt"):
         pcd._lzf_decompress("x.pcd", bytes([(3 << 5) | 0, 9]), 8)
+    # a long (extended-length) overlapping reference at distance 2: "ab" repeated
+    stream = bytes([1]) + b"ab" + bytes([(7 << 5) | 0, 10, 1])
+    assert pcd._lzf_decompress("x.pcd", stream, 21) == b"ab" * 10 + b"a"
+    with pytest.raises(CloudFormatError, match="19 bytes decompressed, 20 declared"):
+        pcd._lzf_decompress("x.pcd", bytes([1]) + b"ab" + bytes([(7 << 5) | 0, 8, 1]), 20)
 
 
 def test_pcd_truncated_binary(tmp_path):

@@ -215,3 +215,40 @@ def parse_rows(buf, start, stop, ncol, delim, out, max_rows, hard, p10_hi, p10_l
             p += 1
         rows += 1
     return rows, min(p, stop), -1, nhard
+
+
+@njit(cache=True, nogil=True)
+def lzf_decompress(src, out):
+    """liblzf decompression of ``src`` into ``out`` (uint8 arrays); bytes written, or -1."""
+    ip = 0
+    op = 0
+    n = src.shape[0]
+    size = out.shape[0]
+    while ip < n:
+        ctrl = np.int64(src[ip])
+        ip += 1
+        if ctrl < 32:  # literal run of ctrl + 1 bytes
+            length = ctrl + 1
+            if op + length > size or ip + length > n:
+                return -1
+            out[op : op + length] = src[ip : ip + length]
+            ip += length
+            op += length
+        else:  # back reference: length, distance
+            length = ctrl >> 5
+            if length == 7:
+                if ip >= n:
+                    return -1
+                length += np.int64(src[ip])
+                ip += 1
+            if ip >= n:
+                return -1
+            ref = op - ((ctrl & 0x1F) << 8) - 1 - np.int64(src[ip])
+            ip += 1
+            length += 2
+            if ref < 0 or op + length > size:
+                return -1
+            for k in range(length):  # byte by byte: an overlapping copy repeats the pattern
+                out[op + k] = out[ref + k]
+            op += length
+    return op

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from flankcam.errors import CloudFormatError
-from flankcam.io import text
+from flankcam.io import native, text
 
 TYPES = {
     ("F", 4): "f4",
@@ -53,6 +53,19 @@ def _header(path, data):
 
 def _lzf_decompress(path, src, size):
     """LZF (liblzf) decompression, as PCL writes ``binary_compressed``."""
+    if native.parser() is not None:  # the compiled kernels are available
+        from flankcam.io._kernel import lzf_decompress
+
+        out = np.empty(size, dtype=np.uint8)
+        op = lzf_decompress(np.frombuffer(src, dtype=np.uint8), out)
+        if op < 0:
+            raise CloudFormatError(path, "corrupt binary_compressed PCD data (bad LZF stream)")
+        if op != size:
+            raise CloudFormatError(
+                path,
+                f"corrupt binary_compressed PCD data: {op} bytes decompressed, {size} declared",
+            )
+        return out.tobytes()
     out = bytearray(size)
     ip, op, n = 0, 0, len(src)
     try:
