@@ -50,7 +50,10 @@ class Grid:
         lo = points.min(axis=0)
         dims = ((points.max(axis=0) - lo) * (1.0 / self.radius)).astype(np.int64) + 3
         keys = _cell_keys(points, lo, 1.0 / self.radius, dims)
-        self.order = np.argsort(keys)
+        if int(np.prod(dims, dtype=np.float64)) <= 4 * len(points) + 1024:
+            self.order = _counting_sort(keys, int(np.prod(dims)))
+        else:
+            self.order = np.argsort(keys)
         # cache locality: the kernels scan cells as contiguous runs of sorted points
         self.sorted_points = np.ascontiguousarray(points[self.order])
         cells, self.start, self.cell_of = _runs(keys[self.order])
@@ -116,6 +119,22 @@ def _cell_keys(points, lo, inv_cell, dims):
         iz = np.int64((points[i, 2] - lo[2]) * inv_cell) + 1
         keys[i] = (ix * dims[1] + iy) * dims[2] + iz
     return keys
+
+
+@njit(cache=True)
+def _counting_sort(keys, n_keys):
+    # stable bucket sort of small integer keys: O(n + n_keys)
+    bucket = np.zeros(n_keys + 1, dtype=np.int64)
+    for k in keys:
+        bucket[k + 1] += 1
+    for k in range(1, n_keys + 1):
+        bucket[k] += bucket[k - 1]
+    order = np.empty(len(keys), dtype=np.int64)
+    for i in range(len(keys)):
+        k = keys[i]
+        order[bucket[k]] = i
+        bucket[k] += 1
+    return order
 
 
 @njit(cache=True)
