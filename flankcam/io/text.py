@@ -191,7 +191,7 @@ def _parse_native(fn, path, data, start, lineno, ncol, delim, max_rows, allow_na
         if rows < 0:
             ln = lineno + data.count(b"\n", start, err)
             _check_line(path, data, err, ln, ncol, delim, lineno, allow_nan)
-            return None  # the slow grammar accepts what C refused: let the slow pass read it
+            return None  # the slow grammar accepts what the kernel refused: slow pass reads it
     total = results[0][0]
     for i in range(1, len(results)):
         n = results[i][0]
