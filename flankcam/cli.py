@@ -171,7 +171,7 @@ def _run_posts(args):
     if args.output and not args.sign_check:
         raise UsageError("-o/--output is only used with --sign-check")
     if args.check:
-        post = load_post(args.check if args.check.endswith(".toml") else args.check)
+        post = load_post(args.check)
         chain = "/".join(post.chain) or "-"
         _emit(args, f"{args.check}: ok — {post.name}, {post.family or 'no machine'} {chain}, "
                     f"dialect {post.dialect.kind}")

@@ -12,6 +12,7 @@ Library entry points::
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 
@@ -20,7 +21,7 @@ from flankcam.post.kinematics import Kinematics
 from flankcam.post.loader import PostDefinition, list_posts, load_post, parse_post
 from flankcam.post.motion import Move, Operation, Plan, plan_toolpath
 from flankcam.post.parser import ParsedProgram, parse_program
-from flankcam.post.writer import WriteOptions, comment_lines, format_number, write_program
+from flankcam.post.writer import WriteOptions, format_number, write_program
 
 __all__ = [
     "Kinematics",
@@ -106,7 +107,7 @@ def post_program(
     post = load_post(post)
     if precision is not None and not (isinstance(precision, int) and 0 <= precision <= 8):
         raise PostError(f"`precision` must be an integer in [0, 8], got {precision!r}")
-    if not re_program_name(program_name):
+    if not _valid_program_name(program_name):
         raise PostError(
             f"`program_name` must be letters, digits, '_' or '-' (1–24), got {program_name!r}"
         )
@@ -127,9 +128,7 @@ def post_program(
     return write_program(plan, opts)
 
 
-def re_program_name(name):
-    import re
-
+def _valid_program_name(name):
     return isinstance(name, str) and re.fullmatch(r"[A-Za-z0-9_-]{1,24}", name) is not None
 
 
@@ -199,12 +198,11 @@ def sign_check_program(
     notes = [describe(p) for p in poses]
     tcp = post.tcp
     ops = []
-    for ang in poses:
+    for k, (ang, note) in enumerate(zip(poses, notes, strict=True)):
         axis = kin.tool_axis(ang)
         xyz = tip.copy() if tcp else kin.machine_xyz(tip[None], ang[None], cutter.gauge_length)[0]
-        ops.append(
-            Operation([Move(True, "rapid", tip.copy(), axis, ang, xyz, 0.0, -1)], "sign check")
-        )
+        move = Move(True, "rapid", tip.copy(), axis, ang, xyz, 0.0, -1)
+        ops.append(Operation([move], "sign check", (f"sign check {k}: {note}",), True))
     plan = Plan(
         post,
         ops,
@@ -215,21 +213,4 @@ def sign_check_program(
         0.0,
         {"reconfigurations": [], "singular_stations": []},
     )
-    opts = WriteOptions(None, line_numbers, True, True, False, "SIGNCHK")
-    text = write_program(plan, opts)
-    # a program stop and the expected result after each pose's full-pose block
-    lines = text.splitlines()
-    out = []
-    pose = 0
-    stop = "M0"
-    for line in lines:
-        out.append(line)
-        body = line.split(" ", 1)[1] if (opts.line_numbers and line[:1] in "N0123456789") else line
-        is_pose = body.startswith(post.dialect.words["rapid"] + " " + post.dialect.words["x"]) or (
-            post.dialect.kind == "heidenhain" and body.startswith("L X")
-        )
-        if is_pose and pose < len(notes):
-            out += comment_lines(f"sign check {pose}: {notes[pose]}", post.dialect.comment)
-            out.append(stop)
-            pose += 1
-    return "\n".join(out) + "\n"
+    return write_program(plan, WriteOptions(None, line_numbers, True, True, False, "SIGNCHK"))

@@ -133,7 +133,6 @@ class PostDefinition:
     safe_z: float
     work_offset: np.ndarray
     feed_rotary: str
-    feed_linear: str
     inverse_time_max: float
     dialect: Dialect
     meta: dict = field(default_factory=dict)
@@ -421,7 +420,6 @@ def parse_post(data, path="<post>"):
 
     feeds = top.sub("feeds", required=False)
     feed_rotary = feeds.get("rotary", str, "inverse_time", choices=FEED_MODES)
-    feed_linear = feeds.get("linear", str, "tip", choices=("tip",))
     inverse_time_max = feeds.get("inverse_time_max", float, 99999.0, lo=0.0, lo_open=True)
     feeds.finish()
 
@@ -442,7 +440,6 @@ def parse_post(data, path="<post>"):
         safe_z=safe_z,
         work_offset=work_offset,
         feed_rotary=feed_rotary,
-        feed_linear=feed_linear,
         inverse_time_max=inverse_time_max,
         dialect=dialect,
     )
@@ -494,7 +491,6 @@ def _apt_post(top, name, description, extension, path):
         safe_z=0.0,
         work_offset=np.zeros(3),
         feed_rotary="tip",
-        feed_linear="tip",
         inverse_time_max=math.inf,
         dialect=dialect,
     )
@@ -510,6 +506,7 @@ _DEFAULT_WORDS = {
     "z": "Z",
     "f": "F",
     "rapid_feed": "FMAX",
+    "stop": "M0",
     "metric": "G21",
     "inch": "G20",
 }

@@ -78,8 +78,16 @@ class Move:
 
 @dataclass
 class Operation:
+    """Moves that start with a full pose, pre-positioned with the tool retracted.
+
+    ``notes`` are comments written after the first move, followed by a program stop when
+    ``stop`` is set (the sign-check program).
+    """
+
     moves: list
     reason: str = "start"
+    notes: tuple = ()
+    stop: bool = False
 
 
 @dataclass
@@ -234,7 +242,6 @@ class _AngleChooser:
 
     def start_candidates(self, idx, prev):
         i0 = idx[0]
-        hint = None
         if self.singular[i0]:
             later = [i for i in idx if not self.singular[i]]
             if later:
@@ -243,7 +250,7 @@ class _AngleChooser:
                 return [
                     c for s in sols for c in self.all_feasible(i0, prev, primary_hint=s[0])
                 ] or self.all_feasible(i0, prev)
-        return self.all_feasible(i0, prev, primary_hint=hint)
+        return self.all_feasible(i0, prev)
 
 
 def _same_branch(a, b):

@@ -168,7 +168,7 @@ class _Writer:
         )
         self.out.comment(
             f"units {units}; TCP {'on' if p.tcp else 'off'}; "
-            f"{len(p.operations)} operation(s), {len(p.moves)} moves"
+            f"operations {len(p.operations)}, moves {len(p.moves)}"
         )
         r = p.report
         if r.get("singular_stations"):
@@ -178,6 +178,12 @@ class _Writer:
             )
         for ev in r.get("reconfigurations", []):
             self.out.comment(f"retract-{ev['kind']}-replunge before station {ev['station']}")
+
+    def notes(self, op):
+        for note in op.notes:
+            self.out.comment(note)
+        if op.stop:
+            self.out.add(self.d.words["stop"])
 
     def text(self):
         self.write()
@@ -255,6 +261,7 @@ class GcodeWriter(_Writer):
                 tcp_active = True
             self.motion = None
             self.move(first, full=True)
+            self.notes(op)
             for m in op.moves[1:]:
                 self.move(m)
         if tcp_active:
@@ -303,6 +310,7 @@ class HeidenhainWriter(_Writer):
                 self.template(self.d.tcp_on)
                 tcp_active = True
             self.move(first, full=True)
+            self.notes(op)
             for m in op.moves[1:]:
                 self.move(m)
         if tcp_active:
