@@ -201,20 +201,26 @@ def _parse_native(fn, path, data, start, lineno, ncol, delim, max_rows, allow_na
     return arr, results[-1][1]
 
 
-def _parse_numpy(data, start, ncol, delim, max_rows):
+def _parse_numpy(path, data, start, lineno, ncol, delim, max_rows):
+    # loadtxt reads a file by name ~1.5x faster than from memory; ``data`` is the file's
+    # content when its first bytes are the file's (a stripped BOM shifts them).
+    source, skip = io.BytesIO(data[start:]), 0
+    if path is not None and os.path.isfile(path) and os.path.getsize(path) == len(data):
+        source, skip = os.fspath(path), lineno - 1
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "input contained no data" and similar
             arr = np.loadtxt(
-                io.BytesIO(data[start:]),
+                source,
+                skiprows=skip,
                 dtype=np.float64,
                 delimiter=delim,
-                comments=("#", "//"),
+                comments="#",  # one marker keeps loadtxt in C; '//' lines go to the slow pass
                 ndmin=2,
                 max_rows=max_rows,
                 encoding="utf-8",
             )
-    except (ValueError, UnicodeDecodeError, IndexError):
+    except (ValueError, UnicodeDecodeError, IndexError, OSError):
         return None
     if arr.shape[1] != ncol:
         return None
@@ -234,7 +240,7 @@ def parse_rows(path, data, start, lineno, ncol, delim, max_rows=None, allow_nan=
         if got is not None:
             arr = got[0]
     else:
-        arr = _parse_numpy(data, start, ncol, delim, max_rows)
+        arr = _parse_numpy(path, data, start, lineno, ncol, delim, max_rows)
     if arr is not None and (allow_nan or np.isfinite(arr).all()):
         return arr
     # Slow, exact pass: raises with the line of the first defect.
