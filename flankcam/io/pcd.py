@@ -25,6 +25,7 @@ TYPES = {
     ("U", 8): "u8",
 }
 DATA_KINDS = ("ascii", "binary", "binary_compressed")
+MAX_COUNT = 100_000  # values per field (descriptors such as SHOT have a few hundred)
 
 
 def _header(path, data):
@@ -172,7 +173,14 @@ def _read_pcd(path, data):
         key = (t.upper(), s)
         if key not in TYPES:
             raise CloudFormatError(path, f"unsupported PCD type {t}{s} for field {name!r}")
+        if not 1 <= c <= MAX_COUNT:
+            raise CloudFormatError(
+                path,
+                f"COUNT of field {name!r} must be in 1..{MAX_COUNT}, got {c}",
+                line=fields["COUNT"][1],
+            )
         dtypes.append((name, TYPES[key], c))
+    point_bytes = sum(np.dtype(t).itemsize * c for _, t, c in dtypes)
     col = np.cumsum([0] + counts)  # first value column of each field in a row
     nrm_names = ("normal_x", "normal_y", "normal_z")
     has_normals = all(a in names for a in nrm_names)
@@ -218,6 +226,12 @@ def _read_pcd(path, data):
             if len(src) < csize:
                 raise CloudFormatError(
                     path, f"truncated: {csize} compressed bytes declared, the file has {len(src)}"
+                )
+            if int(usize) != npts * point_bytes:
+                raise CloudFormatError(
+                    path,
+                    f"corrupt binary_compressed PCD: {usize} bytes once decompressed, but "
+                    f"{npts} points of {point_bytes} bytes need {npts * point_bytes}",
                 )
             raw = _lzf_decompress(path, src, int(usize))
             # Decompressed data is stored field by field (all x, then all y, ...).
