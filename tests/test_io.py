@@ -524,6 +524,10 @@ def test_pcd_bad_headers(tmp_path):
     expect_error(put(tmp_path, "n.pcd", "VERSION 0.7\nFIELDS x y z\n"), None, "no DATA")
     body = pcd_header("binary", 1, fields=("a", "b", "c"))
     expect_error(put(tmp_path, "f.pcd", body), 3, "no x/y/z field")
+    body = pcd_header("binary", 2).replace("COUNT 1 1 1", "COUNT 1 1 10000000000000")
+    expect_error(put(tmp_path, "cnt.pcd", body), 6, "COUNT of field 'z' must be in 1..100000")
+    data = pcd_header("binary_compressed", 3).encode() + struct.pack("<II", 4, 2**31) + b"\0" * 4
+    expect_error(put(tmp_path, "cs.pcd", data), None, "2147483648 bytes", "need 36")
     body = pcd_header("zipped", 1)
     expect_error(put(tmp_path, "k.pcd", body), 11, "unknown PCD DATA kind")
 
