@@ -4,7 +4,7 @@ Why: numpy's ``loadtxt`` parses ~3× slower than pandas' C reader on a scanner `
 neither ``loadtxt`` nor ``fromstring`` releases the GIL, so threads do not help them. This
 kernel is compiled by numba (already a flankcam dependency) with ``nogil=True``, so chunks of
 one file, cut at line boundaries, parse in parallel threads. Compiled code is cached on disk
-(``cache=True``): only the first run on a machine pays the compile time (~2 s).
+(``cache=True``): only the first run on a machine pays the compile time (a few seconds).
 
 Number grammar (anything else makes the kernel stop and report the line, so that the careful
 Python pass can name the problem): ``[+-]? (digits [. digits?] | . digits) ([eE] [+-]? digits)?``.
