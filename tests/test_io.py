@@ -176,6 +176,16 @@ def test_long_mantissas_correctly_rounded(tmp_path, parser_mode):
     np.testing.assert_array_equal(c.points, expect)
 
 
+def test_many_tokens_left_to_python(tmp_path, parser_mode, monkeypatch):
+    # 25-digit tokens go back to float(); a tiny buffer for them forces the kernel's retry
+    monkeypatch.setattr(native, "_HARD_CAP", 2)
+    vals = np.random.default_rng(2).uniform(-1, 1, size=(20, 3))
+    body = rows(vals, fmt="{:.25f}")
+    c = read_cloud(put(tmp_path, "hard.xyz", body))
+    expect = [[float(t) for t in line.split()] for line in body.splitlines()]
+    np.testing.assert_array_equal(c.points, expect)
+
+
 def test_sample_subset_of_points_is_seeded(tmp_path, parser_mode):
     arr = np.arange(60, dtype=float).reshape(20, 3)
     p = put(tmp_path, "sub.xyz", rows(arr))
