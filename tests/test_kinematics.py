@@ -71,7 +71,7 @@ def test_linuxcnc_joints_match_trtfuncs_inverse():
     A = rng.uniform(-100, 50, 30)
     C = rng.uniform(-400, 400, 30)
     got = kin.joints(p, np.radians(np.c_[C, A]), gauge_length=0.0)
-    dy, dz = 20.0, 10.0  # y-offset, z-offset (+ tool-offset 0) of the sample configuration
+    dy, dz = 20.0, 10.0  # y-offset, z-offset of the sample configuration (tool-offset 0)
     a, c = np.radians(A), np.radians(C)
     x, y, z = p.T
     jx = np.cos(c) * x - np.sin(c) * y

@@ -137,7 +137,9 @@ def test_headless_simulation_xyzac_trt():
     off = post_program(cone_sweep(n=3, az0=0.0, az1=20.0), LCNC, tcp=False, lin_tol=0.05)
     bad = post_program(limit_case(), LCNC, check_limits=False)
     pose = (10.0, 5.0, 20.0, -30.0, 45.0)  # X Y Z A C with TCP on
-    mdi = [["M428", "G0 X{} Y{} Z{} A{} C{}".format(*pose)]]
+    go = "G0 X{} Y{} Z{} A{} C{}".format(*pose)
+    # tool 1 of the simulation's table is 46 mm long: with G43 and without
+    mdi = [["T1 M6", "G43 H1", "M428", go], ["M429", "G49", "M428", go]]
     result = lc.run_simulation([on, off, bad], mdi=mdi, timeout=25.0)
     assert result["fatal"] is None, result["log"]
     runs = result["programs"]
@@ -146,11 +148,12 @@ def test_headless_simulation_xyzac_trt():
     # LinuxCNC's joints for the pose vs flankcam's chain (pivots of the post file)
     kin = Kinematics(load_post(LCNC))
     x, y, z, a, c = pose
-    want = kin.joints([[x, y, z]], np.radians([[c, a]]), 0.0)[0]
-    got = np.array(result["mdi"][0]["joints"][:3])
-    assert result["mdi"][0]["errors"] == []
-    assert np.abs(got - want).max() < 1e-6
-    assert result["mdi"][0]["joints"][3:5] == pytest.approx([a, c])
+    for block, tool_length in zip(result["mdi"], (46.0, 0.0), strict=True):
+        want = kin.joints([[x, y, z]], np.radians([[c, a]]), tool_length)[0]
+        got = np.array(block["joints"][:3])
+        assert block["errors"] == []
+        assert np.abs(got - want).max() < 1e-6, (tool_length, got, want)
+        assert block["joints"][3:5] == pytest.approx([a, c])
     # the unchecked program: LinuxCNC stops on the joint limit flankcam predicted
     assert runs[2]["errors"], "LinuxCNC accepted a move beyond joint Y's limit"
     assert any("limit" in e.lower() for e in runs[2]["errors"]), runs[2]["errors"]

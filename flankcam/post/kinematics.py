@@ -29,7 +29,8 @@ w the work offset), and the controlled point (the tip at zero head angles, tool 
 compensated) is P minus the head's tip displacement h(θ) = Rₒ(Rᵢ(v − qᵢ) + qᵢ − qₒ) + qₒ − v,
 with v = −L·ẑ the tip relative to the spindle gauge point and head pivots q given relative to
 that gauge point. This is exactly LinuxCNC's xyzac-trt-kins with C pivot = rot-point and
-A pivot = rot-point + (0, y-offset, z-offset + tool-offset).
+A pivot = rot-point + (0, y-offset, z-offset); its tool-offset (tool length L, G43) cancels
+inside the kinematics and only adds L to joint Z, as it does here in :meth:`Kinematics.joints`.
 """
 
 from __future__ import annotations
@@ -231,8 +232,13 @@ class Kinematics:
         return self._table_inverse(P, angles)
 
     def joints(self, tips, angles, gauge_length):
-        """Machine joint positions (X, Y, Z in machine coordinates, mm) for limit checks."""
-        return self.machine_xyz(tips, angles, gauge_length) + self.work_offset
+        """Machine joint positions X, Y, Z (mm) for limit checks: the spindle gauge point.
+
+        The controlled point plus the work offset plus the tool length along Z (G43): the
+        joints a LinuxCNC with xyzac-trt-kins reports (its tool-offset cancels inside the
+        kinematics and shifts joint Z only — seen in the simulation test).
+        """
+        return self.machine_xyz(tips, angles, gauge_length) + self.work_offset + gauge_length * Z
 
 
 def _angle_about(k, p, q):

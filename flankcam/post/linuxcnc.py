@@ -294,7 +294,8 @@ def run_simulation(programs, mdi=(), timeout=40.0, workdir=None, speed=10.0):
     shutil.copytree(SAMPLE_DIR, cfg)
     ini_text = _adapt_ini((SAMPLE_DIR / "xyzac-trt.ini").read_text(), speed)
     (cfg / "xyzac-trt.ini").write_text(ini_text)
-    (cfg / "xyzac-trt.tbl").write_text("T1 P1 Z0 D6 ;flankcam\nT2 P2 Z0 D6\n")
+    # tool 1: the 46 mm gauge length of the tests (the simulation reads mm); tool 2: zero
+    (cfg / "xyzac-trt.tbl").write_text("T1 P1 Z46 D6 ;flankcam\nT2 P2 Z0 D6\n")
     (cfg / "flankcam_display.py").write_text(_DISPLAY)
     os.chmod(cfg / "flankcam_display.py", 0o755)
     paths = []

@@ -560,6 +560,7 @@ def _check_joint_limits(kin, post, op, tcp, gauge):
             joints = kin.joints(tip, ang, gauge)
         else:
             joints = (prev.xyz[None] + ss[:, None] * (m.xyz - prev.xyz)[None]) + kin.work_offset
+            joints = joints + gauge * np.array([0.0, 0.0, 1.0])  # tool length (G43)
         for j, name in enumerate("XYZ"):
             lim = post.linears[name]
             lo, hi = joints[:, j].min(), joints[:, j].max()
