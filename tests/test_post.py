@@ -671,6 +671,17 @@ def test_posts_ship_inside_the_package():
     assert sorted(p.stem for p in pkg.glob("*.toml")) == list_posts()
 
 
+def test_bad_arguments_are_one_line_post_errors():
+    with pytest.raises(PostError, match="`toolpath` must be a ToolPath, got list"):
+        post_program([1, 2], LCNC)
+    with pytest.raises(PostError, match=r"`precision` must be an integer in \[0, 8\], got 12"):
+        post_program(tilted_line(), LCNC, precision=12)
+    with pytest.raises(PostError, match="`lin_tol` must be > 0 mm, got 0"):
+        post_program(tilted_line(), LCNC, tcp=False, lin_tol=0)
+    with pytest.raises(PostError, match="`origin` must be three finite numbers"):
+        post_program(tilted_line(), LCNC, origin=(1.0, 2.0))
+
+
 def test_post_by_path_and_unknown_name(tmp_path):
     f = tmp_path / "mine.toml"
     f.write_text(post_text(LCNC))

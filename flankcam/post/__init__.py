@@ -104,6 +104,10 @@ def post_program(
     -------
     str
     """
+    from flankcam.model import ToolPath
+
+    if not isinstance(toolpath, ToolPath):
+        raise PostError(f"`toolpath` must be a ToolPath, got {type(toolpath).__name__}")
     post = load_post(post)
     if precision is not None and not (isinstance(precision, int) and 0 <= precision <= 8):
         raise PostError(f"`precision` must be an integer in [0, 8], got {precision!r}")
