@@ -339,6 +339,36 @@ class RuledPatch:
         return np.einsum("ij,ij->i", np.cross(da, b - a), db)
 
 
+@dataclass(frozen=True)
+class Recognition:
+    """What recognition found in one cloud (``flankcam recognize``).
+
+    Attributes
+    ----------
+    patches : tuple of RuledPatch
+        One per face; a face that is not ruled still has its best ruled fit (``ruled=False``).
+    method : str
+        Method that produced the patches ("profiles", "unorganised", "delaunay", "hull").
+    source : str
+        Where the cloud came from.
+    timings : dict
+        Seconds per step.
+    meta : dict
+        JSON-ready facts about the run (profiles found, starts tried, filter summary, …).
+    """
+
+    patches: tuple
+    method: str
+    source: str = ""
+    timings: dict = field(default_factory=dict)
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if not all(isinstance(p, RuledPatch) for p in self.patches):
+            raise ValueError("`patches` must be RuledPatch objects")
+        object.__setattr__(self, "patches", tuple(self.patches))
+
+
 # --------------------------------------------------------------------------- tools and paths
 
 

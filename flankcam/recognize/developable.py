@@ -1,0 +1,163 @@
+"""Developable families fitted directly: general cones and general cylinders.
+
+A least-squares ruled fit pins the rules of a developable face only to second order: skewing
+the rules of a cone by δ changes the surface by O(δ²), so with noise the fitted rules wander
+by ~(σ/√n)^½. The developable faces a flank cutter meets most — drafted walls, cones and
+cylinders over any base curve — are fitted instead in a form where the rules are fixed to first
+order and the normal is constant along every rule by construction:
+
+* general cone S(u, w) = A + w·(a(u) − A): every rule through the apex A;
+* general cylinder S(u, t) = a(u) + t·d: every rule parallel to d.
+
+Both are linear in their unknowns (control points of a, and A or d) once the point parameters
+are fixed, so they share the tangent-distance fit and parameter correction of
+:mod:`flankcam.recognize.ruled`. Each is a sub-model of the ruled model with the same rail
+basis, so an F-test decides whether it fits as well (the developable verdict). A developable
+face that is neither (a tangent developable) is left to the det[a′, b − a, b′] test.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from flankcam.recognize.ruled import RuledFit, project_with, solve_control_points, unit_normals
+
+
+@dataclass
+class FamilyFit:
+    """A cone or cylinder fit: ``kind`` in {"cone", "cylinder"}; ``extra`` is A or d."""
+
+    kind: str
+    basis: object
+    ca: np.ndarray
+    extra: np.ndarray
+    u: np.ndarray
+    w: np.ndarray
+    distances: np.ndarray
+    iterations: int
+    converged: bool
+
+    @property
+    def rss(self):
+        return float(np.sum(self.distances**2))
+
+    @property
+    def rms(self):
+        return float(np.sqrt(np.mean(self.distances**2)))
+
+    @property
+    def n_params(self):
+        return self.basis.size + 1
+
+    def as_ruled(self, points):
+        """The same surface as a :class:`RuledFit` with v spanning the points in [0, 1]."""
+        w0, w1 = float(self.w.min()), float(self.w.max())
+        if self.kind == "cone":
+            ca = self.extra + w0 * (self.ca - self.extra)
+            cb = self.extra + w1 * (self.ca - self.extra)
+        else:
+            ca = self.ca + w0 * self.extra
+            cb = self.ca + w1 * self.extra
+        v = (self.w - w0) / max(w1 - w0, 1e-12)
+        return RuledFit(self.basis, self.basis, ca, cb, self.u.copy(), v, self.distances.copy(),
+                        self.iterations, self.converged, [self.rms])
+
+
+def _terms(kind, basis, ca, extra):
+    def terms(u, w):
+        a, da, dda = basis(u) @ ca, basis(u, 1) @ ca, basis(u, 2) @ ca
+        ww = w[:, None]
+        if kind == "cone":
+            return extra + ww * (a - extra), ww * da, a - extra, ww * dda, da
+        return a + ww * extra, da, np.broadcast_to(extra, a.shape), dda, np.zeros_like(a)
+
+    return terms
+
+
+def _design(kind, basis, u, w):
+    b = basis(u)
+    if kind == "cone":
+        return np.hstack([w[:, None] * b, (1.0 - w)[:, None]])
+    return np.hstack([b, w[:, None]])
+
+
+def fit_family(kind, points, u, w, basis, ca, extra, iterations=25, tol=1e-8, mu=1e-5):
+    """Fit a general cone or cylinder from a start (rail ``ca`` and apex/direction ``extra``)."""
+    k = basis.size
+    terms = _terms(kind, basis, ca, extra)
+    u, w = project_with(points, terms, u, w, steps=6)
+    s, su, sv, _, _ = terms(u, w)
+    n = unit_normals(su, sv)
+    d = np.einsum("ij,ij->i", points - s, n)
+    prev = float(np.sqrt(np.mean(d**2)))
+    converged = False
+    it = 0
+    for it in range(1, iterations + 1):  # noqa: B007 (reported after the loop)
+        c = solve_control_points(points, _design(kind, basis, u, w), n, mu,
+                                 previous=np.vstack([ca, extra]))
+        ca, extra = c[:k], c[k]
+        terms = _terms(kind, basis, ca, extra)
+        u, w = project_with(points, terms, u, w)
+        s, su, sv, _, _ = terms(u, w)
+        n = unit_normals(su, sv)
+        d = np.einsum("ij,ij->i", points - s, n)
+        rms = float(np.sqrt(np.mean(d**2)))
+        if abs(prev - rms) <= tol * max(prev, 1e-12):
+            converged = True
+            break
+        prev = rms
+    return FamilyFit(kind, basis, ca, extra, u, w, d, it, converged)
+
+
+def rule_lines(fit, k=41):
+    """Points and unit directions of k rules of a ruled fit."""
+    us = np.linspace(0.0, 1.0, k)
+    a, b = fit.basis_a(us) @ fit.ca, fit.basis_b(us) @ fit.cb
+    d = b - a
+    length = np.linalg.norm(d, axis=1)
+    return a, d / length[:, None], float(length.mean())
+
+
+def start_cone(fit, points):
+    """Apex = least-squares meeting point of the fitted rules; None if they are near parallel."""
+    p, d, length = rule_lines(fit)
+    proj = np.eye(3)[None] - d[:, :, None] * d[:, None, :]
+    m = proj.sum(axis=0)
+    rhs = np.einsum("kij,kj->i", proj, p)
+    evals = np.linalg.eigvalsh(m)
+    if evals[0] < 1e-6 * evals[-1]:
+        return None
+    apex = np.linalg.solve(m, rhs)
+    size = float(np.ptp(points, axis=0).max())
+    if np.linalg.norm(apex - points.mean(axis=0)) > 200.0 * size:
+        return None  # rules nearly parallel: a cylinder, not a cone
+    # Rail a = rule points on the farthest side from the apex: the fitted rail a itself.
+    au = fit.basis_a(fit.u) @ fit.ca
+    rel = au - apex
+    w = np.einsum("ij,ij->i", points - apex, rel) / np.maximum(np.einsum("ij,ij->i", rel, rel),
+                                                                1e-300)
+    return fit.u.copy(), w, fit.ca.copy(), apex
+
+
+def start_cylinder(fit, points):
+    """Direction = mean rule direction (oriented a → b); t = distance along it from rail a."""
+    _, d, _ = rule_lines(fit)
+    direction = d.mean(axis=0)
+    direction /= np.linalg.norm(direction)
+    au = fit.basis_a(fit.u) @ fit.ca
+    t = np.einsum("ij,j->i", points - au, direction)
+    return fit.u.copy(), t, fit.ca.copy(), direction
+
+
+def fit_developable_families(points, fit, iterations=25):
+    """Cone and cylinder fits started from a ruled fit; list of FamilyFit (may be empty)."""
+    out = []
+    start = start_cone(fit, points)
+    if start is not None:
+        out.append(fit_family("cone", points, start[0], start[1], fit.basis_a, start[2],
+                              start[3], iterations))
+    u, t, ca, d = start_cylinder(fit, points)
+    out.append(fit_family("cylinder", points, u, t, fit.basis_a, ca, d, iterations))
+    return out

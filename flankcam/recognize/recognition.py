@@ -1,0 +1,334 @@
+"""Recognise one face of a (filtered) cloud as a ruled surface, with the evidence.
+
+Pipeline (paper §4.3 generalised; each step's module says more)::
+
+    profiles? ──yes──▶ initial (u, v) from profile stack / position along profile (both ways)
+        └─no──▶ rule families from the straight-support scan (unorganised clouds)
+    quick cubic fits on a sample ─▶ best start ─▶ rail bases by F-test (Bézier, B-spline)
+    ─▶ fit on all points (tangent distance + parameter correction, Huber) ─▶ u, v on [0, 1]²
+    ─▶ ruled verdict: F-test against a free bicubic model
+    ─▶ developable verdict: cone / cylinder sub-models (F-test) or det[a′, b − a, b′] = 0 test
+    ─▶ tool side: input normals, --viewpoint, or the default viewpoint far above +Z
+
+A face that is not ruled is a result, not an error: its best ruled fit comes back with
+``ruled=False`` and the same evidence.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from flankcam.errors import InputError, RecognitionError, TooFewPointsError, UsageError
+from flankcam.model import Cloud, Recognition, RuledPatch
+from flankcam.recognize.developable import (
+    fit_developable_families,
+    fit_family,
+    start_cone,
+    start_cylinder,
+)
+from flankcam.recognize.profiles import detect_profiles
+from flankcam.recognize.rails import RailBasis
+from flankcam.recognize.ruled import (
+    confirm_degrees,
+    elevate,
+    fit_ruled,
+    normalise_parameters,
+    reparametrise_u,
+    select_rail_bases,
+    surface_terms,
+    unit_normals,
+)
+from flankcam.recognize.unorganised import local_rule_evidence, rule_family_candidates
+from flankcam.recognize.verdicts import developable_test, family_test, fit_free, ruled_test
+
+METHODS = ("auto", "profiles", "unorganised", "delaunay", "hull")
+MIN_POINTS = 40
+# The default viewpoint is "far above +Z": ambiguous when a normal is within this angle of
+# horizontal or the normals point both up and down.
+DEFAULT_VIEW_MIN_DEG = 2.0
+
+
+def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alpha=1e-3,
+              seed=0, fit_sample=3000):
+    """Recognise the face in ``cloud`` (one four-sided face, already filtered).
+
+    Parameters
+    ----------
+    cloud : Cloud
+        Points in mm; normals, when present, point out of the material.
+    method : {"auto", "profiles", "unorganised", "delaunay", "hull"}
+        ``auto`` uses the profile stack when the cloud is made of scan profiles, the
+        unorganised path otherwise. ``delaunay`` and ``hull`` are the paper's §4.1 / §4.2 seed
+        methods, kept for comparison (see :mod:`flankcam.recognize.seeds`).
+    viewpoint : (3,) float, optional
+        A point on the tool side (mm). Default: far above +Z (used only without input normals).
+    require_tool_side : bool
+        Raise :class:`RecognitionError` when the tool side is ambiguous; otherwise record it as
+        undetermined in the statistics and keep ``normal_sign`` = +1.
+    alpha : float
+        Level of the statistical tests (ruled, developable, rail degrees use 0.01).
+    seed : int
+        Seed of every random choice (samples of the cloud).
+    fit_sample : int
+        Points used for the start and the degree selection (the final fit uses all points).
+
+    Returns
+    -------
+    Recognition
+    """
+    if method not in METHODS:
+        raise UsageError(f"`method` must be one of {', '.join(METHODS)}, got {method!r}")
+    if not 0.0 < alpha < 0.5:
+        raise UsageError(f"`alpha` must be in (0, 0.5), got {alpha}")
+    if not isinstance(cloud, Cloud):
+        cloud = Cloud(np.asarray(cloud, dtype=np.float64))
+    pts = cloud.points
+    if len(pts) < MIN_POINTS:
+        raise TooFewPointsError(
+            f"recognition needs at least {MIN_POINTS} points, got {len(pts)}"
+            + (f" ({cloud.source})" if cloud.source else ""))
+    if not np.all(np.isfinite(pts)):
+        raise InputError("the cloud holds non-finite coordinates (NaN or inf)")
+    if viewpoint is not None:
+        viewpoint = np.asarray(viewpoint, dtype=np.float64).reshape(-1)
+        if viewpoint.shape != (3,) or not np.all(np.isfinite(viewpoint)):
+            raise UsageError(f"`viewpoint` must be three finite numbers X,Y,Z, got {viewpoint}")
+    timings = {}
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    # Centre internally (survey coordinates keep their precision); shift back at the end.
+    offset = pts.mean(axis=0)
+    points = pts - offset
+    extent = float(np.ptp(points, axis=0).max())
+    if extent <= 0:
+        raise RecognitionError("all points coincide: no surface to recognise")
+    n = len(points)
+    sub = np.sort(rng.choice(n, size=min(n, fit_sample), replace=False))
+    meta = {"method_requested": method, "n_points": int(n)}
+
+    if method in ("delaunay", "hull"):
+        from flankcam.recognize.seeds import seed_method
+
+        patch = seed_method(method, points, offset, cloud, viewpoint, require_tool_side, alpha,
+                            rng, sub)
+        timings["total"] = time.perf_counter() - t0
+        return Recognition((patch,), method, cloud.source, timings, meta)
+
+    # ---- start: profiles or rule families
+    scan = None
+    if method in ("auto", "profiles"):
+        scan = detect_profiles(points, rng)
+        if scan is None and method == "profiles":
+            raise RecognitionError(
+                "no scan profiles found in the cloud (no direction in which the points form "
+                "parallel planar profiles); use --method unorganised")
+    timings["profiles"] = time.perf_counter() - t0
+    candidates = []
+    if scan is not None:
+        meta["profiles"] = scan.summary()
+        candidates.append({"label": "rules across the profiles", "u": scan.along,
+                           "v": scan.across})
+        candidates.append({"label": "rules along the profiles", "u": scan.across,
+                           "v": scan.along})
+    used = "profiles" if scan is not None else "unorganised"
+    if scan is None or method == "auto":
+        # In auto mode the straight-support scan competes with the profile starts: a profile
+        # stack says how the cloud was made, not which way the rules run.
+        for c in rule_family_candidates(points, rng):
+            c["label"] = (f"rule family φ = {np.degrees(c['phi']):.1f}°, fan {c['fan']:.3f} "
+                          f"(graph residual {c['rms']:.4f} mm)")
+            candidates.append(c)
+    if not candidates:
+        raise RecognitionError("no starting rule family found (degenerate cloud)")
+    t1 = time.perf_counter()
+    cubic = RailBasis.bezier(3)
+    quick = [fit_ruled(points[sub], c["u"][sub], c["v"][sub], cubic, cubic, iterations=15)
+             for c in candidates]
+    best_rss = min(q.rss for q in quick)
+    tol = best_rss * (1.0 + 3.0 * np.sqrt(2.0 / len(sub)))
+    lengths = [np.mean(np.linalg.norm(q.cb[[0, -1]] - q.ca[[0, -1]], axis=1)) for q in quick]
+    # Statistically equal starts (a doubly ruled face): rules across the short side, which is
+    # where a flank cutter's axis goes.
+    choice = min((i for i, q in enumerate(quick) if q.rss <= tol), key=lambda i: lengths[i])
+    meta["starts"] = [{"label": c["label"], "rms": q.rms, "mean_rule_length": float(ln),
+                       "chosen": i == choice}
+                      for i, (c, q, ln) in enumerate(zip(candidates, quick, lengths,
+                                                         strict=True))]
+    start = candidates[choice]
+    timings["start"] = time.perf_counter() - t1
+
+    # ---- rails by statistics, then all points
+    t2 = time.perf_counter()
+    basis_a, basis_b, sub_fit, table = select_rail_bases(points[sub], quick[choice].u,
+                                                         quick[choice].v)
+    timings["rail_degrees"] = time.perf_counter() - t2
+    t3 = time.perf_counter()
+    full = fit_ruled(points, start["u"], start["v"], basis_a, basis_b, iterations=12,
+                     robust=True, ca=sub_fit.ca, cb=sub_fit.cb)
+    full = normalise_parameters(full, points, robust=True)
+    full, confirm = confirm_degrees(points, full)
+    table = table + [dict(c, scope="all points") for c in confirm]
+    timings["fit"] = time.perf_counter() - t3
+
+    # ---- ruled verdict
+    t4 = time.perf_counter()
+    # Nested comparison: the ruled model with its rails in the free model's u basis (the
+    # chosen rails are a special case) against the free model, so the test is about the
+    # straightness of the rules, not about the rail degree.
+    u_basis = max((full.basis_a, full.basis_b), key=lambda b: b.size).elevated_to(3)
+    ruled_cmp = full
+    if (full.basis_a, full.basis_b) != (u_basis, u_basis):
+        ruled_cmp = fit_ruled(points, full.u, full.v, u_basis, u_basis, iterations=6,
+                              ca=elevate(full.basis_a, full.ca, u_basis),
+                              cb=elevate(full.basis_b, full.cb, u_basis))
+        if ruled_cmp.rss > full.rss:
+            ruled_cmp = full
+    free = fit_free(points, ruled_cmp.u, ruled_cmp.v, u_basis)
+    ruled_ev = ruled_test(ruled_cmp, points, free, alpha)
+    ruled_ev["rails_rms"] = full.rms
+    ruled_ev["rails_max"] = float(np.max(np.abs(full.distances)))
+    timings["ruled_test"] = time.perf_counter() - t4
+
+    # ---- developable verdict
+    t5 = time.perf_counter()
+    sigma = ruled_ev["noise_sigma"]
+    dev_ev = developable_test(full, sigma, alpha)
+    final = full
+    families = []
+    family_used = None
+    if ruled_ev["ruled"]:
+        sub_norm = normalise_parameters(sub_fit, points[sub])
+        fams = fit_developable_families(points[sub], sub_norm)
+        families = [family_test(f, sub_norm, len(sub), alpha) for f in fams]
+        accepted = [(ev["p_value"], f) for ev, f in zip(families, fams, strict=True)
+                    if ev["accepted"]]
+        if accepted:
+            _, fam = max(accepted, key=lambda t: t[0])
+            begin = start_cone(full, points) if fam.kind == "cone" else start_cylinder(full,
+                                                                                       points)
+            if begin is not None:
+                fam_full = fit_family(fam.kind, points, begin[0], begin[1], full.basis_a,
+                                      begin[2], begin[3], iterations=12)
+                final = reparametrise_u(fam_full.as_ruled(points))
+                family_used = fam.kind
+                fam_ev = family_test(fam_full, full, n, alpha)
+                fam_ev["scope"] = "all points"
+                families.append(fam_ev)
+    developable = bool(ruled_ev["ruled"] and (family_used is not None
+                                                or dev_ev["det_test_developable"]))
+    timings["developable_test"] = time.perf_counter() - t5
+
+    # ---- local evidence, tool side, patch
+    seeds = np.sort(rng.choice(n, size=min(n, 200), replace=False))
+    a_s = final.basis_a(final.u[seeds]) @ final.ca
+    b_s = final.basis_b(final.u[seeds]) @ final.cb
+    rule_dirs = (b_s - a_s) / np.linalg.norm(b_s - a_s, axis=1, keepdims=True)
+    local_ev = local_rule_evidence(points, rule_dirs, seeds)
+    ca = final.ca + offset
+    cb = final.cb + offset
+    rails = (final.basis_a.rail(ca), final.basis_b.rail(cb))
+    patch0 = RuledPatch(rails, 1.0, ruled_ev["ruled"], developable)
+    sign, side = tool_side(patch0, cloud, final, viewpoint, require_tool_side)
+    statistics = {
+        "method": used,
+        "ruled_test": ruled_ev,
+        "developable_test": dict(dev_ev, families=families, family=family_used,
+                                 verdict=developable),
+        "rails": {"a": final.basis_a.label(), "b": final.basis_b.label(),
+                  "selection": table},
+        "fit": {"rms": final.rms, "max": float(np.max(np.abs(final.distances))),
+                "iterations": int(full.iterations), "converged": bool(full.converged)},
+        "local_evidence": local_ev,
+        "tool_side": side,
+        "boundaries": boundary_summary(final, scan),
+    }
+    patch = RuledPatch(rails, sign, ruled_ev["ruled"], developable, _json_ready(statistics),
+                       cloud.source)
+    timings["total"] = time.perf_counter() - t0
+    meta["timings_s"] = {k: round(v, 4) for k, v in timings.items()}
+    return Recognition((patch,), used, cloud.source, timings, _json_ready(meta))
+
+
+def boundary_summary(fit, scan):
+    """The four boundaries of the patch: rails a = S(·, 0), b = S(·, 1), rules u = 0 and u = 1."""
+    out = {"rail_a": "S(u, 0)", "rail_b": "S(u, 1)", "first_rule": "S(0, v)",
+           "last_rule": "S(1, v)"}
+    if scan is not None:
+        b = scan.boundaries()
+        out["paper_boundaries_points"] = {k: int(len(v)) for k, v in b.items()}
+    return out
+
+
+def tool_side(patch, cloud, fit, viewpoint, require):
+    """Sign making ``patch.normal`` point to the tool side, and how it was decided.
+
+    Input normals (out of the material) win; then ``viewpoint`` (the tool side faces it); then
+    the default viewpoint far above +Z, refused when the patch is near-vertical.
+    """
+    g = np.linspace(0.0, 1.0, 11)
+    uu, vv = np.meshgrid(g, g, indexing="ij")
+    n = patch.normal(uu.ravel(), vv.ravel())
+    centre_n = patch.normal(np.array([0.5]), np.array([0.5]))[0]
+    if cloud.normals is not None:
+        idx = np.arange(0, len(fit.u), max(1, len(fit.u) // 2000))
+        _, su, sv = surface_terms(fit.basis_a, fit.basis_b, fit.ca, fit.cb, fit.u[idx],
+                                  fit.v[idx])
+        np_ = unit_normals(su, sv)
+        agree = np.einsum("ij,ij->i", np_, cloud.normals[idx])
+        score = float(np.mean(np.sign(agree)))
+        if abs(score) < 0.5:
+            if require:
+                raise RecognitionError(
+                    "the cloud's normals disagree on the material side (half point each way); "
+                    "fix the normals or give --viewpoint X,Y,Z")
+            return 1.0, {"source": "undetermined", "reason": "input normals inconsistent"}
+        sign = 1.0 if score > 0 else -1.0
+        return sign, {"source": "input normals", "agreement": abs(score),
+                      "tool_side_normal": (sign * centre_n).tolist()}
+    if viewpoint is not None:
+        pts = patch.point(uu.ravel(), vv.ravel())
+        d = viewpoint - pts
+        dots = np.einsum("ij,ij->i", n, d) / np.maximum(np.linalg.norm(d, axis=1), 1e-300)
+        if np.all(dots > 0) or np.all(dots < 0):
+            sign = 1.0 if dots[0] > 0 else -1.0
+            return sign, {"source": "viewpoint", "viewpoint": viewpoint.tolist(),
+                          "tool_side_normal": (sign * centre_n).tolist()}
+        if require:
+            raise RecognitionError(
+                f"viewpoint {viewpoint.tolist()} sees the patch from both sides; give a point "
+                "clearly on the tool side")
+        return 1.0, {"source": "undetermined", "reason": "viewpoint on both sides"}
+    nz = n[:, 2]
+    limit = np.sin(np.radians(DEFAULT_VIEW_MIN_DEG))
+    if np.all(nz > limit) or np.all(nz < -limit):
+        sign = 1.0 if nz[0] > 0 else -1.0
+        return sign, {"source": "default viewpoint far above +Z",
+                      "min_normal_z": float(np.min(np.abs(nz))),
+                      "tool_side_normal": (sign * centre_n).tolist()}
+    reason = (f"the patch is near-vertical for the default viewpoint far above +Z (normal z "
+              f"from {nz.min():+.3f} to {nz.max():+.3f}: within {DEFAULT_VIEW_MIN_DEG:g}° of "
+              "horizontal or on both sides)")
+    if require:
+        raise RecognitionError(
+            f"tool side is ambiguous: {reason}; give --viewpoint X,Y,Z (a point on the tool "
+            "side) or a cloud with normals")
+    return 1.0, {"source": "undetermined", "reason": reason}
+
+
+def _json_ready(obj):
+    if isinstance(obj, dict):
+        return {str(k): _json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_ready(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _json_ready(obj.tolist())
+    if isinstance(obj, np.bool_ | bool):
+        return bool(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating | float):
+        v = float(obj)
+        return v if np.isfinite(v) else None
+    return obj

@@ -1,0 +1,461 @@
+"""Least-squares fit of a ruled surface S(u, v) = (1 − v)·a(u) + v·b(u) to all points.
+
+The rails a, b share one parameter u (rule u joins a(u) to b(u)). With the point parameters
+(u_i, v_i) fixed, S is linear in the control points of both rails, so a fit alternates
+
+1. control points by linear least squares — the first pass on point distances (PDM), then on
+   the *tangent distance* (TDM, Wang, Pottmann & Liu 2006): the squared distance to the
+   tangent plane at the foot point plus μ times the tangential part, which converges in a few
+   steps where plain parameter correction crawls;
+2. parameter correction: each point's (u_i, v_i) moved to its foot point on the new surface by
+   Gauss–Newton steps on |S(u, v) − p|² (Hoschek's parameter correction).
+
+The paper (§4.3) fits profiles separately and joins points "of the same level"; this fit uses
+every point at once, so the rails are determined by the whole patch, not only the boundary.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import f as f_dist
+
+from flankcam.recognize.rails import RailBasis
+
+_CHUNK = 40000
+
+
+def surface_terms(basis_a, basis_b, ca, cb, u, v, second=False):
+    """S, S_u, S_v (and S_uu, S_uv when ``second``) at parameters (u, v); each (m, 3)."""
+    ders = (0, 1, 2) if second else (0, 1)
+    ma = [basis_a(u, k) for k in ders]
+    mb = ma if basis_b == basis_a else [basis_b(u, k) for k in ders]
+    a, b = ma[0] @ ca, mb[0] @ cb
+    da, db = ma[1] @ ca, mb[1] @ cb
+    vv = v[:, None]
+    s = a + vv * (b - a)
+    su = da + vv * (db - da)
+    sv = b - a
+    if not second:
+        return s, su, sv
+    dda, ddb = ma[2] @ ca, mb[2] @ cb
+    return s, su, sv, dda + vv * (ddb - dda), db - da
+
+
+def unit_normals(su, sv):
+    n = np.cross(su, sv)
+    norm = np.linalg.norm(n, axis=1, keepdims=True)
+    return n / np.where(norm > 0, norm, 1.0)
+
+
+def project_points(points, basis_a, basis_b, ca, cb, u, v, steps=4, u_limits=(-0.5, 1.5)):
+    """Foot points: (u, v) minimising |S(u, v) − p| by Newton steps (Gauss–Newton fallback).
+
+    Returns
+    -------
+    u, v : (m,) float
+    """
+
+    def terms(uu, vv):
+        return surface_terms(basis_a, basis_b, ca, cb, uu, vv, second=True)
+
+    return project_with(points, terms, u, v, steps, u_limits)
+
+
+def project_with(points, terms, u, v, steps=4, u_limits=(-0.5, 1.5)):
+    """Newton foot-point steps for any surface given by ``terms(u, v) -> S, Su, Sv, Suu, Suv``."""
+    u = np.array(u, dtype=np.float64)
+    v = np.array(v, dtype=np.float64)
+    for _ in range(steps):
+        s, su, sv, suu, suv = terms(u, v)
+        r = s - points
+        g1 = np.einsum("ij,ij->i", su, r)
+        g2 = np.einsum("ij,ij->i", sv, r)
+        h11 = np.einsum("ij,ij->i", su, su) + np.einsum("ij,ij->i", suu, r)
+        h12 = np.einsum("ij,ij->i", su, sv) + np.einsum("ij,ij->i", suv, r)
+        h22 = np.einsum("ij,ij->i", sv, sv)
+        det = h11 * h22 - h12**2
+        bad = (det <= 1e-12 * (h11 * h22 + 1e-300)) | (h11 <= 0)
+        if np.any(bad):  # Gauss–Newton where the full Hessian is not positive definite
+            h11 = np.where(bad, np.einsum("ij,ij->i", su, su), h11)
+            h12 = np.where(bad, np.einsum("ij,ij->i", su, sv), h12)
+            det = h11 * h22 - h12**2
+        det = np.where(np.abs(det) > 1e-300, det, 1e-300)
+        du = -(h22 * g1 - h12 * g2) / det
+        dv = -(h11 * g2 - h12 * g1) / det
+        # Keep a step from jumping across the patch (a far foot point is a wrong one).
+        du = np.clip(du, -0.25, 0.25)
+        u = np.clip(u + du, *u_limits)
+        v = v + dv
+    return u, v
+
+
+def _design(basis_a, basis_b, u, v):
+    return np.hstack([(1.0 - v)[:, None] * basis_a(u), v[:, None] * basis_b(u)])
+
+
+def solve_control_points(points, g, normals=None, mu=1e-5, weights=None, previous=None,
+                         damping=1e-7):
+    """Control points of both rails, stacked (m, 3), by weighted least squares.
+
+    Minimises Σ w_i [ (n_i·(S_i − p_i))² + μ |(I − n_i n_iᵀ)(S_i − p_i)|² ] with S_i = g_i C,
+    plus a Levenberg–Marquardt term λ|C − C_prev|² (λ = ``damping`` × mean diagonal): with the
+    foot points fixed, the first term is the Gauss–Newton step of the orthogonal distance
+    (envelope theorem: ∂d_i/∂C = n_i·∂S/∂C at the foot point), and the tangential and damping
+    terms only hold the directions it leaves free (sliding along the surface). Without
+    normals the plain point distance Σ w_i |S_i − p_i|².
+
+    """
+    n_pts, m = g.shape
+    w = np.ones(n_pts) if weights is None else weights
+    # einsum, not BLAS: tall-skinny products thrash OpenBLAS threads on a loaded machine.
+    gw = g * w[:, None]
+    gtg = np.einsum("ik,il->kl", gw, g)
+    gtp = np.einsum("ik,ia->ka", gw, points)
+    if normals is None:
+        reg = 1e-12 * np.trace(gtg) / m * np.eye(m)
+        return np.linalg.solve(gtg + reg, gtp)
+    a = mu * np.kron(gtg, np.eye(3))
+    rhs = mu * gtp.reshape(-1)
+    for lo in range(0, n_pts, _CHUNK):
+        sl = slice(lo, lo + _CHUNK)
+        jn = (g[sl, :, None] * normals[sl, None, :]).reshape(-1, 3 * m)
+        d = np.einsum("ij,ij->i", normals[sl], points[sl])
+        jw = jn * ((1.0 - mu) * w[sl])[:, None]
+        a += np.einsum("ik,il->kl", jw, jn)
+        rhs += np.einsum("ik,i->k", jw, d)
+    lam = max(damping, 1e-12) * np.trace(a) / (3 * m)
+    a += lam * np.eye(3 * m)
+    if previous is not None:
+        rhs += lam * np.asarray(previous).reshape(-1)
+    return np.linalg.solve(a, rhs).reshape(m, 3)
+
+
+def effective_params(g, normals, damping=1e-7):
+    """Degrees of freedom a fit spends on the orthogonal distances: trace of the hat matrix.
+
+    The linearised distance model has Jacobian J = [g_ik n_i] (n, 3m); with the fit's damping
+    λ the effective number of parameters is Σ s_j / (s_j + λ) over the eigenvalues s_j of JᵀJ —
+    between the number of control points (flat patch: only normal moves count) and three times
+    that (curved patch: a tangential move of a control point bends the surface too).
+    """
+    m = g.shape[1]
+    a = np.zeros((3 * m, 3 * m))
+    for lo in range(0, len(g), _CHUNK):
+        sl = slice(lo, lo + _CHUNK)
+        jn = (g[sl, :, None] * normals[sl, None, :]).reshape(-1, 3 * m)
+        a += np.einsum("ik,il->kl", jn, jn)
+    s = np.clip(np.linalg.eigvalsh(a), 0.0, None)
+    lam = max(damping, 1e-12) * np.trace(a) / (3 * m)
+    return float(np.sum(s / (s + lam)))
+
+
+def ruled_effective_params(points, fit):
+    """:func:`effective_params` of a ruled fit at its foot points."""
+    _, su, sv = surface_terms(fit.basis_a, fit.basis_b, fit.ca, fit.cb, fit.u, fit.v)
+    return effective_params(_design(fit.basis_a, fit.basis_b, fit.u, fit.v), unit_normals(su, sv))
+
+
+@dataclass
+class RuledFit:
+    """A ruled surface fitted to points, with each point's foot parameters.
+
+    Attributes
+    ----------
+    basis_a, basis_b : RailBasis
+    ca, cb : (k, 3) float
+        Control points of rails a and b, mm.
+    u, v : (n,) float
+        Foot-point parameters of the points.
+    distances : (n,) float
+        Signed distance (p − S)·n along the (unoriented) unit normal, mm.
+    iterations : int
+    converged : bool
+    history : list of float
+        RMS distance after each iteration, mm.
+    """
+
+    basis_a: RailBasis
+    basis_b: RailBasis
+    ca: np.ndarray
+    cb: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+    distances: np.ndarray
+    iterations: int
+    converged: bool
+    history: list = field(default_factory=list)
+
+    @property
+    def rss(self):
+        return float(np.sum(self.distances**2))
+
+    @property
+    def rms(self):
+        return float(np.sqrt(np.mean(self.distances**2)))
+
+    @property
+    def n_params(self):
+        """Shape parameters counted one per control point (its normal component)."""
+        return self.basis_a.size + self.basis_b.size
+
+    def rails(self):
+        return self.basis_a.rail(self.ca), self.basis_b.rail(self.cb)
+
+
+def _distances(points, basis_a, basis_b, ca, cb, u, v):
+    s, su, sv = surface_terms(basis_a, basis_b, ca, cb, u, v)
+    n = unit_normals(su, sv)
+    return np.einsum("ij,ij->i", points - s, n), n
+
+
+def _huber_weights(d, scale, k=2.5):
+    if not scale > 0:
+        return np.ones_like(d)
+    a = np.abs(d) / (k * scale)
+    return np.where(a <= 1.0, 1.0, 1.0 / np.maximum(a, 1e-300))
+
+
+def fit_ruled(points, u, v, basis_a, basis_b, iterations=40, tol=1e-7, mu=1e-5, robust=False,
+              ca=None, cb=None):
+    """Fit rails a, b (in the given bases) to ``points`` from initial parameters (u, v).
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    u, v : (n,) float
+        Initial parameters (rule u, position v along the rule).
+    basis_a, basis_b : RailBasis
+    iterations : int
+        Maximum TDM + parameter-correction rounds.
+    tol : float
+        Stop when the RMS changes by less than ``tol`` relatively.
+    robust : bool
+        Huber weights (k = 2.5 × MAD scale) against points left by the filter.
+    ca, cb : (k, 3) float, optional
+        Warm start (skips the first point-distance solve).
+
+    Returns
+    -------
+    RuledFit
+    """
+    points = np.asarray(points, dtype=np.float64)
+    u = np.asarray(u, dtype=np.float64).copy()
+    v = np.asarray(v, dtype=np.float64).copy()
+    ka = basis_a.size
+    weights = None
+    if ca is None or cb is None:
+        c = solve_control_points(points, _design(basis_a, basis_b, u, v))
+        ca, cb = c[:ka], c[ka:]
+    u, v = project_points(points, basis_a, basis_b, ca, cb, u, v)
+    d, n = _distances(points, basis_a, basis_b, ca, cb, u, v)
+    history = [float(np.sqrt(np.mean(d**2)))]
+    best = (history[0], ca, cb, u, v, d)
+    converged = False
+    worse = 0
+    it = 0
+    for it in range(1, iterations + 1):  # noqa: B007 (reported after the loop)
+        if robust:
+            scale = 1.4826 * np.median(np.abs(d - np.median(d)))
+            weights = _huber_weights(d, scale)
+        c = solve_control_points(points, _design(basis_a, basis_b, u, v), n, mu, weights,
+                                 previous=np.vstack([ca, cb]))
+        ca, cb = c[:ka], c[ka:]
+        u, v = project_points(points, basis_a, basis_b, ca, cb, u, v, steps=2)
+        d, n = _distances(points, basis_a, basis_b, ca, cb, u, v)
+        rms = float(np.sqrt(np.mean(d**2)))
+        prev = history[-1]
+        history.append(rms)
+        if rms < best[0]:
+            best = (rms, ca, cb, u, v, d)
+            worse = 0
+        else:
+            worse += 1
+            if worse >= 3 or not np.isfinite(rms):  # diverging: keep the best state
+                break
+        if abs(prev - rms) <= tol * max(prev, 1e-12):
+            converged = True
+            break
+    _, ca, cb, u, v, d = best
+    return RuledFit(basis_a, basis_b, ca, cb, u, v, d, it, converged, history)
+
+
+def normalise_parameters(fit, points, iterations=6, robust=False):
+    """Re-map u and v affinely so that the points span [0, 1]² exactly, then re-fit.
+
+    The rails become the boundary curves of the four-sided patch: a = S(·, 0) and b = S(·, 1)
+    pass along the first and last points across the rules, rules u = 0 and u = 1 along the
+    first and last rules.
+    """
+    u0, u1 = float(fit.u.min()), float(fit.u.max())
+    v0, v1 = float(fit.v.min()), float(fit.v.max())
+    u = (fit.u - u0) / max(u1 - u0, 1e-12)
+    v = (fit.v - v0) / max(v1 - v0, 1e-12)
+    out = fit_ruled(points, u, v, fit.basis_a, fit.basis_b, iterations=iterations, robust=robust)
+    return out
+
+
+def f_test(rss_small, p_small, rss_big, p_big, n):
+    """Extra-sum-of-squares F-test of a nested model; returns (F, p-value, df1, df2).
+
+    Degrees of freedom may be fractional (effective parameters).
+    """
+    df1 = p_big - p_small
+    df2 = n - p_big
+    if df1 <= 0 or df2 <= 0 or rss_big <= 0:
+        return 0.0, 1.0, float(df1), float(df2)
+    fstat = ((rss_small - rss_big) / df1) / (rss_big / df2)
+    fstat = max(float(fstat), 0.0)
+    return fstat, float(f_dist.sf(fstat, df1, df2)), float(df1), float(df2)
+
+
+def select_rail_bases(points, u, v, max_degree=10, max_spans=32, alpha=0.01, iterations=12):
+    """Choose the rail bases by statistics, not by hand (the paper's spurious high-order terms).
+
+    Bézier degrees n = 1, 2, …: the lowest n that fits as well as n + 2 (extra-sum-of-squares
+    F-test at level ``alpha``; two steps so a symmetric rail, whose odd terms do not help, does
+    not stop the search early); then each rail alone is lowered while the loss stays
+    insignificant. When even ``max_degree`` is significantly beaten by a cubic B-spline with
+    enough spans (one segment cannot follow the rail), the spline with the fewest spans that is
+    as good as twice its spans is used.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+        Usually a sample of the patch (a few thousand points).
+    u, v : (n,) float
+        Parameters from a first fit; every candidate starts from them.
+
+    Returns
+    -------
+    basis_a, basis_b : RailBasis
+    fit : RuledFit
+        The fit with the chosen bases on these points.
+    table : list of dict
+        Per candidate: rails, RMS, parameters, and the F-test against the next-but-one model.
+    """
+    n = len(points)
+    cache = {}
+
+    def fit(ba, bb):
+        key = (ba, bb)
+        if key not in cache:
+            cache[key] = fit_ruled(points, u, v, ba, bb, iterations=iterations)
+        return cache[key]
+
+    def compare(small, big):
+        return f_test(small.rss, small.n_params, big.rss, big.n_params, n)
+
+    table = []
+    chosen = None
+    for deg in range(1, max_degree - 1):
+        b, b2 = RailBasis.bezier(deg), RailBasis.bezier(deg + 2)
+        f_small, f_big = fit(b, b), fit(b2, b2)
+        fstat, p, _, _ = compare(f_small, f_big)
+        table.append({"rails": b.label(), "rms": f_small.rms, "params": f_small.n_params,
+                      "against": b2.label(), "F": fstat, "p_value": p})
+        if p >= alpha:
+            chosen = f_small
+            break
+    if chosen is None:
+        top = fit(RailBasis.bezier(max_degree), RailBasis.bezier(max_degree))
+        spans = 2
+        spline = None
+        while spans <= max_spans:
+            s1, s2 = RailBasis.bspline(3, spans), RailBasis.bspline(3, 2 * spans)
+            f_small, f_big = fit(s1, s1), fit(s2, s2)
+            fstat, p, _, _ = compare(f_small, f_big)
+            table.append({"rails": s1.label(), "rms": f_small.rms, "params": f_small.n_params,
+                          "against": s2.label(), "F": fstat, "p_value": p})
+            if p >= alpha:
+                spline = f_small
+                break
+            spans *= 2
+        if spline is None:
+            spline = fit(RailBasis.bspline(3, max_spans), RailBasis.bspline(3, max_spans))
+        if spline.rss < top.rss:
+            if spline.n_params <= top.n_params:
+                chosen = spline
+            else:
+                _, p, _, _ = compare(top, spline)
+                chosen = spline if p < alpha else top
+        else:
+            chosen = top
+    # Per-rail reduction: one rail may need a lower degree than the other.
+    if chosen.basis_a.kind == "bezier":
+        ref = chosen
+        improved = True
+        while improved:
+            improved = False
+            for which in ("a", "b"):
+                ba, bb = chosen.basis_a, chosen.basis_b
+                deg = (ba if which == "a" else bb).degree
+                if deg <= 1:
+                    continue
+                lower = RailBasis.bezier(deg - 1)
+                ba2, bb2 = (lower, bb) if which == "a" else (ba, lower)
+                trial = fit(ba2, bb2)
+                fstat, p, _, _ = compare(trial, ref)
+                if p >= alpha:
+                    table.append({"rails": f"a {ba2.label()}, b {bb2.label()}",
+                                  "rms": trial.rms, "params": trial.n_params,
+                                  "against": f"a {ref.basis_a.label()}, b {ref.basis_b.label()}",
+                                  "F": fstat, "p_value": p})
+                    chosen = trial
+                    improved = True
+    return chosen.basis_a, chosen.basis_b, chosen, table
+
+
+def reparametrise_u(fit):
+    """Map u affinely so the points span [0, 1] without changing the surface.
+
+    Each rail is re-expressed as c(u₀ + (u₁ − u₀)·s) in its own basis: exact for a Bézier
+    (a polynomial of the same degree), a least-squares approximation for a B-spline.
+    """
+    u0, u1 = float(fit.u.min()), float(fit.u.max())
+    span = max(u1 - u0, 1e-12)
+    out = []
+    for basis, cp in ((fit.basis_a, fit.ca), (fit.basis_b, fit.cb)):
+        s = np.linspace(0.0, 1.0, 8 * basis.size)
+        target = basis(u0 + span * s) @ cp
+        new, *_ = np.linalg.lstsq(basis(s), target, rcond=None)
+        out.append(new)
+    return RuledFit(fit.basis_a, fit.basis_b, out[0], out[1], (fit.u - u0) / span, fit.v.copy(),
+                    fit.distances.copy(), fit.iterations, fit.converged, list(fit.history))
+
+
+def elevate(basis, cp, target):
+    """Control points of the same rail in a richer basis ``target`` (exact for Bézier ⊂ Bézier
+    or B-spline ⊂ B-spline with the same knots; least squares otherwise)."""
+    if basis == target:
+        return cp
+    s = np.linspace(0.0, 1.0, 8 * target.size)
+    new, *_ = np.linalg.lstsq(target(s), basis(s) @ cp, rcond=None)
+    return new
+
+
+def confirm_degrees(points, fit, alpha=0.01, max_degree=12, iterations=6):
+    """Raise both Bézier rails by one degree while that is significant on *all* points.
+
+    The degrees come from a sample; with many more points a smaller misfit becomes visible.
+
+    Returns
+    -------
+    fit : RuledFit
+    steps : list of dict
+    """
+    steps = []
+    while fit.basis_a.kind == "bezier" and max(fit.basis_a.degree, fit.basis_b.degree) \
+            < max_degree:
+        ba = RailBasis.bezier(fit.basis_a.degree + 1)
+        bb = RailBasis.bezier(fit.basis_b.degree + 1)
+        trial = fit_ruled(points, fit.u, fit.v, ba, bb, iterations=iterations,
+                          ca=elevate(fit.basis_a, fit.ca, ba), cb=elevate(fit.basis_b, fit.cb, bb))
+        fstat, p, _, _ = f_test(fit.rss, fit.n_params, trial.rss, trial.n_params, len(points))
+        steps.append({"rails": f"a {ba.label()}, b {bb.label()}", "rms": trial.rms, "F": fstat,
+                      "p_value": p, "accepted": bool(p < alpha)})
+        if p >= alpha:
+            break
+        fit = trial
+    return fit, steps

@@ -1,0 +1,206 @@
+"""Rule directions of an unorganised cloud (random samples, merged views, mesh vertices).
+
+Nothing is assumed about how the cloud was made. Two pieces of evidence are used:
+
+* **Global rule family** (:func:`rule_family_candidates`). In the frame of the best-fit plane
+  (principal axes), a face that is a graph h(x, y) over that plane is ruled exactly when a
+  family of straight lines of the plane exists along which h is affine: a rule projects to a
+  line and its height varies linearly along it. The family is parametrised by its direction φ
+  and a fan rate m (lines ξ = c·(1 + m·η) in the frame turned by φ: all lines through one
+  point when the rules meet at an apex, as on a cone; m = 0 for parallel rules, as on a
+  cylinder). For each (φ, m) on a grid, h is fitted by α(c) + η·β(c) (Chebyshev polynomials
+  in c); the family with the smallest residual gives the initial rule u = c and position
+  v = η for the least-squares fit. This straight support is measured across the whole patch,
+  not only locally.
+* **Local asymptotic directions** (:func:`local_rule_evidence`). At seed points a quadric
+  z = ½(k₁₁x² + 2k₁₂xy + k₂₂y²) + … is fitted to the neighbours in the local tangent frame;
+  a rule of a ruled surface is an asymptotic direction (II(d, d) = 0). Seeds where II is
+  definite (elliptic, K > 0 beyond its uncertainty, like a sphere) cannot lie on any ruled
+  surface; the fitted rule direction is compared with the asymptotic directions elsewhere.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.polynomial import chebyshev
+from scipy.spatial import cKDTree
+
+
+def principal_frame(points):
+    """Centroid and principal axes (rows: largest spread first; the last is the plane normal)."""
+    centre = points.mean(axis=0)
+    q = points - centre
+    cov = q.T @ q / max(len(points) - 1, 1)
+    w, vecs = np.linalg.eigh(cov)
+    axes = vecs[:, ::-1].T
+    if np.linalg.det(axes) < 0:
+        axes[2] = -axes[2]
+    return centre, axes, w[::-1]
+
+
+def _family_residual(x, y, h, phi, fan, degree):
+    xi = x * np.cos(phi) + y * np.sin(phi)
+    eta = -x * np.sin(phi) + y * np.cos(phi)
+    den = 1.0 + fan * eta
+    if den.min() < 0.25:
+        return np.inf, None, None
+    c = xi / den
+    lo, hi = c.min(), c.max()
+    cn = 2.0 * (c - lo) / max(hi - lo, 1e-12) - 1.0
+    t = chebyshev.chebvander(cn, degree)
+    design = np.hstack([t, eta[:, None] * t])
+    # Normal equations by einsum (LAPACK's threaded lstsq thrashes on a loaded 2-core box).
+    ata = np.einsum("ik,il->kl", design, design)
+    ata += 1e-12 * np.trace(ata) / len(ata) * np.eye(len(ata))
+    coef = np.linalg.solve(ata, np.einsum("ik,i->k", design, h))
+    r = h - design @ coef
+    return float(np.sqrt(np.mean(r**2))), c, eta
+
+
+def rule_family_candidates(points, rng, sample=2500, degree=6, n_phi=36, fans=None):
+    """Candidate rule families of the face, best first.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    rng : numpy.random.Generator
+    sample : int
+        Points used for the scan (the fit later uses all of them).
+
+    Returns
+    -------
+    list of dict
+        ``u``, ``v`` (initial parameters of *all* points, in [0, 1]), ``phi``, ``fan``,
+        ``rms`` (residual of the graph fit on the sample, mm), ``direction`` (3D unit vector of
+        the mean rule).
+    """
+    centre, axes, _ = principal_frame(points)
+    local = (points - centre) @ axes.T
+    scale = max(np.abs(local[:, :2]).max(), 1e-12)
+    x, y, h = local[:, 0] / scale, local[:, 1] / scale, local[:, 2]
+    idx = rng.choice(len(points), size=min(sample, len(points)), replace=False)
+    idx.sort()
+    xs, ys, hs = x[idx], y[idx], h[idx]
+    if fans is None:
+        fans = np.linspace(-1.2, 1.2, 13)
+    phis = np.linspace(0.0, np.pi, n_phi, endpoint=False)
+    grid = np.full((len(phis), len(fans)), np.inf)
+    for i, phi in enumerate(phis):
+        for j, fan in enumerate(fans):
+            grid[i, j] = _family_residual(xs, ys, hs, phi, fan, degree)[0]
+    # Local minima in φ (periodic) — at most two families (a doubly ruled face has two).
+    best_per_phi = grid.min(axis=1)
+    order = np.argsort(best_per_phi)
+    picked = []
+    for i in order:
+        phi = phis[i]
+        if all(abs(((phi - p + np.pi / 2) % np.pi) - np.pi / 2) > np.radians(30) for p in picked):
+            picked.append(phi)
+        if len(picked) == 2:
+            break
+    out = []
+    dphi = phis[1] - phis[0]
+    dfan = fans[1] - fans[0]
+    for phi0 in picked:
+        i = int(np.argmin(np.abs(phis - phi0)))
+        j = int(np.argmin(grid[i]))
+        best = (grid[i, j], phi0, fans[j])
+        # Refine (φ, fan) on a finer local grid.
+        for step_phi, step_fan in ((dphi / 4, dfan / 4), (dphi / 16, dfan / 16)):
+            for p in best[1] + step_phi * np.arange(-4, 5):
+                for f in best[2] + step_fan * np.arange(-4, 5):
+                    r = _family_residual(xs, ys, hs, p, f, degree)[0]
+                    if r < best[0]:
+                        best = (r, p, f)
+        rms, phi, fan = best
+        if not np.isfinite(rms):
+            continue
+        _, c, eta = _family_residual(x, y, h, phi, fan, degree)
+        if c is None:  # the fan folds over outside the sample: parallel lines instead
+            fan = 0.0
+            _, c, eta = _family_residual(x, y, h, phi, fan, degree)
+        u = (c - c.min()) / max(np.ptp(c), 1e-12)
+        v = (eta - eta.min()) / max(np.ptp(eta), 1e-12)
+        d2 = np.array([-np.sin(phi), np.cos(phi)])
+        direction = d2[0] * axes[0] + d2[1] * axes[1]
+        out.append({"u": u, "v": v, "phi": float(phi), "fan": float(fan), "rms": rms,
+                    "direction": direction})
+    out.sort(key=lambda d: d["rms"])
+    return out
+
+
+def local_quadrics(points, seeds, k=30):
+    """Local quadric fits at ``seeds`` (indices into points).
+
+    Returns
+    -------
+    frames : (s, 3, 3) float
+        Rows: tangent t1, tangent t2, normal.
+    second : (s, 3) float
+        (k11, k12, k22): second fundamental form in the tangent frame, 1/mm.
+    second_se : (s, 3) float
+        Standard errors of those coefficients.
+    sigma : (s,) float
+        Residual standard deviation of each local fit, mm.
+    """
+    tree = cKDTree(points)
+    k = min(k, len(points))
+    _, nb = tree.query(points[seeds], k=k, workers=-1)
+    nbp = points[nb]
+    q = nbp - nbp.mean(axis=1, keepdims=True)
+    cov = np.einsum("sni,snj->sij", q, q)
+    _, vecs = np.linalg.eigh(cov)
+    frames = np.stack([vecs[:, :, 2], vecs[:, :, 1], vecs[:, :, 0]], axis=1)
+    rel = nbp - points[seeds][:, None, :]
+    loc = np.einsum("snj,sij->sni", rel, frames)
+    x, y, z = loc[..., 0], loc[..., 1], loc[..., 2]
+    design = np.stack([np.ones_like(x), x, y, 0.5 * x * x, x * y, 0.5 * y * y], axis=-1)
+    ata = np.einsum("snk,snl->skl", design, design)
+    atz = np.einsum("snk,sn->sk", design, z)
+    ata += 1e-15 * np.trace(ata, axis1=1, axis2=2)[:, None, None] * np.eye(6)
+    coef = np.linalg.solve(ata, atz[..., None])[..., 0]
+    res = z - np.einsum("snk,sk->sn", design, coef)
+    dof = max(k - 6, 1)
+    sigma = np.sqrt(np.sum(res**2, axis=1) / dof)
+    cov_coef = np.linalg.inv(ata) * (sigma**2)[:, None, None]
+    se = np.sqrt(np.maximum(np.diagonal(cov_coef, axis1=1, axis2=2), 0.0))
+    return frames, coef[:, 3:6], se[:, 3:6], sigma
+
+
+def local_rule_evidence(points, rule_directions, seeds, k=30):
+    """Compare fitted rule directions with local asymptotic directions at seed points.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    rule_directions : (s, 3) float
+        Unit rule direction of the fitted patch at each seed.
+    seeds : (s,) int
+
+    Returns
+    -------
+    dict (JSON-ready): ``seeds``, ``elliptic_fraction`` (share of seeds whose II is definite
+    beyond 3 standard errors — no straight line through them lies on the surface),
+    ``noise_sigma_local`` (median local residual σ, mm), ``II_along_rule_z`` (median |II(d,d)|
+    along the fitted rule over its standard error: ≈ 1 on a ruled face).
+    """
+    frames, second, se, sigma = local_quadrics(points, seeds, k)
+    k11, k12, k22 = second.T
+    det = k11 * k22 - k12**2
+    # Standard error of det by first-order propagation (coefficients taken independent).
+    det_se = np.sqrt((k22 * se[:, 0]) ** 2 + (k11 * se[:, 2]) ** 2 + (2 * k12 * se[:, 1]) ** 2)
+    elliptic = det > 3.0 * det_se
+    d = np.einsum("sij,sj->si", frames, rule_directions)
+    dx, dy = d[:, 0], d[:, 1]
+    nrm = np.hypot(dx, dy)
+    dx, dy = dx / np.maximum(nrm, 1e-12), dy / np.maximum(nrm, 1e-12)
+    ii = k11 * dx * dx + 2 * k12 * dx * dy + k22 * dy * dy
+    ii_se = np.sqrt((se[:, 0] * dx * dx) ** 2 + (2 * se[:, 1] * dx * dy) ** 2
+                    + (se[:, 2] * dy * dy) ** 2)
+    z = np.abs(ii) / np.maximum(ii_se, 1e-300)
+    return {
+        "seeds": int(len(seeds)),
+        "elliptic_fraction": float(np.mean(elliptic)),
+        "noise_sigma_local": float(np.median(sigma)),
+        "II_along_rule_z": float(np.median(z)),
+    }
