@@ -37,6 +37,7 @@ NORMAL_TOLERANCE = 1e-3
 """Candidate normal columns are kept when every row has norm 1 ± this."""
 
 _CHUNK_MIN_BYTES = 4 << 20  # below this one thread parses the whole block
+_CHUNKS_PER_THREAD = 4
 _PREAMBLE_MAX_LINES = 10_000  # header lines tolerated before the first data row
 
 
@@ -153,11 +154,14 @@ def _parse_native(fn, path, data, start, lineno, ncol, delim, max_rows, allow_na
     stop = len(data)
     nthreads = min(os.cpu_count() or 1, 4)
     if max_rows is not None or nthreads < 2 or stop - start < _CHUNK_MIN_BYTES:
-        cuts = [start, stop]
+        nthreads, cuts = 1, [start, stop]
     else:
+        # More chunks than threads, taken in turn by whichever thread is free: a thread that
+        # the OS leaves waiting (a busy machine) does not hold up the whole read.
+        nchunks = nthreads * _CHUNKS_PER_THREAD
         cuts = [start]
-        for k in range(1, nthreads):
-            nl = data.find(b"\n", start + (stop - start) * k // nthreads)
+        for k in range(1, nchunks):
+            nl = data.find(b"\n", start + (stop - start) * k // nchunks)
             if nl < 0 or nl + 1 <= cuts[-1]:
                 continue
             cuts.append(nl + 1)
@@ -176,15 +180,23 @@ def _parse_native(fn, path, data, start, lineno, ncol, delim, max_rows, allow_na
 
     buf = np.frombuffer(data, dtype=np.uint8)
 
-    def work(i):
-        results[i] = native.parse_rows(
-            fn, data, buf, cuts[i], cuts[i + 1], ncol, delim, out[row0[i] :], caps[i]
-        )
+    turn = iter(range(len(results)))
+    turn_lock = threading.Lock()
 
-    threads = [threading.Thread(target=work, args=(i,)) for i in range(1, len(results))]
+    def work():
+        while True:
+            with turn_lock:
+                i = next(turn, None)
+            if i is None:
+                return
+            results[i] = native.parse_rows(
+                fn, data, buf, cuts[i], cuts[i + 1], ncol, delim, out[row0[i] :], caps[i]
+            )
+
+    threads = [threading.Thread(target=work) for _ in range(nthreads - 1)]
     for t in threads:
         t.start()
-    work(0)
+    work()
     for t in threads:
         t.join()
     for rows, _, err in results:
