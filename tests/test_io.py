@@ -473,6 +473,15 @@ def test_pcd_binary_float_and_double(tmp_path):
     np.testing.assert_array_equal(c.normals, NRM)
 
 
+def test_pcd_padding_fields(tmp_path):
+    # PCL writes padding fields named "_", sometimes several of them
+    fields = ("x", "y", "z", "_", "_")
+    arr = np.hstack([PTS, np.zeros((3, 2))]).astype("<f4")
+    data = pcd_header("binary", 3, fields).encode() + arr.tobytes()
+    c = read_cloud(put(tmp_path, "pad.pcd", data))
+    np.testing.assert_array_equal(c.points, PTS.astype("<f4").astype(np.float64))
+
+
 def lzf_literals(raw):
     """A valid LZF stream made of literal runs only (liblzf's format)."""
     out = bytearray()

@@ -205,7 +205,13 @@ def _read_pcd(path, data):
             return arr[:, col[names.index(name)]]
     else:
         if kind == "binary":
-            dt = np.dtype([(n, "<" + t, (c,)) if c > 1 else (n, "<" + t) for n, t, c in dtypes])
+            # PCL pads with fields named "_", possibly several: numpy needs unique names.
+            dt = np.dtype(
+                [
+                    (f"f{i}", "<" + t, (c,)) if c > 1 else (f"f{i}", "<" + t)
+                    for i, (_, t, c) in enumerate(dtypes)
+                ]
+            )
             need = npts * dt.itemsize
             if len(data) - body < need:
                 raise CloudFormatError(
@@ -216,7 +222,7 @@ def _read_pcd(path, data):
             rec = np.frombuffer(data, dtype=dt, count=npts, offset=body)
 
             def get(name):
-                v = rec[name]
+                v = rec[f"f{names.index(name)}"]
                 return (v if v.ndim == 1 else v[:, 0]).astype(np.float64)
         else:
             if len(data) - body < 8:
@@ -235,9 +241,9 @@ def _read_pcd(path, data):
                 )
             raw = _lzf_decompress(path, src, int(usize))
             # Decompressed data is stored field by field (all x, then all y, ...).
-            starts, pos = {}, 0
-            for n, t, c in dtypes:
-                starts[n] = (pos, t, c)
+            starts, pos = [], 0
+            for _, t, c in dtypes:
+                starts.append((pos, t, c))
                 pos += npts * np.dtype(t).itemsize * c
             if pos > len(raw):
                 raise CloudFormatError(
@@ -247,7 +253,7 @@ def _read_pcd(path, data):
                 )
 
             def get(name):
-                p, t, c = starts[name]
+                p, t, c = starts[names.index(name)]
                 v = np.frombuffer(raw, dtype="<" + t, count=npts * c, offset=p)
                 return v.reshape(npts, c)[:, 0].astype(np.float64)
 
