@@ -168,7 +168,7 @@ def _parse_native(fn, path, data, start, lineno, ncol, delim, max_rows, allow_na
         cuts.append(stop)
     # Each chunk writes from its own upper bound on rows (a row takes at least 2*ncol bytes);
     # np.empty does not touch the pages, so the generous bound costs no memory, and saves
-    # counting newlines before parsing. The chunks are moved together afterwards.
+    # counting newlines before parsing. The chunks are joined afterwards.
     caps = [(cuts[i + 1] - cuts[i]) // (2 * ncol) + 1 for i in range(len(cuts) - 1)]
     if max_rows is not None:
         caps = [min(c, max_rows) for c in caps]
@@ -204,12 +204,10 @@ def _parse_native(fn, path, data, start, lineno, ncol, delim, max_rows, allow_na
             ln = lineno + data.count(b"\n", start, err)
             _check_line(path, data, err, ln, ncol, delim, lineno, allow_nan)
             return None  # the slow grammar accepts what the kernel refused: slow pass reads it
-    total = results[0][0]
-    for i in range(1, len(results)):
-        n = results[i][0]
-        out[total : total + n] = out[row0[i] : row0[i] + n]
-        total += n
-    arr = out[:total]
+    if len(results) == 1:
+        arr = out[: results[0][0]]
+    else:  # one copy closes the gaps (moving in place would overlap, and numpy would buffer)
+        arr = np.concatenate([out[row0[i] : row0[i] + r[0]] for i, r in enumerate(results)])
     return arr, results[-1][1]
 
 
