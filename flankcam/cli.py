@@ -201,10 +201,120 @@ def _run_posts(args):
     return 0
 
 
+# --------------------------------------------------------------------------- recognize
+
+
+def _viewpoint(text):
+    parts = text.replace(" ", "").split(",")
+    try:
+        values = [float(t) for t in parts]
+    except ValueError:
+        values = []
+    if len(values) != 3 or not all(abs(v) < float("inf") for v in values):
+        raise argparse.ArgumentTypeError(
+            f"--viewpoint must be three numbers X,Y,Z (mm), got {text!r}")
+    return values
+
+
+def _positive_int(name):
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {value}")
+        return value
+
+    return parse
+
+
+def _add_recognize(sub):
+    from flankcam.recognize.recognition import METHODS
+
+    p = sub.add_parser(
+        "recognize",
+        help="recognise a ruled surface in a cloud (paper §4): rails, rules, verdicts",
+        description="Recognise the face in CLOUD as a ruled surface S(u,v) = (1-v) a(u) + v b(u): "
+        "rails a, b (Bezier, degree chosen by F-test; B-spline when one segment cannot fit), "
+        "rules, and the verdicts ruled (F-test against a free bicubic model) and developable "
+        "(cone/cylinder sub-model or det[a', b-a, b'] = 0 within its uncertainty), with their "
+        "evidence. The cloud is filtered first (paper §3) unless --no-filter. Exit 0 whatever "
+        "the verdict. " + UNITS_NOTE,
+        epilog=EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("cloud", help="input cloud (.xyz .txt .asc .csv .pts .ply .pcd .stl .obj)")
+    p.add_argument("--json", metavar="OUT.json", help="write the recognition (patches, rails, "
+                   "rules, statistics, tool-side normal) as JSON")
+    p.add_argument("--rules", type=_positive_int("--rules"), metavar="N",
+                   help="print N rules in the paper's Fig. 4 style")
+    p.add_argument("--mesh", metavar="OUT.stl|.ply", help="write the rebuilt surface (trimesh)")
+    p.add_argument("--method", choices=METHODS, default="auto",
+                   help="profiles (scan profiles, any orientation), unorganised, delaunay "
+                   "(paper §4.1) or hull (paper §4.2); auto (default) picks the general ones")
+    p.add_argument("--viewpoint", type=_viewpoint, metavar="X,Y,Z",
+                   help="a point on the tool side, mm (default: far above +Z; input normals win)")
+    p.add_argument("--no-filter", action="store_true", help="skip the §3 filter")
+    p.add_argument("--accuracy", type=_positive_float("--accuracy"), default=None, metavar="P",
+                   help="filter: digitiser accuracy p, mm (default: estimated)")
+    p.add_argument("--sample", type=int, default=None, metavar="N",
+                   help="for .stl/.obj meshes: sample N points on the surface instead of vertices")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+
+
+def _run_recognize(args):
+    from flankcam.atomic import check_output_path
+    from flankcam.io import read_cloud
+    from flankcam.recognize.output import (
+        format_rules,
+        format_summary,
+        recognition_to_dict,
+        write_mesh,
+    )
+    from flankcam.recognize.recognition import recognize
+
+    if args.json:
+        check_output_path(args.json, [args.cloud])
+    if args.mesh:
+        check_output_path(args.mesh, [args.cloud])
+        if not args.mesh.lower().endswith((".stl", ".ply")):
+            raise UsageError(f"--mesh must end in .stl or .ply, got {args.mesh!r}")
+    cloud = read_cloud(args.cloud, sample=args.sample, seed=args.seed)
+    filter_line = None
+    meta = {}
+    if not args.no_filter:
+        from flankcam.recognize.filtering import filter_cloud
+
+        n_in = len(cloud)
+        result = filter_cloud(cloud, accuracy=args.accuracy, seed=args.seed,
+                              progress=not args.quiet)
+        cloud = result.cloud
+        meta["filter"] = result.to_dict()
+        filter_line = (f"filter       {n_in} -> {len(cloud)} points (sphere radius "
+                       f"{result.radius:.4f} mm)")
+    # The tool side is needed for the JSON the later stages read; printing the verdicts
+    # does not depend on it, so it may stay undetermined there (and says so).
+    rec = recognize(cloud, method=args.method, viewpoint=args.viewpoint,
+                    require_tool_side=bool(args.json), seed=args.seed)
+    rec.meta.update(meta)
+    _emit(args, format_summary(rec, args.cloud, filter_line))
+    if args.rules:
+        print(format_rules(rec.patches[0], args.rules))
+    if args.json:
+        payload = recognition_to_dict(rec)
+        payload["input"] = str(args.cloud)
+        _write_json(args.json, payload, [args.cloud])
+    if args.mesh:
+        write_mesh(rec.patches[0], args.mesh)
+    return 0
+
+
 # --------------------------------------------------------------------------- main
 
 COMMANDS = [
     ("filter", _add_filter, _run_filter),
+    ("recognize", _add_recognize, _run_recognize),
     ("posts", _add_posts, _run_posts),
 ]
 

@@ -161,3 +161,42 @@ def fit_developable_families(points, fit, iterations=25):
     u, t, ca, d = start_cylinder(fit, points)
     out.append(fit_family("cylinder", points, u, t, fit.basis_a, ca, d, iterations))
     return out
+
+
+def family_as_ruled(fam, ruled, points):
+    """The ruled patch with the family's rules, trimmed where the ruled fit's rails run.
+
+    A cone or cylinder fit leaves its rail free to slide along the generators (S = A + w(a − A)
+    and S = a + t·d are unchanged by a(u) → A + λ(u)(a(u) − A), a(u) + s(u)·d), so its own
+    rails are no boundary. For K rules of the ruled fit, the family's generator through the
+    rule's midpoint is taken (through the apex, or parallel to d) and its ends are the feet of
+    the ruled fit's rail points on that line; both rails are then least-squares fitted to these
+    ends in the ruled fit's bases, and the points re-projected.
+
+    Returns
+    -------
+    RuledFit
+    """
+    from flankcam.recognize.ruled import RuledFit, _distances, project_points
+
+    ba, bb = ruled.basis_a, ruled.basis_b
+    k = 8 * max(ba.size, bb.size) + 8
+    us = np.linspace(0.0, 1.0, k)
+    a, b = ba(us) @ ruled.ca, bb(us) @ ruled.cb
+    mid = 0.5 * (a + b)
+    if fam.kind == "cone":
+        g = mid - fam.extra
+        base = fam.extra
+    else:
+        g = np.broadcast_to(fam.extra, mid.shape)
+        base = mid
+    g = g / np.linalg.norm(g, axis=1, keepdims=True)
+    ta = np.einsum("ij,ij->i", a - base, g)
+    tb = np.einsum("ij,ij->i", b - base, g)
+    ends_a = base + ta[:, None] * g
+    ends_b = base + tb[:, None] * g
+    ca, *_ = np.linalg.lstsq(ba(us), ends_a, rcond=None)
+    cb, *_ = np.linalg.lstsq(bb(us), ends_b, rcond=None)
+    u, v = project_points(points, ba, bb, ca, cb, ruled.u, ruled.v, steps=6)
+    d, _ = _distances(points, ba, bb, ca, cb, u, v)
+    return RuledFit(ba, bb, ca, cb, u, v, d, fam.iterations, fam.converged, [fam.rms])

@@ -23,6 +23,7 @@ import numpy as np
 from flankcam.errors import InputError, RecognitionError, TooFewPointsError, UsageError
 from flankcam.model import Cloud, Recognition, RuledPatch
 from flankcam.recognize.developable import (
+    family_as_ruled,
     fit_developable_families,
     fit_family,
     start_cone,
@@ -35,9 +36,9 @@ from flankcam.recognize.ruled import (
     elevate,
     fit_ruled,
     normalise_parameters,
-    reparametrise_u,
     select_rail_bases,
     surface_terms,
+    trim_to_points,
     unit_normals,
 )
 from flankcam.recognize.unorganised import local_rule_evidence, rule_family_candidates
@@ -211,11 +212,12 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
             if begin is not None:
                 fam_full = fit_family(fam.kind, points, begin[0], begin[1], full.basis_a,
                                       begin[2], begin[3], iterations=12)
-                final = reparametrise_u(fam_full.as_ruled(points))
+                final = family_as_ruled(fam_full, full, points)
                 family_used = fam.kind
                 fam_ev = family_test(fam_full, full, n, alpha)
                 fam_ev["scope"] = "all points"
                 families.append(fam_ev)
+    final = trim_to_points(final, points, tol=max(0.1 * sigma, 1e-4))
     developable = bool(ruled_ev["ruled"] and (family_used is not None
                                                 or dev_ev["det_test_developable"]))
     timings["developable_test"] = time.perf_counter() - t5

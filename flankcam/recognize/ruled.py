@@ -49,7 +49,7 @@ def unit_normals(su, sv):
     return n / np.where(norm > 0, norm, 1.0)
 
 
-def project_points(points, basis_a, basis_b, ca, cb, u, v, steps=4, u_limits=(-0.5, 1.5)):
+def project_points(points, basis_a, basis_b, ca, cb, u, v, steps=4, u_limits=(-0.25, 1.25)):
     """Foot points: (u, v) minimising |S(u, v) − p| by Newton steps (Gauss–Newton fallback).
 
     Returns
@@ -63,7 +63,7 @@ def project_points(points, basis_a, basis_b, ca, cb, u, v, steps=4, u_limits=(-0
     return project_with(points, terms, u, v, steps, u_limits)
 
 
-def project_with(points, terms, u, v, steps=4, u_limits=(-0.5, 1.5)):
+def project_with(points, terms, u, v, steps=4, u_limits=(-0.25, 1.25)):
     """Newton foot-point steps for any surface given by ``terms(u, v) -> S, Su, Sv, Suu, Suv``."""
     u = np.array(u, dtype=np.float64)
     v = np.array(v, dtype=np.float64)
@@ -96,7 +96,7 @@ def _design(basis_a, basis_b, u, v):
 
 
 def solve_control_points(points, g, normals=None, mu=1e-5, weights=None, previous=None,
-                         damping=1e-7):
+                         damping=1e-7, rule_dirs=None, mu_rule=0.0002):
     """Control points of both rails, stacked (m, 3), by weighted least squares.
 
     Minimises Σ w_i [ (n_i·(S_i − p_i))² + μ |(I − n_i n_iᵀ)(S_i − p_i)|² ] with S_i = g_i C,
@@ -125,6 +125,14 @@ def solve_control_points(points, g, normals=None, mu=1e-5, weights=None, previou
         jw = jn * ((1.0 - mu) * w[sl])[:, None]
         a += np.einsum("ik,il->kl", jw, jn)
         rhs += np.einsum("ik,i->k", jw, d)
+        if rule_dirs is not None:
+            t = rule_dirs[sl] - np.einsum("ij,ij->i", rule_dirs[sl], normals[sl])[:, None] \
+                * normals[sl]
+            t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-300)
+            jt = (g[sl, :, None] * t[:, None, :]).reshape(-1, 3 * m)
+            jtw = jt * ((mu_rule - mu) * w[sl])[:, None]
+            a += np.einsum("ik,il->kl", jtw, jt)
+            rhs += np.einsum("ik,i->k", jtw, np.einsum("ij,ij->i", t, points[sl]))
     lam = max(damping, 1e-12) * np.trace(a) / (3 * m)
     a += lam * np.eye(3 * m)
     if previous is not None:
@@ -204,10 +212,13 @@ class RuledFit:
         return self.basis_a.rail(self.ca), self.basis_b.rail(self.cb)
 
 
-def _distances(points, basis_a, basis_b, ca, cb, u, v):
+def _distances(points, basis_a, basis_b, ca, cb, u, v, with_rule=False):
     s, su, sv = surface_terms(basis_a, basis_b, ca, cb, u, v)
     n = unit_normals(su, sv)
-    return np.einsum("ij,ij->i", points - s, n), n
+    d = np.einsum("ij,ij->i", points - s, n)
+    if with_rule:
+        return d, n, sv / np.maximum(np.linalg.norm(sv, axis=1, keepdims=True), 1e-300)
+    return d, n
 
 
 def _huber_weights(d, scale, k=2.5):
@@ -249,7 +260,7 @@ def fit_ruled(points, u, v, basis_a, basis_b, iterations=40, tol=1e-7, mu=1e-5, 
         c = solve_control_points(points, _design(basis_a, basis_b, u, v))
         ca, cb = c[:ka], c[ka:]
     u, v = project_points(points, basis_a, basis_b, ca, cb, u, v)
-    d, n = _distances(points, basis_a, basis_b, ca, cb, u, v)
+    d, n, t = _distances(points, basis_a, basis_b, ca, cb, u, v, with_rule=True)
     history = [float(np.sqrt(np.mean(d**2)))]
     best = (history[0], ca, cb, u, v, d)
     converged = False
@@ -260,10 +271,10 @@ def fit_ruled(points, u, v, basis_a, basis_b, iterations=40, tol=1e-7, mu=1e-5, 
             scale = 1.4826 * np.median(np.abs(d - np.median(d)))
             weights = _huber_weights(d, scale)
         c = solve_control_points(points, _design(basis_a, basis_b, u, v), n, mu, weights,
-                                 previous=np.vstack([ca, cb]))
+                                 previous=np.vstack([ca, cb]), rule_dirs=t)
         ca, cb = c[:ka], c[ka:]
         u, v = project_points(points, basis_a, basis_b, ca, cb, u, v, steps=2)
-        d, n = _distances(points, basis_a, basis_b, ca, cb, u, v)
+        d, n, t = _distances(points, basis_a, basis_b, ca, cb, u, v, with_rule=True)
         rms = float(np.sqrt(np.mean(d**2)))
         prev = history[-1]
         history.append(rms)
@@ -459,3 +470,50 @@ def confirm_degrees(points, fit, alpha=0.01, max_degree=12, iterations=6):
             break
         fit = trial
     return fit, steps
+
+
+def trim_to_points(fit, points, tol=1e-4, max_degree=12):
+    """Move the rails along the rules to where the points end: the patch boundaries.
+
+    A ruled fit may put its rails on any two curves of the surface that its basis can hold
+    (on a cone, any two plane sections are equally good), so global v = 0 and v = 1 need not
+    follow the edge of the points. The points' v range is taken per rule (bins of equal count
+    along u, smoothed by a quartic), the rails re-fitted through S(u, v_lo(u)) and
+    S(u, v_hi(u)) — the same rule lines, so the surface does not change — with the lowest
+    Bézier degree (at least the rails' own) within ``tol`` mm, and u mapped to [0, 1].
+
+    Returns
+    -------
+    RuledFit
+    """
+    u0, u1 = float(fit.u.min()), float(fit.u.max())
+    un = (fit.u - u0) / max(u1 - u0, 1e-12)
+    n_bins = int(np.clip(len(points) // 80, 6, 40))
+    order = np.argsort(un)
+    groups = np.array_split(order, n_bins)
+    uc = np.array([un[g].mean() for g in groups])
+    lo = np.array([fit.v[g].min() for g in groups])
+    hi = np.array([fit.v[g].max() for g in groups])
+    deg = min(4, n_bins - 2)
+    s = np.linspace(0.0, 1.0, 8 * max(fit.basis_a.size, fit.basis_b.size) + 32)
+    v_lo = np.polynomial.polynomial.polyval(s, np.polynomial.polynomial.polyfit(uc, lo, deg))
+    v_hi = np.polynomial.polynomial.polyval(s, np.polynomial.polynomial.polyfit(uc, hi, deg))
+    uu = u0 + (u1 - u0) * s
+    a, b = fit.basis_a(uu) @ fit.ca, fit.basis_b(uu) @ fit.cb
+    ends_a = a + v_lo[:, None] * (b - a)
+    ends_b = a + v_hi[:, None] * (b - a)
+    out = []
+    for basis, ends in ((fit.basis_a, ends_a), (fit.basis_b, ends_b)):
+        cand = basis
+        while True:
+            cp, *_ = np.linalg.lstsq(cand(s), ends, rcond=None)
+            err = np.max(np.linalg.norm(cand(s) @ cp - ends, axis=1))
+            if err <= tol or cand.kind != "bezier" or cand.degree >= max_degree:
+                break
+            cand = RailBasis.bezier(cand.degree + 1)
+        out.append((cand, cp))
+    (ba, ca), (bb, cb) = out
+    vt = (fit.v - np.interp(un, s, v_lo)) / np.maximum(np.interp(un, s, v_hi - v_lo), 1e-12)
+    u, v = project_points(points, ba, bb, ca, cb, un, vt, steps=6)
+    d, _ = _distances(points, ba, bb, ca, cb, u, v)
+    return RuledFit(ba, bb, ca, cb, u, v, d, fit.iterations, fit.converged, list(fit.history))
