@@ -273,14 +273,14 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
         start = np.concatenate([[u_ends[0]], start, [u_ends[1]]])
     u = adaptive_stations(patch, lambda q: seed_fn(patch, q, R), chord_tol, max_stations, start)
 
-    def lines_for(stations):
+    def lines_for(stations, tol_plan):
         if strategy == "optimized":
-            return optimized_lines(patch, stations, R, overcut_tol, band_fn, algorithm=algorithm,
+            return optimized_lines(patch, stations, R, tol_plan, band_fn, algorithm=algorithm,
                                    maxeval=maxeval, chord_tol=chord_tol,
                                    max_stations=max_stations)
         return ANALYTIC[strategy](patch, stations, R)
 
-    lines = lines_for(u)
+    lines = lines_for(u, overcut_tol)
     timings["positioning_s"] = time.perf_counter() - t1
 
     def build(lines):
@@ -332,24 +332,23 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
         # Overcut against the worst surface inside the measurement band (band_policy "shift"):
         # the planned deviation minus the band half-width at that rule.
         if band_fn is None:
-            return env.max_overcut, env.deviation.min(axis=1)
+            return env.max_overcut
         shifted = env.deviation - band_fn(env.u)[:, None]
-        return float(max(0.0, -shifted.min())), shifted.min(axis=1)
+        return float(max(0.0, -shifted.min()))
 
     env = envelope_deviation(patch, toolpath, nu=samples[0], nv=samples[1])
-    over, rule_min = band_overcut(env)
+    over = band_overcut(env)
     refinements = 0
+    tol_plan = overcut_tol
     while strategy == "optimized" and over > overcut_tol + 1e-9 and refinements < 3:
-        # Overcut between stations: split the intervals around the offending rules.
-        bad_u = env.u[rule_min < -overcut_tol]
-        k = np.clip(np.searchsorted(lines.u, bad_u), 1, len(lines.u) - 1)
-        ks = np.unique(np.concatenate([k - 1, k, k + 1]))
-        ks = ks[(ks >= 1) & (ks < len(lines.u))]
-        mids = 0.5 * (lines.u[ks - 1] + lines.u[ks])
-        lines = lines_for(np.union1d(lines.u, mids))
+        # The stations keep overcut ≤ tol on their sample curves; the motion between stations
+        # and between the curves may go a hair deeper. Tighten the planning limit by the excess
+        # (with a margin) and re-solve the same stations.
+        tol_plan -= 1.5 * (over - overcut_tol) + 1e-6
+        lines = lines_for(lines.u, tol_plan)
         toolpath = build(lines)
         env = envelope_deviation(patch, toolpath, nu=samples[0], nv=samples[1])
-        over, rule_min = band_overcut(env)
+        over = band_overcut(env)
         refinements += 1
     timings["deviation_s"] = time.perf_counter() - t2
     within = over <= overcut_tol + 1e-9
@@ -388,6 +387,7 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
         "max_overcut_with_band_mm": round(over, 6),
         "within_tolerance": bool(within),
         "overcut_refinements": int(refinements),
+        "planning_overcut_limit_mm": round(tol_plan, 7),
         "gouge": gouge,
         "timings_s": {k: round(v, 4) for k, v in timings.items()},
     }

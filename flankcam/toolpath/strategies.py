@@ -390,7 +390,7 @@ def line_gap(ends, p0, d0, p1, d1, f, pm, dm):
 
 
 def optimized_lines(patch, u, radius, overcut_tol, band=None, *, algorithm="LD_SLSQP",
-                    maxeval=300, window=None, nv=9, nk=17, chord_tol=None, max_stations=5000,
+                    maxeval=300, window=None, nv=9, nk=25, chord_tol=None, max_stations=5000,
                     smooth=True):
     """Optimised cutter poses (nlopt), one per station, plus chord refinement.
 

@@ -1,0 +1,142 @@
+"""Figures for issue 4 (flank-milling tool positioning). Run: python benchmarks/bench_toolpath.py
+
+Prints, for analytic patches (no recognition involved):
+1. developable cone / general cylinder: envelope max |deviation| against 1 µm + chord tolerance;
+2. non-developable twisted walls and cubic-rail blades, R = 6 mm: the spo / dpo / rails /
+   optimized table, the optimized/spo ratio (target ≤ 1/3) and overcut against the tolerance;
+3. envelope against per-position deviation (what a per-position check misses);
+4. nlopt algorithm comparison on the same stations (SLSQP, MMA, COBYLA);
+5. 500 stations optimised (target ≤ 5 s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections import Counter
+
+import numpy as np
+
+from flankcam.model import Cutter
+from flankcam.toolpath import shapes
+from flankcam.toolpath.path import plan_toolpath
+from flankcam.toolpath.strategies import optimized_lines
+
+R = 6.0
+CUTTER = Cutter(R, 50.0)
+OVERCUT_TOL = 0.005
+CHORD_TOL = 0.002
+SAMPLES = (301, 31)
+
+
+def developable(chord_tol):
+    print(f"== 1. developable patches, strategy 'auto' (exact offset), R = {R} mm, "
+          f"chord_tol = {chord_tol} mm")
+    print(f"{'case':28s} {'stations':>8s} {'per-pos |dev|':>14s} {'envelope |dev|':>15s} "
+          f"{'limit':>8s}  verdict")
+    for patch in (shapes.cone_wall(), shapes.cylinder_wall()):
+        _, rep = plan_toolpath(patch, CUTTER, "auto", chord_tol=chord_tol, samples=SAMPLES)
+        env = rep["envelope"]["max_abs_mm"]
+        limit = 0.001 + chord_tol
+        print(f"{patch.source:28s} {rep['stations']:8d} {rep['per_position']['max_abs_mm']:14.2e} "
+              f"{env:15.6f} {limit:8.4f}  {'PASS' if env <= limit else 'FAIL'}")
+
+
+def cases():
+    return [
+        shapes.twisted_wall(length=100.0, height=30.0, shift=10.0),
+        shapes.twisted_wall(length=40.0, height=30.0, shift=10.0),
+        shapes.twisted_wall(length=60.0, height=40.0, shift=20.0),
+        shapes.cubic_blade(height=40.0, twist=1.0),
+        shapes.cubic_blade(height=40.0, twist=1.6),
+        shapes.cubic_blade(height=25.0, twist=1.0),
+    ]
+
+
+def table():
+    print(f"\n== 2. non-developable patches, R = {R} mm, overcut_tol = {OVERCUT_TOL} mm, "
+          f"chord_tol = {CHORD_TOL} mm, envelope on a {SAMPLES[0]}×{SAMPLES[1]} (u, v) grid")
+    print(f"{'case':28s} {'strategy':10s} {'stations':>8s} {'overcut':>9s} {'undercut':>9s} "
+          f"{'max|dev|':>9s} {'time s':>7s}  nlopt codes")
+    verdicts = []
+    for patch in cases():
+        rows = {}
+        for name in ("spo", "dpo", "rails", "optimized"):
+            t = time.perf_counter()
+            _, rep = plan_toolpath(patch, CUTTER, name, overcut_tol=OVERCUT_TOL,
+                                   chord_tol=CHORD_TOL, on_overcut="report", samples=SAMPLES)
+            dt = time.perf_counter() - t
+            e = rep["envelope"]
+            rows[name] = e
+            codes = rep.get("optimizer", {}).get("return_codes", "")
+            codes = " ".join(f"{k}×{v}" for k, v in codes.items()) if codes else ""
+            print(f"{patch.source:28s} {name:10s} {rep['stations']:8d} "
+                  f"{e['max_overcut_mm']:9.5f} {e['max_undercut_mm']:9.5f} "
+                  f"{e['max_abs_mm']:9.5f} {dt:7.2f}  {codes}")
+        ratio = rows["optimized"]["max_abs_mm"] / rows["spo"]["max_abs_mm"]
+        ok = ratio <= 1.0 / 3.0 and rows["optimized"]["max_overcut_mm"] <= OVERCUT_TOL
+        verdicts.append(ok)
+        print(f"{'':28s} optimized/spo = {ratio:.3f} (target ≤ 0.333), optimized overcut "
+              f"{rows['optimized']['max_overcut_mm']:.5f} ≤ {OVERCUT_TOL}: "
+              f"{'PASS' if ok else 'FAIL'}")
+    print(f"all non-developable cases: {'PASS' if all(verdicts) else 'FAIL'} "
+          f"({sum(verdicts)}/{len(verdicts)})")
+
+
+def envelope_vs_position():
+    print("\n== 3. envelope vs per-position deviation (spo, R = 6 mm)")
+    print(f"{'case':28s} {'per-position max|dev|':>22s} {'envelope max|dev|':>18s}")
+    for patch in (shapes.twisted_wall(length=40.0, shift=10.0), shapes.cubic_blade()):
+        _, rep = plan_toolpath(patch, CUTTER, "spo", chord_tol=CHORD_TOL, on_overcut="report",
+                               samples=SAMPLES)
+        print(f"{patch.source:28s} {rep['per_position']['max_abs_mm']:22.2e} "
+              f"{rep['envelope']['max_abs_mm']:18.5f}")
+
+
+def algorithms(n):
+    print(f"\n== 4. nlopt algorithms on the same {n} stations (cubic-rail blade, epigraph form)")
+    print(f"{'algorithm':10s} {'time s':>8s} {'ms/station':>10s} {'evals/station':>13s} "
+          f"{'worst obj mm':>12s} {'mean obj mm':>11s}  codes")
+    patch = shapes.cubic_blade()
+    u = np.linspace(0.0, 1.0, n)
+    for algo, maxeval in (("LD_SLSQP", 300), ("LD_MMA", 300), ("LN_COBYLA", 3000)):
+        t = time.perf_counter()
+        lines = optimized_lines(patch, u, R, OVERCUT_TOL, algorithm=algo, maxeval=maxeval,
+                                smooth=False)
+        dt = time.perf_counter() - t
+        o = lines.meta["optimizer"]
+        codes = " ".join(f"{k}×{v}" for k, v in Counter(o["return_codes"]).items())
+        print(f"{algo:10s} {dt:8.2f} {1000 * dt / n:10.1f} {np.mean(o['evaluations']):13.1f} "
+              f"{max(o['objective_mm']):12.6f} {np.mean(o['objective_mm']):11.6f}  {codes}")
+
+
+def speed():
+    print("\n== 5. 500 stations optimised (LD_SLSQP, warm starts, smoothing pass; target ≤ 5 s)")
+    for patch in (shapes.cubic_blade(), shapes.twisted_wall(length=40.0, shift=10.0)):
+        u = np.linspace(0.0, 1.0, 500)
+        t = time.perf_counter()
+        lines = optimized_lines(patch, u, R, OVERCUT_TOL, chord_tol=None)
+        dt = time.perf_counter() - t
+        o = lines.meta["optimizer"]
+        codes = " ".join(f"{k}×{v}" for k, v in Counter(o["return_codes"]).items())
+        print(f"{patch.source:28s} {dt:6.2f} s  evals/station {np.mean(o['evaluations']):5.1f}"
+              f"  smoothed {o['smoothed_stations']}  {codes}  "
+              f"{'PASS' if dt <= 5.0 else 'FAIL'}")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--algorithm-stations", type=int, default=6,
+                    help="stations for the algorithm comparison (MMA is slow: ~3 s each)")
+    args = ap.parse_args()
+    t = time.perf_counter()
+    developable(CHORD_TOL)
+    table()
+    envelope_vs_position()
+    algorithms(args.algorithm_stations)
+    speed()
+    print(f"\ntotal {time.perf_counter() - t:.1f} s")
+
+
+if __name__ == "__main__":
+    main()
