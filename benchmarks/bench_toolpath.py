@@ -120,7 +120,8 @@ def speed():
         o = lines.meta["optimizer"]
         codes = " ".join(f"{k}×{v}" for k, v in Counter(o["return_codes"]).items())
         print(f"{patch.source:28s} {dt:6.2f} s  evals/station {np.mean(o['evaluations']):5.1f}"
-              f"  smoothed {o['smoothed_stations']}  {codes}  "
+              f"  smoothed {o['smoothed_stations']}  max pose jump {o['max_jump_mm']:.6f} mm "
+              f"(spo geometry {o['max_seed_jump_mm']:.6f})  {codes}  "
               f"{'PASS' if dt <= 5.0 else 'FAIL'}")
 
 

@@ -118,3 +118,23 @@ def test_spo_axis_is_parallel_to_the_rule():
     lines = spo_lines(patch, u, 6.0)
     rule = (b - a) / np.linalg.norm(b - a, axis=1, keepdims=True)
     assert np.allclose(lines.directions, rule)
+
+
+def test_smoothing_pass_removes_a_pose_jump(monkeypatch):
+    import flankcam.toolpath.strategies as strat
+
+    real = strat._solve
+
+    def jumpy(problem, starts, x_ref, tol, opts, index):
+        out = list(real(problem, starts, x_ref, tol, opts, index))
+        if index == 6 and starts[0][0] != "reference":
+            out[0] = out[0] + np.array([0.05, 0.0, 0.0])  # forward pass lands 50 µm off
+        return tuple(out)
+
+    monkeypatch.setattr(strat, "_solve", jumpy)
+    patch = shapes.cubic_blade()
+    u = np.linspace(0.0, 1.0, 13)
+    lines = optimized_lines(patch, u, 6.0, 0.01, chord_tol=0.002)
+    meta = lines.meta["optimizer"]
+    assert meta["smoothed_stations"] >= 1
+    assert meta["max_jump_mm"] <= meta["max_seed_jump_mm"] + 0.002

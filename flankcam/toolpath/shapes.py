@@ -69,7 +69,8 @@ def twisted_wall(length=100.0, height=30.0, shift=5.0):
     2·atan(shift/H) from end to end (non-developable); tool on the +y side."""
     a = _bezier([[0.0, 0.0, 0.0], [length, 0.0, 0.0]])
     b = _bezier([[0.0, -shift, height], [length, shift, height]])
-    return _oriented(a, b, np.array([0.0, 1.0, 0.0]), False, f"twisted wall {length:g}x{height:g} shift {shift:g}")
+    name = f"twisted wall {length:g}x{height:g} shift {shift:g}"
+    return _oriented(a, b, np.array([0.0, 1.0, 0.0]), False, name)
 
 
 def cubic_blade(height=40.0, twist=1.0):

@@ -544,6 +544,9 @@ def optimized_lines(patch, u, radius, overcut_tol, band=None, *, algorithm="LD_S
             todo = np.repeat(flags, np.where(flags, 2, 1))
             inserted += len(new_u)
 
+    seed_final = spo_lines(patch, u, radius)
+    jump = _jumps(patch, u, lines_p, lines_d)
+    jump_seed = _jumps(patch, u, seed_final.points, seed_final.directions)
     meta = {
         "optimizer": {
             "algorithm": algorithm,
@@ -556,6 +559,10 @@ def optimized_lines(patch, u, radius, overcut_tol, band=None, *, algorithm="LD_S
             "min_deviation_mm": [round(r.min_deviation, 7) for r in results],
             "start": [r.seed for r in results],
             "smoothed_stations": int(smoothed),
+            # Pose jump: distance of a station's axis (at the rule ends) from its neighbours'
+            # interpolation, largest over the path; the spo seed's value is the geometry's own.
+            "max_jump_mm": round(float(jump.max()), 7),
+            "max_seed_jump_mm": round(float(jump_seed.max()), 7),
             "inserted_stations": int(inserted),
             "time_s": round(time.perf_counter() - t_start, 4),
         }
