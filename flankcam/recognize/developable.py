@@ -151,19 +151,38 @@ def start_cylinder(fit, points):
     return fit.u.copy(), t, fit.ca.copy(), direction
 
 
+def family_basis(fit):
+    """Rail basis of a family fit: the ruled fit's richer rail raised by two degrees.
+
+    The ruled model can hide a rail that its basis follows poorly by skewing its rules; a
+    family cannot (its rules are fixed by the apex or the direction), so it gets two more
+    degrees — still far fewer parameters than the two rails of the ruled model.
+    """
+    from flankcam.recognize.rails import RailBasis
+
+    b = max((fit.basis_a, fit.basis_b), key=lambda x: x.size)
+    if b.kind == "bezier" and b.degree + 3 < fit.n_params:
+        return RailBasis.bezier(b.degree + 2)
+    return b
+
+
 def fit_developable_families(points, fit, iterations=25):
     """Cone and cylinder fits started from a ruled fit; list of FamilyFit (may be empty)."""
+    from flankcam.recognize.ruled import elevate
+
+    basis = family_basis(fit)
+    ca = elevate(fit.basis_a, fit.ca, basis)
     out = []
     start = start_cone(fit, points)
     if start is not None:
-        out.append(fit_family("cone", points, start[0], start[1], fit.basis_a, start[2],
-                              start[3], iterations))
-    u, t, ca, d = start_cylinder(fit, points)
-    out.append(fit_family("cylinder", points, u, t, fit.basis_a, ca, d, iterations))
+        out.append(fit_family("cone", points, start[0], start[1], basis, ca, start[3],
+                              iterations))
+    u, t, _, d = start_cylinder(fit, points)
+    out.append(fit_family("cylinder", points, u, t, basis, ca, d, iterations))
     return out
 
 
-def family_as_ruled(fam, ruled, points):
+def family_as_ruled(fam, ruled, points, tol=1e-3):
     """The ruled patch with the family's rules, trimmed where the ruled fit's rails run.
 
     A cone or cylinder fit leaves its rail free to slide along the generators (S = A + w(a − A)
@@ -177,10 +196,10 @@ def family_as_ruled(fam, ruled, points):
     -------
     RuledFit
     """
-    from flankcam.recognize.ruled import RuledFit, _distances, project_points
+    from flankcam.recognize.ruled import RuledFit, _distances, fit_rail_samples, project_points
 
     ba, bb = ruled.basis_a, ruled.basis_b
-    k = 8 * max(ba.size, bb.size) + 8
+    k = 8 * max(ba.size, bb.size) + 48
     us = np.linspace(0.0, 1.0, k)
     a, b = ba(us) @ ruled.ca, bb(us) @ ruled.cb
     mid = 0.5 * (a + b)
@@ -195,8 +214,10 @@ def family_as_ruled(fam, ruled, points):
     tb = np.einsum("ij,ij->i", b - base, g)
     ends_a = base + ta[:, None] * g
     ends_b = base + tb[:, None] * g
-    ca, *_ = np.linalg.lstsq(ba(us), ends_a, rcond=None)
-    cb, *_ = np.linalg.lstsq(bb(us), ends_b, rcond=None)
+    # The generators' ends may need a higher degree than the ruled fit's rails (the rim of a
+    # cone is a circle; the ruled fit may have used other curves of the surface as rails).
+    (ba, ca) = fit_rail_samples(us, ends_a, ba, tol)
+    (bb, cb) = fit_rail_samples(us, ends_b, bb, tol)
     u, v = project_points(points, ba, bb, ca, cb, ruled.u, ruled.v, steps=6)
     d, _ = _distances(points, ba, bb, ca, cb, u, v)
     return RuledFit(ba, bb, ca, cb, u, v, d, fam.iterations, fam.converged, [fam.rms])

@@ -24,6 +24,7 @@ from flankcam.errors import InputError, RecognitionError, TooFewPointsError, Usa
 from flankcam.model import Cloud, Recognition, RuledPatch
 from flankcam.recognize.developable import (
     family_as_ruled,
+    family_basis,
     fit_developable_families,
     fit_family,
     start_cone,
@@ -150,9 +151,17 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
     best_rss = min(q.rss for q in quick)
     tol = best_rss * (1.0 + 3.0 * np.sqrt(2.0 / len(sub)))
     lengths = [np.mean(np.linalg.norm(q.cb[[0, -1]] - q.ca[[0, -1]], axis=1)) for q in quick]
-    # Statistically equal starts (a doubly ruled face): rules across the short side, which is
-    # where a flank cutter's axis goes.
-    choice = min((i for i, q in enumerate(quick) if q.rss <= tol), key=lambda i: lengths[i])
+    dirs = []
+    for q in quick:
+        d = q.cb.mean(axis=0) - q.ca.mean(axis=0)
+        dirs.append(d / max(np.linalg.norm(d), 1e-300))
+    best = int(np.argmin([q.rss for q in quick]))
+    # Starts that converged to the same rules (mean direction within 10°) are one family: the
+    # smaller residual wins. Statistically equal starts with different rules (a doubly ruled
+    # face): rules across the short side, which is where a flank cutter's axis goes.
+    others = [i for i, q in enumerate(quick) if q.rss <= tol
+              and abs(float(dirs[i] @ dirs[best])) < np.cos(np.radians(10.0))]
+    choice = min([best] + others, key=lambda i: lengths[i]) if others else best
     meta["starts"] = [{"label": c["label"], "rms": q.rms, "mean_rule_length": float(ln),
                        "chosen": i == choice}
                       for i, (c, q, ln) in enumerate(zip(candidates, quick, lengths,
@@ -201,7 +210,7 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
     family_used = None
     if ruled_ev["ruled"]:
         sub_norm = normalise_parameters(sub_fit, points[sub])
-        fams = fit_developable_families(points[sub], sub_norm)
+        fams = fit_developable_families(points[sub], sub_norm, iterations=40)
         families = [family_test(f, sub_norm, len(sub), alpha) for f in fams]
         accepted = [(ev["p_value"], f) for ev, f in zip(families, fams, strict=True)
                     if ev["accepted"]]
@@ -210,9 +219,12 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
             begin = start_cone(full, points) if fam.kind == "cone" else start_cylinder(full,
                                                                                        points)
             if begin is not None:
-                fam_full = fit_family(fam.kind, points, begin[0], begin[1], full.basis_a,
-                                      begin[2], begin[3], iterations=12)
-                final = family_as_ruled(fam_full, full, points)
+                fb = family_basis(full)
+                fam_full = fit_family(fam.kind, points, begin[0], begin[1], fb,
+                                      elevate(full.basis_a, begin[2], fb), begin[3],
+                                      iterations=12)
+                final = family_as_ruled(fam_full, full, points,
+                                        tol=max(0.1 * ruled_ev['noise_sigma'], 1e-4))
                 family_used = fam.kind
                 fam_ev = family_test(fam_full, full, n, alpha)
                 fam_ev["scope"] = "all points"

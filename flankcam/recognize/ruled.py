@@ -502,18 +502,22 @@ def trim_to_points(fit, points, tol=1e-4, max_degree=12):
     a, b = fit.basis_a(uu) @ fit.ca, fit.basis_b(uu) @ fit.cb
     ends_a = a + v_lo[:, None] * (b - a)
     ends_b = a + v_hi[:, None] * (b - a)
-    out = []
-    for basis, ends in ((fit.basis_a, ends_a), (fit.basis_b, ends_b)):
-        cand = basis
-        while True:
-            cp, *_ = np.linalg.lstsq(cand(s), ends, rcond=None)
-            err = np.max(np.linalg.norm(cand(s) @ cp - ends, axis=1))
-            if err <= tol or cand.kind != "bezier" or cand.degree >= max_degree:
-                break
-            cand = RailBasis.bezier(cand.degree + 1)
-        out.append((cand, cp))
+    out = [fit_rail_samples(s, ends, basis, tol, max_degree)
+           for basis, ends in ((fit.basis_a, ends_a), (fit.basis_b, ends_b))]
     (ba, ca), (bb, cb) = out
     vt = (fit.v - np.interp(un, s, v_lo)) / np.maximum(np.interp(un, s, v_hi - v_lo), 1e-12)
     u, v = project_points(points, ba, bb, ca, cb, un, vt, steps=6)
     d, _ = _distances(points, ba, bb, ca, cb, u, v)
     return RuledFit(ba, bb, ca, cb, u, v, d, fit.iterations, fit.converged, list(fit.history))
+
+
+def fit_rail_samples(s, ends, basis, tol, max_degree=12):
+    """Least-squares rail through samples ``ends`` at ``s``, raising a Bézier's degree from
+    ``basis`` until the largest deviation is at most ``tol`` mm; returns (basis, cp)."""
+    cand = basis
+    while True:
+        cp, *_ = np.linalg.lstsq(cand(s), ends, rcond=None)
+        err = np.max(np.linalg.norm(cand(s) @ cp - ends, axis=1))
+        if err <= tol or cand.kind != "bezier" or cand.degree >= max_degree:
+            return cand, cp
+        cand = RailBasis.bezier(cand.degree + 1)
