@@ -138,3 +138,41 @@ def test_smoothing_pass_removes_a_pose_jump(monkeypatch):
     meta = lines.meta["optimizer"]
     assert meta["smoothed_stations"] >= 1
     assert meta["max_jump_mm"] <= meta["max_seed_jump_mm"] + 0.002
+
+
+class _RaisingOpt:
+    """An nlopt.opt whose optimize() runs, then raises the given nlopt exception."""
+
+    def __init__(self, real, exc):
+        self._real, self._exc = real, exc
+
+    def __getattr__(self, name):
+        return getattr(self._real, name)
+
+    def optimize(self, x0):
+        self._real.optimize(x0)
+        raise self._exc("injected")
+
+
+@pytest.mark.parametrize(("exc_name", "accepted"), [("RoundoffLimited", True),
+                                                   ("ForcedStop", False)])
+def test_roundoff_keeps_tracked_best_and_forced_stop_fails(monkeypatch, exc_name, accepted):
+    import nlopt
+
+    real_opt = nlopt.opt
+    exc = getattr(nlopt, exc_name)
+    monkeypatch.setattr(nlopt, "opt", lambda *a: _RaisingOpt(real_opt(*a), exc))
+    patch = shapes.cubic_blade()
+    u = np.array([0.3, 0.6])
+    if accepted:
+        lines = optimized_lines(patch, u, 6.0, 0.005, smooth=False)
+        meta = lines.meta["optimizer"]
+        assert meta["return_codes"] == ["ROUNDOFF_LIMITED", "ROUNDOFF_LIMITED"]
+        monkeypatch.setattr(nlopt, "opt", real_opt)
+        clean = optimized_lines(patch, u, 6.0, 0.005, smooth=False)
+        # The tracked best feasible x is the answer nlopt would have returned.
+        assert np.allclose(meta["objective_mm"], clean.meta["optimizer"]["objective_mm"],
+                           atol=1e-7)
+    else:
+        with pytest.raises(ToolpathError, match=r"station 0 .* FORCED_STOP"):
+            optimized_lines(patch, u, 6.0, 0.005, smooth=False)

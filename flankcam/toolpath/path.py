@@ -216,6 +216,16 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
     max_stations = _integer("max_stations", max_stations, 2)
     if floor_z is not None:
         floor_z = _number("floor_z", floor_z)
+    if safe_z is not None:
+        safe_z = _number("safe_z", safe_z)
+    from flankcam.toolpath.strategies import ALGORITHMS
+
+    _choice("algorithm", algorithm, ALGORITHMS)
+    maxeval = _integer("maxeval", maxeval, 1)
+    if (not isinstance(samples, tuple | list) or len(samples) != 2
+            or any(isinstance(k, bool) or not isinstance(k, int | np.integer) or k < 2
+                   for k in samples)):
+        raise UsageError(f"`samples` must be two integers ≥ 2 (nu, nv), got {samples!r}")
     if strategy == "auto":
         strategy = "developable" if patch.developable else "optimized"
     timings = {}
