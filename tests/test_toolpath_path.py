@@ -109,3 +109,14 @@ def test_report_is_json_ready():
     _, rep = plan_toolpath(shapes.cubic_blade(), CUT, "optimized")
     text = json.dumps(rep)
     assert '"optimizer"' in text and rep["within_tolerance"] is True
+
+
+def test_check_surface_gouge_refused():
+    pytest.importorskip("opencamlib")
+    patch = shapes.plane_wall()
+    # A boss 2 mm above the tip level, 20 mm along the wall, in the cutter's way.
+    boss = np.array([[[40, 3, 2], [60, 3, 2], [60, 9, 2]], [[40, 3, 2], [60, 9, 2], [40, 9, 2]]])
+    with pytest.raises(ToolpathError, match=r"gouges a check surface by 2.0000 mm"):
+        plan_toolpath(patch, CUT, "developable", check_surfaces=boss)
+    _, rep = plan_toolpath(patch, CUT, "developable", check_surfaces=boss - [0, 0, 5])
+    assert rep["gouge"]["check_surfaces"]["max_axial_mm"] == 0.0

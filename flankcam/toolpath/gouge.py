@@ -68,22 +68,95 @@ class GougeResult:
                 "gouging_points": int(gouged.sum()), "max_depth_mm": round(self.max_depth, 6)}
 
 
-def drop_cutter_axial(toolpath, triangles, kinds=None):
+def _poses(toolpath, kinds, substeps):
+    """Poses to check: every included CL point and ``substeps`` interpolated poses on the move
+    arriving at it (tip linear, axis on the great circle). Returns tips, axes, owner index."""
+    from flankcam.toolpath.deviation import interpolate_motion
+
+    include = set(MOVE_KINDS if kinds is None else kinds)
+    bad = include - set(MOVE_KINDS)
+    if bad:
+        raise UsageError(f"`kinds` must be taken from {MOVE_KINDS}, got {sorted(bad)}")
+    if isinstance(substeps, bool) or not isinstance(substeps, int | np.integer) or substeps < 0:
+        raise UsageError(f"`substeps` must be an integer ≥ 0, got {substeps!r}")
+    taus, owner = [], []
+    for i in range(len(toolpath)):
+        if toolpath.kinds[i] not in include:
+            continue
+        if i > 0:
+            for k in range(1, substeps + 1):
+                taus.append(i - 1 + k / (substeps + 1))
+                owner.append(i)
+        taus.append(float(i))
+        owner.append(i)
+    if not taus:
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
+    t, a = interpolate_motion(toolpath.tips, toolpath.axes, np.array(taus))
+    return t, a, np.array(owner, dtype=np.int64)
+
+
+def _drop(ocl, tips, axes, cutter, triangles_at):
+    """Drop-cutter height z* per pose; ``triangles_at(k)`` gives pose k's check triangles."""
+    e1, e2 = tool_frame(axes) if len(axes) else (axes, axes)
+    tool = ocl.CylCutter(2.0 * cutter.radius, cutter.flute_length)  # takes the diameter
+    below = -10.0 * (cutter.flute_length + cutter.radius)
+    out = np.full(len(tips), below)
+    contact = ["NONE"] * len(tips)
+    for k in range(len(tips)):
+        rot = np.stack([e1[k], e2[k], axes[k]])
+        local = (triangles_at(k) - tips[k]) @ rot.T
+        # Only triangles that reach the cutter's footprint matter.
+        near = np.min(np.hypot(local[..., 0], local[..., 1]), axis=1) <= cutter.radius + 1e-9
+        near |= _crosses_disc(local, cutter.radius)
+        if not near.any():
+            continue
+        surf = ocl.STLSurf()
+        for t in local[near]:
+            surf.addTriangle(ocl.Triangle(ocl.Point(*t[0]), ocl.Point(*t[1]), ocl.Point(*t[2])))
+        bdc = ocl.BatchDropCutter()  # a fresh one per pose: clearCLPoints is not exposed
+        bdc.setSTL(surf)
+        bdc.setCutter(tool)
+        bdc.appendPoint(ocl.CLPoint(0.0, 0.0, below))
+        bdc.run()
+        cl = bdc.getCLPoints()[0]
+        out[k] = cl.z
+        if cl.z > below + 1e-9:
+            contact[k] = str(cl.getCC().type).split(".")[-1]
+        del bdc, surf  # the surface stays alive until the run is over (raw pointers inside)
+    return out, contact
+
+
+def _per_point(n, owner, values, contact):
+    axial = np.full(n, np.nan)
+    best = ["NOT_CHECKED"] * n
+    for k, i in enumerate(owner):
+        if not np.isfinite(axial[i]) or values[k] > axial[i]:
+            axial[i] = values[k]
+            best[i] = contact[k]
+    return axial, tuple(best)
+
+
+def drop_cutter_axial(toolpath, triangles, kinds=None, substeps=0):
     """Axial clearance of every CL point against triangles, via opencamlib drop-cutter.
 
     Parameters
     ----------
     toolpath : ToolPath
     triangles : (m, 3, 3) float
-        Check-surface triangles in workpiece coordinates, mm.
+        Check-surface triangles in workpiece coordinates, mm (not the surface being flanked:
+        the flank touches it by design).
     kinds : iterable of str, optional
         Moves to check (default all).
+    substeps : int
+        Interpolated poses checked on each move besides its end point.
 
     Returns
     -------
     axial : (n,) float
-        z* per CL point (≤ 0 clear, > 0 gouge), NaN when not checked.
+        Largest z* over each CL point and the move arriving at it (≤ 0 clear, > 0 gouge), NaN
+        when not checked.
     contact : tuple of str
+        opencamlib's contact type at that worst pose.
     """
     ocl = _ocl()
     if not isinstance(toolpath, ToolPath):
@@ -91,38 +164,9 @@ def drop_cutter_axial(toolpath, triangles, kinds=None):
     tri = np.asarray(triangles, dtype=np.float64)
     if tri.ndim != 3 or tri.shape[1:] != (3, 3) or len(tri) == 0:
         raise UsageError(f"`triangles` must have shape (m, 3, 3) with m ≥ 1, got {tri.shape}")
-    include = set(MOVE_KINDS if kinds is None else kinds)
-    e1, e2 = tool_frame(toolpath.axes)
-    c = toolpath.cutter
-    cutter = ocl.CylCutter(2.0 * c.radius, c.flute_length)  # takes the diameter
-    axial = np.full(len(toolpath), np.nan)
-    contact = ["NOT_CHECKED"] * len(toolpath)
-    floor_below = -10.0 * (c.flute_length + c.radius)
-    for i in range(len(toolpath)):
-        if toolpath.kinds[i] not in include:
-            continue
-        rot = np.stack([e1[i], e2[i], toolpath.axes[i]])
-        local = (tri - toolpath.tips[i]) @ rot.T
-        # Only triangles that can reach the cutter's footprint matter; skip the others.
-        near = np.min(np.hypot(local[..., 0], local[..., 1]), axis=1) <= c.radius + 1e-9
-        near |= _crosses_disc(local, c.radius)
-        if not near.any():
-            axial[i] = floor_below
-            contact[i] = "NONE"
-            continue
-        surf = ocl.STLSurf()
-        for t in local[near]:
-            surf.addTriangle(ocl.Triangle(ocl.Point(*t[0]), ocl.Point(*t[1]), ocl.Point(*t[2])))
-        bdc = ocl.BatchDropCutter()  # a fresh one per point: clearCLPoints is not exposed
-        bdc.setSTL(surf)
-        bdc.setCutter(cutter)
-        bdc.appendPoint(ocl.CLPoint(0.0, 0.0, floor_below))
-        bdc.run()
-        cl = bdc.getCLPoints()[0]
-        axial[i] = cl.z
-        contact[i] = "NONE" if cl.z <= floor_below + 1e-9 else str(cl.getCC().type).split(".")[-1]
-        del bdc, surf  # keep the surface alive until the run is over (raw pointers inside)
-    return axial, tuple(contact)
+    tips, axes, owner = _poses(toolpath, kinds, substeps)
+    values, contact = _drop(ocl, tips, axes, toolpath.cutter, lambda k: tri)
+    return _per_point(len(toolpath), owner, values, contact)
 
 
 def _crosses_disc(local, radius):
@@ -144,39 +188,44 @@ def _crosses_disc(local, radius):
     return out
 
 
-def floor_gouge(toolpath, floor_z, kinds=None, half_size=None):
+def floor_gouge(toolpath, floor_z, kinds=None, substeps=1, half_size=None):
     """Check the cutter end against the horizontal floor plane z = floor_z.
 
-    The floor is a square of two triangles under each CL point (``half_size`` default
-    2·(flute length + R)). The vertical penetration is depth = z*·t_z (a rise z* along an axis
-    of vertical component t_z lifts the end by z*·t_z); analytically it equals
-    floor_z − (tip_z − R·√(1 − t_z²)), the lowest point of the tilted end face.
+    The floor is a square of two triangles under each checked pose (``half_size`` default
+    2·(flute length + R)), moved into the tool frame. The vertical penetration is
+    depth = z*·t_z (a rise z* along an axis of vertical component t_z lifts the end by z*·t_z);
+    analytically it equals floor_z − (tip_z − R·√(1 − t_z²)), the lowest point of the tilted
+    end face.
+
+    Parameters
+    ----------
+    substeps : int
+        Interpolated poses checked on each move besides its end point (default 1: the middle).
 
     Returns
     -------
     GougeResult
+        Per CL point, the worst over it and the move arriving at it.
     """
+    ocl = _ocl()
+    if not isinstance(toolpath, ToolPath):
+        raise UsageError(f"`toolpath` must be a ToolPath, got {type(toolpath).__name__}")
     try:
         floor_z = float(floor_z)
     except (TypeError, ValueError):
         raise UsageError(f"`floor_z` must be a number, got {floor_z!r}") from None
     c = toolpath.cutter
     hs = 2.0 * (c.flute_length + c.radius) if half_size is None else float(half_size)
-    include = set(MOVE_KINDS if kinds is None else kinds)
-    axial = np.full(len(toolpath), np.nan)
-    contact = ["NOT_CHECKED"] * len(toolpath)
-    # One floor square per CL point, centred under it (a check surface per point, as the
-    # geometry must be moved into each tool frame anyway).
-    for i in range(len(toolpath)):
-        if toolpath.kinds[i] not in include:
-            continue
-        x, y = toolpath.tips[i, 0], toolpath.tips[i, 1]
+    tips, axes, owner = _poses(toolpath, kinds, substeps)
+
+    def square(k):
+        x, y = tips[k, 0], tips[k, 1]
         q = np.array([[x - hs, y - hs, floor_z], [x + hs, y - hs, floor_z],
                       [x + hs, y + hs, floor_z], [x - hs, y + hs, floor_z]])
-        tri = np.array([[q[0], q[1], q[2]], [q[0], q[2], q[3]]])
-        single = ToolPath(toolpath.tips[i : i + 1], toolpath.axes[i : i + 1],
-                          (toolpath.kinds[i],), toolpath.feeds[i : i + 1], c)
-        ax, ct = drop_cutter_axial(single, tri)
-        axial[i], contact[i] = ax[0], ct[0]
-    depth = np.where(np.isfinite(axial), np.maximum(axial, 0.0) * toolpath.axes[:, 2], np.nan)
-    return GougeResult(axial, depth, tuple(contact))
+        return np.array([[q[0], q[1], q[2]], [q[0], q[2], q[3]]])
+
+    values, contact = _drop(ocl, tips, axes, c, square)
+    depth_pose = np.maximum(values, 0.0) * axes[:, 2]
+    depth, _ = _per_point(len(toolpath), owner, depth_pose, contact)
+    axial, best = _per_point(len(toolpath), owner, values, contact)
+    return GougeResult(axial, depth, best)

@@ -135,8 +135,8 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
                   overtravel=None, tip_offset=0.0, stepdown=None, stock=0.0, passes=1,
                   feed=1000.0, plunge_feed=None, rpm=10000.0, safe_z=None, clearance=5.0,
                   points=None, confidence=0.95, band_policy="shift", floor_z=None,
-                  on_overcut="raise", algorithm="LD_SLSQP", maxeval=300, max_stations=5000,
-                  samples=(201, 21)):
+                  check_surfaces=None, on_overcut="raise", algorithm="LD_SLSQP", maxeval=300,
+                  max_stations=5000, samples=(201, 21)):
     """Plan the flank-milling CL path of one ruled patch.
 
     Parameters
@@ -179,6 +179,9 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
     floor_z : float, optional
         Floor plane: the cutter end is checked against it (opencamlib drop-cutter) and a gouge is
         refused.
+    check_surfaces : (m, 3, 3) float, optional
+        Triangles of neighbouring faces the cutter must not touch (not the flanked patch),
+        checked with opencamlib drop-cutter in each tool frame; a gouge is refused.
     on_overcut : {"raise", "report"}
         What to do when the swept envelope overcuts beyond ``overcut_tol``.
     algorithm, maxeval
@@ -382,6 +385,18 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
                 f"the cutter end gouges the floor z={floor_z} mm by {g.max_depth:.4f} mm at "
                 f"path point {g.worst_index} (u={toolpath.u[g.worst_index]:.4f}); raise "
                 f"`tip_offset` or the floor"
+            )
+
+    if check_surfaces is not None:
+        from flankcam.toolpath.gouge import drop_cutter_axial
+
+        axial, _contact = drop_cutter_axial(toolpath, check_surfaces, substeps=1)
+        worst = int(np.nanargmax(axial))
+        gouge["check_surfaces"] = {"max_axial_mm": round(float(max(0.0, axial[worst])), 6)}
+        if axial[worst] > 1e-6:
+            raise ToolpathError(
+                f"the cutter gouges a check surface by {axial[worst]:.4f} mm (along the axis) "
+                f"at path point {worst}; change `check_surfaces`, `tip_offset` or the cutter"
             )
 
     per_pos = per_position_deviation(patch, toolpath, nv=samples[1])
