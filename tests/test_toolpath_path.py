@@ -106,7 +106,8 @@ def test_floor_gouge_refused_and_clear_floor_reported():
 def test_report_is_json_ready():
     import json
 
-    _, rep = plan_toolpath(shapes.cubic_blade(), CUT, "optimized")
+    tp, rep = plan_toolpath(shapes.cubic_blade(), CUT, "optimized")
+    json.dumps(tp.meta)
     text = json.dumps(rep)
     assert '"optimizer"' in text and rep["within_tolerance"] is True
 
@@ -120,3 +121,20 @@ def test_check_surface_gouge_refused():
         plan_toolpath(patch, CUT, "developable", check_surfaces=boss)
     _, rep = plan_toolpath(patch, CUT, "developable", check_surfaces=boss - [0, 0, 5])
     assert rep["gouge"]["check_surfaces"]["max_axial_mm"] == 0.0
+
+
+def test_bspline_rails_plan_like_the_same_bezier_rails():
+    # Recognition hands over B-spline rails; a cubic Bézier is the clamped B-spline with knots
+    # [0,0,0,0,1,1,1,1], so both must give the same path.
+    from flankcam.model import Rail, RuledPatch
+
+    bez = shapes.cubic_blade()
+    knots = np.array([0, 0, 0, 0, 1, 1, 1, 1], dtype=float)
+    rails = tuple(Rail("bspline", r.control_points, 3, knots) for r in bez.rails)
+    bsp = RuledPatch(rails, bez.normal_sign, True, False)
+    tp_a, rep_a = plan_toolpath(bez, CUT, "auto")
+    tp_b, rep_b = plan_toolpath(bsp, CUT, "auto")
+    assert rep_a["strategy"] == rep_b["strategy"] == "optimized"
+    assert len(tp_a) == len(tp_b)
+    assert np.max(np.abs(tp_a.tips - tp_b.tips)) < 1e-6
+    assert rep_b["envelope"]["max_overcut_mm"] <= 0.01
