@@ -71,14 +71,14 @@ def _add_filter(sub):
         type=_positive_float("--accuracy"),
         default=None,
         metavar="P",
-        help="digitiser accuracy p, mm (default: estimated from the point spacing)",
+        help="digitiser accuracy p, mm (default: the sphere radius r)",
     )
     p.add_argument(
         "--noise-multiple",
         type=_positive_float("--noise-multiple"),
         default=None,
         metavar="M",
-        help="single-noise threshold k = M × p (default 4; with --accuracy 3)",
+        help="single-noise threshold k = M × p (default 2.5; 3 with --accuracy)",
     )
     p.add_argument(
         "--radius",
