@@ -47,6 +47,17 @@ def drafted_cone(u, v, radius=50.0, height=30.0, draft_deg=5.0, sweep_deg=90.0):
     return (1.0 - v)[..., None] * a + v[..., None] * b
 
 
+def surface_normals(surface, u, v, toward, h=1e-6):
+    """Unit normals S_u × S_v of ``surface`` at (u, v), flipped to the side of ``toward``."""
+    su = (surface(u + h, v) - surface(u - h, v)) / (2 * h)
+    sv = (surface(u, v + h) - surface(u, v - h)) / (2 * h)
+    n = np.cross(su, sv)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    flip = np.einsum("ij,j->i", n, np.asarray(toward, dtype=np.float64)) < 0
+    n[flip] *= -1.0
+    return n
+
+
 def profile_scan(surface, profiles, per_profile, sigma, rng, jitter=0.3):
     """Points of horizontal profiles v = i/(profiles − 1), u jittered along each profile."""
     v = np.repeat(np.linspace(0.0, 1.0, profiles), per_profile)
@@ -99,16 +110,20 @@ def write_xyz(path, points, header):
 def main(out=HERE):
     out = Path(out)
     rng = np.random.default_rng(20091)
-    wall, _, _ = profile_scan(twisted_wall, 41, 121, 0.02, rng)
-    wall, _, _ = add_outliers(wall, 0.01, rng, clusters=2)
+    wall, u, v = profile_scan(twisted_wall, 41, 121, 0.02, rng)
+    # the scanner's normals point out of the material: the wall is machined from its -Y side
+    normals = surface_normals(twisted_wall, u, v, toward=(0.0, -1.0, 0.0))
+    wall, is_noise, _ = add_outliers(wall, 0.01, rng, clusters=2)
+    junk = rng.normal(size=(is_noise.sum(), 3))
+    normals = np.vstack([normals, junk / np.linalg.norm(junk, axis=1, keepdims=True)])
     write_xyz(
         out / "twisted_wall.xyz",
-        wall,
+        np.hstack([wall, normals]),
         [
             "flankcam sample: twisted (non-developable) ruled wall, 120 x 40 mm, lean 8 mm",
             "41 horizontal scan profiles x 121 points, noise sigma 0.02 mm,",
             "1 % uniform outliers in the bounding box + 10 mm, 2 floating clusters",
-            "x y z in mm",
+            "x y z in mm, nx ny nz: scanner normals out of the material (tool side -Y)",
         ],
     )
     rng = np.random.default_rng(20092)
