@@ -37,12 +37,17 @@ from flankcam.recognize.ruled import (
     elevate,
     fit_ruled,
     normalise_parameters,
+    reparametrise_u,
     select_rail_bases,
     surface_terms,
     trim_to_points,
     unit_normals,
 )
-from flankcam.recognize.unorganised import local_rule_evidence, rule_family_candidates
+from flankcam.recognize.unorganised import (
+    local_rule_evidence,
+    plane_parameters,
+    rule_family_candidates,
+)
 from flankcam.recognize.verdicts import developable_test, family_test, fit_free, ruled_test
 
 METHODS = ("auto", "profiles", "unorganised", "delaunay", "hull")
@@ -145,9 +150,11 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
     if not candidates:
         raise RecognitionError("no starting rule family found (degenerate cloud)")
     t1 = time.perf_counter()
-    cubic = RailBasis.bezier(3)
-    quick = [fit_ruled(points[sub], c["u"][sub], c["v"][sub], cubic, cubic, iterations=15)
-             for c in candidates]
+    # Starts are compared with rails flexible enough for a local feature (cubic splines, 6
+    # spans), so the comparison is about the rules, not about the rails.
+    quick_basis = RailBasis.bspline(3, 6)
+    quick = [fit_ruled(points[sub], c["u"][sub], c["v"][sub], quick_basis, quick_basis,
+                       iterations=15) for c in candidates]
     best_rss = min(q.rss for q in quick)
     tol = best_rss * (1.0 + 3.0 * np.sqrt(2.0 / len(sub)))
     lengths = [np.mean(np.linalg.norm(q.cb[[0, -1]] - q.ca[[0, -1]], axis=1)) for q in quick]
@@ -196,6 +203,12 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
         if ruled_cmp.rss > full.rss:
             ruled_cmp = full
     free = fit_free(points, ruled_cmp.u, ruled_cmp.v, u_basis)
+    # A second start for the free model from the best-fit plane (a face that is far from ruled
+    # gives the ruled parameters a poor layout); the better free fit is the reference.
+    pu, pv = plane_parameters(points)
+    free2 = fit_free(points, pu, pv, RailBasis.bezier(max(3, min(u_basis.size - 1, 6))))
+    if free2["rss"] < free["rss"]:
+        free = free2
     ruled_ev = ruled_test(ruled_cmp, points, free, alpha)
     ruled_ev["rails_rms"] = full.rms
     ruled_ev["rails_max"] = float(np.max(np.abs(full.distances)))
@@ -229,7 +242,11 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
                 fam_ev = family_test(fam_full, full, n, alpha)
                 fam_ev["scope"] = "all points"
                 families.append(fam_ev)
-    final = trim_to_points(final, points, tol=max(0.1 * sigma, 1e-4))
+    trimmed = trim_to_points(final, points, tol=max(0.1 * sigma, 1e-4))
+    if trimmed.rms <= 1.05 * final.rms + 1e-9:  # a poor (not ruled) fit may not trim well
+        final = trimmed
+    else:  # at least map the points' u range onto [0, 1]
+        final = reparametrise_u(final)
     developable = bool(ruled_ev["ruled"] and (family_used is not None
                                                 or dev_ev["det_test_developable"]))
     timings["developable_test"] = time.perf_counter() - t5

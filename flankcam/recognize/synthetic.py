@@ -121,7 +121,7 @@ def bump_rail_wall(length=60.0, height=15.0):
     """A wall whose rails carry a narrow bump: no single low-degree Bézier follows it."""
 
     def a(u):
-        y = 3.0 * np.exp(-(((u - 0.45) / 0.07) ** 2))
+        y = 2.0 * np.exp(-(((u - 0.45) / 0.1) ** 2))
         return np.stack([length * u, y, np.zeros_like(u)], axis=1)
 
     def b(u):

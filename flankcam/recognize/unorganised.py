@@ -8,8 +8,8 @@ Nothing is assumed about how the cloud was made. Two pieces of evidence are used
   line and its height varies linearly along it. The family is parametrised by its direction φ
   and a fan rate m (lines ξ = c·(1 + m·η) in the frame turned by φ: all lines through one
   point when the rules meet at an apex, as on a cone; m = 0 for parallel rules, as on a
-  cylinder). For each (φ, m) on a grid, h is fitted by α(c) + η·β(c) (Chebyshev polynomials
-  in c); the family with the smallest residual gives the initial rule u = c and position
+  cylinder). For each (φ, m) on a grid, h is fitted by α(c) + η·β(c) (cubic splines in
+  c); the family with the smallest residual gives the initial rule u = c and position
   v = η for the least-squares fit. This straight support is measured across the whole patch,
   not only locally.
 * **Local asymptotic directions** (:func:`local_rule_evidence`). At seed points a quadric
@@ -22,8 +22,9 @@ Nothing is assumed about how the cloud was made. Two pieces of evidence are used
 from __future__ import annotations
 
 import numpy as np
-from numpy.polynomial import chebyshev
 from scipy.spatial import cKDTree
+
+from flankcam.recognize.rails import RailBasis
 
 
 def principal_frame(points):
@@ -38,7 +39,19 @@ def principal_frame(points):
     return centre, axes, w[::-1]
 
 
-def _family_residual(x, y, h, phi, fan, degree):
+def plane_parameters(points):
+    """(u, v) in [0, 1]² from the two principal axes of the cloud (a graph parametrisation)."""
+    centre, axes, _ = principal_frame(points)
+    local = (points - centre) @ axes[:2].T
+    lo, span = local.min(axis=0), np.maximum(np.ptp(local, axis=0), 1e-12)
+    uv = (local - lo) / span
+    return uv[:, 0], uv[:, 1]
+
+
+_SCAN_BASIS = RailBasis.bspline(3, 10)
+
+
+def _family_residual(x, y, h, phi, fan, degree=None):
     xi = x * np.cos(phi) + y * np.sin(phi)
     eta = -x * np.sin(phi) + y * np.cos(phi)
     den = 1.0 + fan * eta
@@ -46,8 +59,9 @@ def _family_residual(x, y, h, phi, fan, degree):
         return np.inf, None, None
     c = xi / den
     lo, hi = c.min(), c.max()
-    cn = 2.0 * (c - lo) / max(hi - lo, 1e-12) - 1.0
-    t = chebyshev.chebvander(cn, degree)
+    cn = (c - lo) / max(hi - lo, 1e-12)
+    # α(c), β(c) as cubic splines: a local feature of a rail (a bump) stays local.
+    t = _SCAN_BASIS(cn)
     design = np.hstack([t, eta[:, None] * t])
     # Normal equations by einsum (LAPACK's threaded lstsq thrashes on a loaded 2-core box).
     ata = np.einsum("ik,il->kl", design, design)
@@ -57,7 +71,7 @@ def _family_residual(x, y, h, phi, fan, degree):
     return float(np.sqrt(np.mean(r**2))), c, eta
 
 
-def rule_family_candidates(points, rng, sample=2500, degree=6, n_phi=36, fans=None):
+def rule_family_candidates(points, rng, sample=2500, degree=None, n_phi=36, fans=None):
     """Candidate rule families of the face, best first.
 
     Parameters

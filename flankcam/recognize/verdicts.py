@@ -14,6 +14,8 @@ Ruled
     (trace of the hat matrix of the linearised distance model,
     :func:`~flankcam.recognize.ruled.effective_params`). Ruled when p ≥ α (default 10⁻³): the
     free model explains nothing the ruled one leaves. The noise σ̂ = √(RSS_free / (n − p_free)).
+    Should the ruled fit have spent as many parameters as the free one (long B-spline rails),
+    the variance ratio (RSS_ruled/(n − p_ruled)) / (RSS_free/(n − p_free)) is tested instead.
 
 Developable
     (a) A general cone or cylinder fits as well as the ruled model (same F-test, the family a
@@ -28,6 +30,7 @@ Developable
 from __future__ import annotations
 
 import numpy as np
+from scipy.stats import f as f_dist
 from scipy.stats import norm
 
 from flankcam.recognize.rails import RailBasis
@@ -108,12 +111,20 @@ def ruled_test(fit, points, free, alpha):
     n = len(points)
     p_ruled = ruled_effective_params(points, fit)
     p_free = free["effective_params"]
+    test = "F, extra sum of squares, ruled vs free bicubic (nested)"
     fstat, p, df1, df2 = f_test(fit.rss, p_ruled, free["rss"], p_free, n)
+    if p_free <= p_ruled + 1.0:
+        # The ruled fit spent more parameters than the free one (long B-spline rails): not
+        # nested that way round, so compare the residual variances instead.
+        df1, df2 = n - p_ruled, n - p_free
+        fstat = float((fit.rss / df1) / max(free["rss"] / df2, 1e-300))
+        p = float(f_dist.sf(fstat, df1, df2))
+        test = "F, residual variance ratio, ruled vs free bicubic"
     sigma = float(np.sqrt(free["rss"] / max(n - p_free, 1)))
     return {
         "ruled": bool(p >= alpha),
         "alpha": alpha,
-        "test": "F, extra sum of squares, ruled vs free bicubic (nested)",
+        "test": test,
         "F": fstat,
         "df": [df1, df2],
         "p_value": p,

@@ -1,0 +1,205 @@
+"""Recognition against ground truth: faces built here (flankcam.recognize.synthetic), sampled
+as unorganised clouds, axis-aligned scan profiles and angled profiles, moved by a random
+rotation + translation, with Gaussian noise σ. Asserted: verdicts, rebuilt-vs-true surface
+RMS ≤ 0.5σ and max ≤ 3σ + 1 µm, rule directions within 1e-3 rad."""
+
+from __future__ import annotations
+
+from functools import cache
+
+import numpy as np
+import pytest
+
+from flankcam.errors import RecognitionError, TooFewPointsError, UsageError
+from flankcam.model import Cloud
+from flankcam.recognize import synthetic as S
+from flankcam.recognize.recognition import recognize
+
+SIGMA = 0.01
+N = 5000
+FACES = {f.name: f for f in S.ruled_cases() + S.non_ruled_cases()}
+
+
+def _cloud(face, mode, sigma, n, seed):
+    rng = np.random.default_rng(seed)
+    rot, shift = S.random_rotation(rng), rng.uniform(-400.0, 400.0, 3)
+    moved = face.transformed(rot, shift) if mode != "axis" else face
+    if mode == "unorganised":
+        cloud = S.sample_unorganised(moved, n, sigma, rng)
+    elif mode == "axis":  # the paper's case: profiles in planes z = const
+        cloud = S.sample_profiles(moved, (0.0, 0.0, 1.0), 40, n // 40, sigma, rng)
+    else:  # an angled head, and the part moved
+        cloud = S.sample_profiles(moved, rot @ np.array([0.3, -0.2, 1.0]), 50, n // 40, sigma,
+                                  rng)
+    return moved, cloud
+
+
+@cache
+def run(name, mode, sigma=SIGMA, n=N, seed=11):
+    face, cloud = _cloud(FACES[name], mode, sigma, n, seed)
+    rec = recognize(cloud, require_tool_side=False, seed=seed)
+    return face, cloud, rec
+
+
+RULED = ["cone", "general cylinder", "twisted wall", "cubic-rail blade"]
+MODES = ["unorganised", "axis", "angled"]
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("name", RULED)
+def test_ruled_faces_rebuilt_within_noise(name, mode):
+    face, cloud, rec = run(name, mode)
+    patch = rec.patches[0]
+    assert rec.method == ("unorganised" if mode == "unorganised" else "profiles")
+    assert patch.ruled is True
+    assert patch.developable is face.developable
+    rms, worst = S.surface_error(face, patch)
+    assert rms <= 0.5 * SIGMA
+    assert worst <= 3.0 * SIGMA + 1e-3
+    st = patch.statistics["ruled_test"]
+    assert st["p_value"] >= 1e-3
+    assert abs(st["noise_sigma"] - SIGMA) < 0.1 * SIGMA  # the noise estimate is right
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("name", ["cone", "general cylinder"])
+def test_developable_rule_directions(name, mode):
+    face, _, rec = run(name, mode)
+    assert S.rule_direction_error(face, rec.patches[0]) <= 1e-3
+    family = rec.patches[0].statistics["developable_test"]["family"]
+    assert family == ("cone" if name == "cone" else "cylinder")
+
+
+@pytest.mark.parametrize("name", ["twisted wall", "cubic-rail blade"])
+def test_twisted_rule_directions_at_low_noise(name):
+    # On a non-developable face a rule's direction is pinned only through the twist of the
+    # surface, so its error grows like σ/√n: 1e-3 rad needs σ = 2 µm at 6000 points.
+    face, _, rec = run(name, "unorganised", sigma=0.002, n=6000)
+    patch = rec.patches[0]
+    assert patch.ruled and not patch.developable
+    assert S.rule_direction_error(face, patch) <= 1e-3
+    dev = patch.statistics["developable_test"]
+    assert dev["det_p_value"] < 1e-6 and dev["twist_deg_max"] > 1.0
+
+
+@pytest.mark.parametrize("name,mode", [("sphere cap", "unorganised"),
+                                       ("torus patch", "unorganised"),
+                                       ("free-form", "unorganised"),
+                                       ("sphere cap", "axis")])
+def test_not_ruled_faces(name, mode):
+    _, _, rec = run(name, mode)
+    patch = rec.patches[0]
+    assert patch.ruled is False and patch.developable is False
+    st = patch.statistics["ruled_test"]
+    assert st["p_value"] < 1e-6
+    assert st["ruled_rms"] > 5.0 * st["free_rms"]
+    assert len(patch.rails) == 2  # the best ruled fit is still there for the report
+
+
+def test_profiles_found_in_any_orientation():
+    from flankcam.recognize.profiles import detect_profiles
+
+    rng = np.random.default_rng(3)
+    face = S.twisted_wall()
+    cloud = S.sample_profiles(face, (0, 0, 1), 30, 150, SIGMA, rng)
+    scan = detect_profiles(cloud.points, rng)
+    assert scan.n_profiles == 30 and scan.axis == "z"
+    rot = S.random_rotation(rng)
+    w = rot @ np.array([0.3, 0.2, 1.0]) / np.linalg.norm([0.3, 0.2, 1.0])
+    cloud = S.sample_profiles(face.transformed(rot, [5.0, -7.0, 300.0]), w, 30, 150, SIGMA, rng)
+    scan = detect_profiles(cloud.points, rng)
+    assert scan is not None and scan.axis is None
+    assert np.arccos(min(1.0, abs(scan.normal @ w))) < 1e-3
+    assert scan.n_profiles >= 26  # the extreme planes may clip only a corner
+    # an unorganised cloud of the same face has no profiles
+    assert detect_profiles(S.sample_unorganised(face, 4000, SIGMA, rng).points, rng) is None
+
+
+def test_rail_degree_chosen_by_f_test():
+    from flankcam.model import Rail
+    from flankcam.recognize.rails import fit_curve_with_degree
+
+    rng = np.random.default_rng(5)
+    cubic = Rail("bezier", np.array([[0, 0, 0], [10, 8, 1], [20, -6, 2], [30, 0, 0.0]]), 3)
+    t = np.linspace(0.0, 1.0, 300)
+    pts = cubic(t) + rng.normal(scale=SIGMA, size=(300, 3))
+    out = fit_curve_with_degree(pts, t)
+    assert out["basis"].degree == 3  # neither the spurious high orders nor too few
+    line = Rail("bezier", np.array([[0, 0, 0], [30, 5, 1.0]]), 1)
+    out = fit_curve_with_degree(line(t) + rng.normal(scale=SIGMA, size=(300, 3)), t)
+    assert out["basis"].degree == 1
+
+
+def test_bspline_fallback_for_a_bump_rail():
+    from flankcam.recognize.ruled import select_rail_bases
+
+    rng = np.random.default_rng(8)
+    face = S.bump_rail_wall()
+    u, v = rng.random(3000), rng.random(3000)
+    pts = face.point(u, v) + rng.normal(scale=SIGMA, size=(3000, 3))
+    basis_a, basis_b, fit, table = select_rail_bases(pts, u, v)
+    # no Bézier up to degree 10 follows the bump within the noise: a cubic B-spline does
+    assert basis_a.kind == "bspline" and basis_b.kind == "bspline"
+    assert fit.rms <= 1.1 * SIGMA
+    assert any(row["rails"] == "bezier degree 8" and row["p_value"] < 1e-6 for row in table)
+
+
+def test_seed_methods_and_their_limits():
+    rng = np.random.default_rng(4)
+    cyl = S.sample_unorganised(S.general_cylinder(), 3000, SIGMA, rng)
+    rec = recognize(cyl, method="delaunay", require_tool_side=False)
+    p = rec.patches[0]
+    assert rec.method == "delaunay" and p.ruled and p.developable
+    d = np.asarray(p.statistics["seed_method"]["dominant_direction"])
+    true_d = np.array([np.sin(np.radians(15.0)), 0.0, np.cos(np.radians(15.0))])
+    assert abs(d @ true_d) > np.cos(np.radians(1.0))
+    # §4.1 has one rule direction only: a twisted wall defeats it
+    wall = S.sample_unorganised(S.twisted_wall(), 3000, SIGMA, rng)
+    assert recognize(wall, method="delaunay", require_tool_side=False).patches[0].ruled is False
+    # §4.2 on a concave outline (the cylinder's rails bend both ways) finds no ruled surface
+    hull = recognize(cyl, method="hull", require_tool_side=False).patches[0]
+    assert hull.ruled is False
+    assert "straight_boundaries" in hull.statistics["seed_method"]
+
+
+def test_tool_side_sources():
+    rng = np.random.default_rng(6)
+    wall = S.sample_unorganised(S.twisted_wall(), 2000, SIGMA, rng)  # a vertical wall
+    with pytest.raises(RecognitionError, match="near-vertical"):
+        recognize(wall)
+    rec = recognize(wall, require_tool_side=False)
+    assert rec.patches[0].statistics["tool_side"]["source"] == "undetermined"
+    # a viewpoint on the -Y side of the wall (the wall runs along X)
+    patch = recognize(wall, viewpoint=(20.0, -100.0, 10.0)).patches[0]
+    n = patch.normal(np.array([0.5]), np.array([0.5]))[0]
+    assert n[1] < -0.9
+    # input normals (out of the material) pointing +Y win
+    pts = wall.points
+    normals = np.tile([0.0, 1.0, 0.0], (len(pts), 1))
+    patch = recognize(Cloud(pts, normals)).patches[0]
+    assert patch.normal(np.array([0.5]), np.array([0.5]))[0][1] > 0.9
+    assert patch.statistics["tool_side"]["source"] == "input normals"
+    # a drafted cone wall (10° draft) is not near-vertical for the default viewpoint
+    cone = S.sample_unorganised(S.cone_wall(), 2000, SIGMA, rng)
+    patch = recognize(cone).patches[0]
+    assert patch.normal(np.array([0.5]), np.array([0.5]))[0][2] > 0.1
+
+
+def test_bad_input_is_one_clear_error():
+    with pytest.raises(TooFewPointsError, match="at least"):
+        recognize(Cloud(np.zeros((10, 3))))
+    with pytest.raises(UsageError, match="one of auto, profiles"):
+        recognize(Cloud(np.random.default_rng(0).random((100, 3))), method="magic")
+    with pytest.raises(UsageError, match="viewpoint"):
+        recognize(Cloud(np.random.default_rng(0).random((100, 3))), viewpoint=(1, 2))
+    flat = S.sample_unorganised(S.twisted_wall(), 500, SIGMA, np.random.default_rng(1))
+    with pytest.raises(RecognitionError, match="no scan profiles"):
+        recognize(flat, method="profiles", require_tool_side=False)
+
+
+def test_same_input_same_output():
+    _, cloud = _cloud(FACES["cubic-rail blade"], "unorganised", SIGMA, 2000, 2)
+    a = recognize(cloud, require_tool_side=False, seed=3).patches[0]
+    b = recognize(cloud, require_tool_side=False, seed=3).patches[0]
+    for ra, rb in zip(a.rails, b.rails, strict=True):
+        assert np.array_equal(ra.control_points, rb.control_points)

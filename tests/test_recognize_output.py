@@ -1,0 +1,150 @@
+"""Recognition output: JSON round trip, the Fig. 4 rule printout (golden), mesh, CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from flankcam.cli import main
+from flankcam.errors import InputError
+from flankcam.model import Rail, RuledPatch
+from flankcam.recognize import synthetic as S
+from flankcam.recognize.output import (
+    format_rules,
+    patch_from_dict,
+    patch_to_dict,
+    read_patch,
+    recognition_from_dict,
+    recognition_to_dict,
+    write_mesh,
+)
+from flankcam.recognize.recognition import recognize
+
+WALL = RuledPatch(
+    (Rail("bezier", np.array([[0.0, 0.0, 0.0], [20.0, 4.0, 0.0], [40.0, 0.0, 0.0]]), 2),
+     Rail("bezier", np.array([[2.0, -3.0, 20.0], [42.0, 3.0, 20.0]]), 1)),
+    -1.0, True, False, {"note": "hand-built"}, "golden")
+
+# By hand: a(0) = 0, b(0) = (2, -3, 20), |b - a| = sqrt(413) = 20.3224; a(1/2) = (20, 2, 0),
+# b(1/2) = (22, 0, 20), sqrt(408) = 20.1990; a(1) = (40, 0, 0), b(1) = (42, 3, 20).
+GOLDEN_RULES = """\
+rules_equations =   (x = x0 + a*t, y = y0 + b*t, z = z0 + c*t; t in [0, L] mm; 3 rules)
+  u=0.0000  [0.0000+0.098414*t, 0.0000-0.147620*t, 0.0000+0.984136*t]  L=20.3224
+  u=0.5000  [20.0000+0.099015*t, 2.0000-0.099015*t, 0.0000+0.990148*t]  L=20.1990
+  u=1.0000  [40.0000+0.098414*t, 0.0000+0.147620*t, 0.0000+0.984136*t]  L=20.3224"""
+
+
+def test_fig4_rules_printout_golden():
+    assert format_rules(WALL, 3) == GOLDEN_RULES
+
+
+def test_json_round_trip_is_exact():
+    bs = Rail("bspline", np.array([[0, 0, 20], [10, 2, 20], [20, -1, 21], [30, 0, 20.0]]), 2,
+              np.array([0, 0, 0, 0.5, 1, 1, 1.0]))
+    for patch in (WALL, RuledPatch((WALL.rails[0], bs), 1.0, True, True, {"k": [1, 2]}, "x")):
+        d = json.loads(json.dumps(patch_to_dict(patch)))
+        back = patch_from_dict(d)
+        assert back.normal_sign == patch.normal_sign
+        assert back.ruled == patch.ruled and back.developable == patch.developable
+        for r0, r1 in zip(patch.rails, back.rails, strict=True):
+            assert r0.kind == r1.kind and r0.degree == r1.degree
+            assert np.array_equal(r0.control_points, r1.control_points)
+        g = np.linspace(0, 1, 7)
+        assert np.array_equal(patch.point(g, g), back.point(g, g))
+        assert np.array_equal(patch.normal(g, g), back.normal(g, g))
+        # the contract's keys
+        assert set(d) >= {"ruled", "developable", "rails", "rules", "statistics",
+                          "tool_side_normal", "normal_sign"}
+        rule = d["rules"][0]
+        assert set(rule) >= {"u", "point", "direction", "length"}
+        assert abs(np.linalg.norm(rule["direction"]) - 1.0) < 1e-12
+        a, b = patch.rule([rule["u"]])
+        assert np.allclose(np.asarray(rule["point"]) + rule["length"] * np.asarray(
+            rule["direction"]), b[0], atol=1e-9)
+    assert d["rails"][1] == {"kind": "bspline", "degree": 2,
+                             "knots": [0.0, 0.0, 0.0, 0.5, 1.0, 1.0, 1.0],
+                             "control_points": [[0.0, 0.0, 20.0], [10.0, 2.0, 20.0],
+                                                [20.0, -1.0, 21.0], [30.0, 0.0, 20.0]]}
+
+
+def test_bad_json_is_one_clear_error(tmp_path):
+    with pytest.raises(InputError, match=r"patches\[0\]: rails\[1\].kind"):
+        recognition_from_dict({"units": "mm", "patches": [
+            {"rails": [{"kind": "bezier", "control_points": [[0, 0, 0], [1, 0, 0]]},
+                       {"kind": "nurbs", "control_points": []}], "normal_sign": 1}]})
+    with pytest.raises(InputError, match="units"):
+        recognition_from_dict({"units": "inch", "patches": []})
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(InputError, match="line 1: not valid JSON"):
+        read_patch(bad)
+
+
+def test_mesh_written_atomically(tmp_path):
+    import trimesh
+
+    out = tmp_path / "wall.stl"
+    write_mesh(WALL, out)
+    mesh = trimesh.load(out)
+    assert len(mesh.faces) == 2 * 95 * 23
+    # facets point to the tool side: normal_sign = -1 flips S_u × S_v
+    n_tool = WALL.normal(np.array([0.5]), np.array([0.5]))[0]
+    centre = WALL.point(np.array([0.5]), np.array([0.5]))[0]
+    i = np.argmin(np.linalg.norm(mesh.triangles_center - centre, axis=1))
+    assert mesh.face_normals[i] @ n_tool > 0.99
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_cli_recognize(tmp_path, capsys):
+    rng = np.random.default_rng(1)
+    face = S.cone_wall()
+    cloud = S.sample_unorganised(face, 3000, 0.01, rng)
+    src = tmp_path / "cone.xyz"
+    np.savetxt(src, cloud.points, fmt="%.6f")
+    out, mesh = tmp_path / "cone.json", tmp_path / "cone.ply"
+    code = main(["recognize", str(src), "--no-filter", "--json", str(out), "--rules", "4",
+                 "--mesh", str(mesh)])
+    text = capsys.readouterr().out
+    assert code == 0
+    assert "ruled        yes" in text and "developable  yes" in text
+    assert "rules_equations =" in text and text.count("  u=") == 4
+    data = json.loads(out.read_text())
+    assert data["units"] == "mm" and data["patches"][0]["ruled"] is True
+    patch = read_patch(out)
+    rms, worst = S.surface_error(face, patch)
+    assert rms < 0.005 and worst < 0.031
+    assert mesh.stat().st_size > 1000
+    # a drafted cone wall opens towards +Z: the default viewpoint puts the tool outside
+    n = np.asarray(data["patches"][0]["tool_side_normal"])
+    assert n[2] > 0.1 and np.hypot(n[0], n[1]) > 0.9
+
+
+def test_cli_recognize_errors(tmp_path, capsys):
+    rng = np.random.default_rng(2)
+    wall = S.sample_unorganised(S.twisted_wall(), 1500, 0.01, rng)
+    src = tmp_path / "wall.xyz"
+    np.savetxt(src, wall.points, fmt="%.6f")
+    # near-vertical wall, default viewpoint, JSON asked: a refusal, one line
+    code = main(["recognize", str(src), "--no-filter", "--json", str(tmp_path / "w.json")])
+    err = capsys.readouterr().err
+    assert code == 3 and "tool side is ambiguous" in err and "--viewpoint" in err
+    assert len(err.strip().splitlines()) == 1
+    # printing the verdicts alone is fine (exit 0) and says the side is undetermined
+    assert main(["recognize", str(src), "--no-filter"]) == 0
+    assert "tool side    undetermined" in capsys.readouterr().out
+    assert main(["recognize", str(src), "--no-filter", "--viewpoint", "1,2"]) == 2
+    assert "--viewpoint must be three numbers" in capsys.readouterr().err
+    assert main(["recognize", str(src), "--no-filter", "--mesh", str(tmp_path / "m.obj")]) == 2
+    assert "--mesh must end in .stl or .ply" in capsys.readouterr().err
+
+
+def test_recognition_json_keeps_method_and_meta():
+    rng = np.random.default_rng(3)
+    rec = recognize(S.sample_unorganised(S.general_cylinder(), 1500, 0.01, rng),
+                    viewpoint=(25.0, 100.0, 10.0))
+    d = json.loads(json.dumps(recognition_to_dict(rec)))
+    back = recognition_from_dict(d)
+    assert back.method == "unorganised" and d["meta"]["n_points"] == 1500
+    assert back.patches[0].developable is True
