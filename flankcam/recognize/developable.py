@@ -83,7 +83,7 @@ def _design(kind, basis, u, w):
     return np.hstack([b, w[:, None]])
 
 
-def fit_family(kind, points, u, w, basis, ca, extra, iterations=25, tol=1e-8, mu=1e-5):
+def fit_family(kind, points, u, w, basis, ca, extra, iterations=25, tol=1e-6, mu=1e-5):
     """Fit a general cone or cylinder from a start (rail ``ca`` and apex/direction ``extra``)."""
     k = basis.size
     terms = _terms(kind, basis, ca, extra)

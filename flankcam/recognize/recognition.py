@@ -33,6 +33,7 @@ from flankcam.recognize.developable import (
 from flankcam.recognize.profiles import detect_profiles
 from flankcam.recognize.rails import RailBasis
 from flankcam.recognize.ruled import (
+    RuledFit,
     confirm_degrees,
     elevate,
     fit_ruled,
@@ -58,7 +59,7 @@ DEFAULT_VIEW_MIN_DEG = 2.0
 
 
 def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alpha=1e-3,
-              seed=0, fit_sample=3000):
+              seed=0, fit_sample=3000, test_sample=8000):
     """Recognise the face in ``cloud`` (one four-sided face, already filtered).
 
     Parameters
@@ -80,6 +81,8 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
         Seed of every random choice (samples of the cloud).
     fit_sample : int
         Points used for the start and the degree selection (the final fit uses all points).
+    test_sample : int
+        Points (a random sample) on which the ruled model is tested against the free one.
 
     Returns
     -------
@@ -143,7 +146,7 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
     if scan is None or method == "auto":
         # In auto mode the straight-support scan competes with the profile starts: a profile
         # stack says how the cloud was made, not which way the rules run.
-        for c in rule_family_candidates(points, rng):
+        for c in rule_family_candidates(points, rng, sample=1500):
             c["label"] = (f"rule family φ = {np.degrees(c['phi']):.1f}°, fan {c['fan']:.3f} "
                           f"(graph residual {c['rms']:.4f} mm)")
             candidates.append(c)
@@ -182,10 +185,10 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
                                                          quick[choice].v)
     timings["rail_degrees"] = time.perf_counter() - t2
     t3 = time.perf_counter()
-    full = fit_ruled(points, start["u"], start["v"], basis_a, basis_b, iterations=12,
-                     robust=True, ca=sub_fit.ca, cb=sub_fit.cb)
-    full = normalise_parameters(full, points, robust=True)
-    full, confirm = confirm_degrees(points, full)
+    full = fit_ruled(points, start["u"], start["v"], basis_a, basis_b, iterations=6,
+                     tol=1e-6, robust=True, ca=sub_fit.ca, cb=sub_fit.cb)
+    full = normalise_parameters(full, points, iterations=3, robust=True)
+    full, confirm = confirm_degrees(points, full, iterations=4)
     table = table + [dict(c, scope="all points") for c in confirm]
     timings["fit"] = time.perf_counter() - t3
 
@@ -194,22 +197,27 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
     # Nested comparison: the ruled model with its rails in the free model's u basis (the
     # chosen rails are a special case) against the free model, so the test is about the
     # straightness of the rules, not about the rail degree.
+    # The test runs on a random sample of at most `test_sample` points (any random subset is
+    # a valid sample for the F-test; 8000 points resolve a misfit far below the noise).
     u_basis = max((full.basis_a, full.basis_b), key=lambda b: b.size).elevated_to(3)
-    ruled_cmp = full
+    ts = np.sort(rng.choice(n, size=min(n, test_sample), replace=False))
+    pts_t = points[ts]
+    ruled_cmp = RuledFit(full.basis_a, full.basis_b, full.ca, full.cb, full.u[ts], full.v[ts],
+                         full.distances[ts], full.iterations, full.converged)
     if (full.basis_a, full.basis_b) != (u_basis, u_basis):
-        ruled_cmp = fit_ruled(points, full.u, full.v, u_basis, u_basis, iterations=6,
-                              ca=elevate(full.basis_a, full.ca, u_basis),
-                              cb=elevate(full.basis_b, full.cb, u_basis))
-        if ruled_cmp.rss > full.rss:
-            ruled_cmp = full
-    free = fit_free(points, ruled_cmp.u, ruled_cmp.v, u_basis)
+        trial = fit_ruled(pts_t, ruled_cmp.u, ruled_cmp.v, u_basis, u_basis, iterations=6,
+                          ca=elevate(full.basis_a, full.ca, u_basis),
+                          cb=elevate(full.basis_b, full.cb, u_basis))
+        if trial.rss <= ruled_cmp.rss:
+            ruled_cmp = trial
+    free = fit_free(pts_t, ruled_cmp.u, ruled_cmp.v, u_basis)
     # A second start for the free model from the best-fit plane (a face that is far from ruled
     # gives the ruled parameters a poor layout); the better free fit is the reference.
-    pu, pv = plane_parameters(points)
-    free2 = fit_free(points, pu, pv, RailBasis.bezier(max(3, min(u_basis.size - 1, 6))))
+    pu, pv = plane_parameters(pts_t)
+    free2 = fit_free(pts_t, pu, pv, RailBasis.bezier(max(3, min(u_basis.size - 1, 6))))
     if free2["rss"] < free["rss"]:
         free = free2
-    ruled_ev = ruled_test(ruled_cmp, points, free, alpha)
+    ruled_ev = ruled_test(ruled_cmp, pts_t, free, alpha)
     ruled_ev["rails_rms"] = full.rms
     ruled_ev["rails_max"] = float(np.max(np.abs(full.distances)))
     timings["ruled_test"] = time.perf_counter() - t4
@@ -223,7 +231,7 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
     family_used = None
     if ruled_ev["ruled"]:
         sub_norm = normalise_parameters(sub_fit, points[sub])
-        fams = fit_developable_families(points[sub], sub_norm, iterations=40)
+        fams = fit_developable_families(points[sub], sub_norm, iterations=15)
         families = [family_test(f, sub_norm, len(sub), alpha) for f in fams]
         accepted = [(ev["p_value"], f) for ev, f in zip(families, fams, strict=True)
                     if ev["accepted"]]
@@ -235,13 +243,14 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
                 fb = family_basis(full)
                 fam_full = fit_family(fam.kind, points, begin[0], begin[1], fb,
                                       elevate(full.basis_a, begin[2], fb), begin[3],
-                                      iterations=12)
+                                      iterations=8)
                 final = family_as_ruled(fam_full, full, points,
                                         tol=max(0.1 * ruled_ev['noise_sigma'], 1e-4))
                 family_used = fam.kind
                 fam_ev = family_test(fam_full, full, n, alpha)
                 fam_ev["scope"] = "all points"
                 families.append(fam_ev)
+    t6 = time.perf_counter()
     trimmed = trim_to_points(final, points, tol=max(0.1 * sigma, 1e-4))
     if trimmed.rms <= 1.05 * final.rms + 1e-9:  # a poor (not ruled) fit may not trim well
         final = trimmed
@@ -251,7 +260,9 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
                                                 or dev_ev["det_test_developable"]))
     timings["developable_test"] = time.perf_counter() - t5
 
+    timings["trim"] = time.perf_counter() - t6
     # ---- local evidence, tool side, patch
+    t7 = time.perf_counter()
     seeds = np.sort(rng.choice(n, size=min(n, 200), replace=False))
     a_s = final.basis_a(final.u[seeds]) @ final.ca
     b_s = final.basis_b(final.u[seeds]) @ final.cb
@@ -275,6 +286,7 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
         "tool_side": side,
         "boundaries": boundary_summary(final, scan),
     }
+    timings["evidence_and_side"] = time.perf_counter() - t7
     patch = RuledPatch(rails, sign, ruled_ev["ruled"], developable, _json_ready(statistics),
                        cloud.source)
     timings["total"] = time.perf_counter() - t0

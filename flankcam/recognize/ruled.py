@@ -506,7 +506,7 @@ def trim_to_points(fit, points, tol=1e-4, max_degree=12):
            for basis, ends in ((fit.basis_a, ends_a), (fit.basis_b, ends_b))]
     (ba, ca), (bb, cb) = out
     vt = (fit.v - np.interp(un, s, v_lo)) / np.maximum(np.interp(un, s, v_hi - v_lo), 1e-12)
-    u, v = project_points(points, ba, bb, ca, cb, un, vt, steps=6)
+    u, v = project_points(points, ba, bb, ca, cb, un, vt, steps=3)
     d, _ = _distances(points, ba, bb, ca, cb, u, v)
     return RuledFit(ba, bb, ca, cb, u, v, d, fit.iterations, fit.converged, list(fit.history))
 
