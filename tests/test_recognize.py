@@ -16,7 +16,7 @@ from flankcam.recognize import synthetic as S
 from flankcam.recognize.recognition import recognize
 
 SIGMA = 0.01
-N = 5000
+N = 4000
 FACES = {f.name: f for f in S.ruled_cases() + S.non_ruled_cases()}
 
 
@@ -164,7 +164,7 @@ def test_seed_methods_and_their_limits():
 
 def test_tool_side_sources():
     rng = np.random.default_rng(6)
-    wall = S.sample_unorganised(S.twisted_wall(), 2000, SIGMA, rng)  # a vertical wall
+    wall = S.sample_unorganised(S.twisted_wall(), 1200, SIGMA, rng)  # a vertical wall
     with pytest.raises(RecognitionError, match="near-vertical"):
         recognize(wall)
     rec = recognize(wall, require_tool_side=False)
@@ -180,7 +180,7 @@ def test_tool_side_sources():
     assert patch.normal(np.array([0.5]), np.array([0.5]))[0][1] > 0.9
     assert patch.statistics["tool_side"]["source"] == "input normals"
     # a drafted cone wall (10° draft) is not near-vertical for the default viewpoint
-    cone = S.sample_unorganised(S.cone_wall(), 2000, SIGMA, rng)
+    cone = S.sample_unorganised(S.cone_wall(), 1200, SIGMA, rng)
     patch = recognize(cone).patches[0]
     assert patch.normal(np.array([0.5]), np.array([0.5]))[0][2] > 0.1
 
