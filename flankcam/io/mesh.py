@@ -88,6 +88,9 @@ def read_mesh(path, sample, seed):
     if not np.isfinite(vertices).all():
         i = int(np.argmax(~np.isfinite(vertices).all(axis=1)))
         raise CloudFormatError(path, f"vertex {i + 1} has a NaN/Inf coordinate")
+    from flankcam.io import check_range
+
+    check_range(path, vertices)  # before the areas, whose products would overflow
     if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
         raise CloudFormatError(path, "a face refers to a vertex that does not exist")
     tri = vertices[faces]

@@ -175,6 +175,8 @@ class _Reader:
         if kind is float:
             if isinstance(value, bool) or not isinstance(value, int | float):
                 self.fail(key, desc, value)
+            if isinstance(value, int) and abs(value) > 1e300:  # float() would overflow
+                self.fail(key, desc, value)
             value = float(value)
             if math.isnan(value):
                 self.fail(key, desc, value)
@@ -202,6 +204,8 @@ class _Reader:
                 or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
             ):
                 self.fail(key, "a list of 3 numbers [x, y, z]", value)
+            if not all(abs(v) <= 1e300 for v in value):  # no inf (NaN directions), no 10**400
+                self.fail(key, "a list of 3 finite numbers [x, y, z]", value)
             value = np.array(value, dtype=np.float64)
         elif kind == "strlist":
             if not isinstance(value, list) or not all(isinstance(v, str) for v in value):

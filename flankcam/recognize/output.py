@@ -68,6 +68,8 @@ def patch_to_dict(patch, n_rules=DEFAULT_JSON_RULES):
 
 def patch_from_dict(d, where="patch"):
     """RuledPatch from :func:`patch_to_dict` output; InputError naming the bad key."""
+    if not isinstance(d, dict):
+        raise InputError(f"{where}: expected a JSON object, got {type(d).__name__}")
     try:
         rails = d["rails"]
         if not isinstance(rails, list) or len(rails) != 2:
@@ -80,8 +82,9 @@ def patch_from_dict(d, where="patch"):
                                  f"got {kind!r}")
             try:
                 built.append(Rail.from_dict(r))
-            except (ValueError, TypeError) as exc:
+            except (ValueError, TypeError, OverflowError) as exc:
                 raise InputError(f"{where}: rails[{i}]: {exc}") from None
+            _check_rail(built[-1], f"{where}: rails[{i}]")
         sign = d.get("normal_sign")
         patch = RuledPatch(tuple(built), 1.0, bool(d.get("ruled", True)),
                            bool(d.get("developable", False)), d.get("statistics", {}),
@@ -90,7 +93,15 @@ def patch_from_dict(d, where="patch"):
             ts = d.get("tool_side_normal")
             if ts is None:
                 raise InputError(f"{where}: needs `normal_sign` or `tool_side_normal`")
-            n = patch.normal(np.array([0.5]), np.array([0.5]))[0]
+            try:
+                ts = np.asarray(ts, dtype=np.float64) if isinstance(ts, list) else np.zeros(0)
+            except (TypeError, ValueError):
+                ts = np.zeros(0)
+            with np.errstate(all="ignore"):
+                n = patch.normal(np.array([0.5]), np.array([0.5]))[0]
+            if ts.shape != (3,) or not (np.isfinite(ts).all() and np.isfinite(n).all()):
+                raise InputError(f"{where}: `tool_side_normal` must be 3 numbers and the patch "
+                                 "must have a normal at its centre")
             sign = 1.0 if float(np.dot(n, ts)) >= 0 else -1.0
         if sign not in (1, -1, 1.0, -1.0):
             raise InputError(f"{where}: `normal_sign` must be 1 or -1, got {sign!r}")
@@ -100,6 +111,23 @@ def patch_from_dict(d, where="patch"):
         raise InputError(f"{where}: missing key {exc.args[0]!r}") from None
     except AttributeError:
         raise InputError(f"{where}: a rail must be a JSON object") from None
+
+
+def _check_rail(rail, where):
+    """A rail read from a file evaluates to finite numbers (else InputError, not a warning)."""
+    if not (np.isfinite(rail.control_points).all()
+            and np.abs(rail.control_points).max() <= 1e12):
+        raise InputError(f"{where}: control points must be finite numbers within ±1e12 mm")
+    if rail.kind == "bspline" and not (rail.degree >= 0 and np.isfinite(rail.knots).all()
+                                       and np.all(np.diff(rail.knots) >= 0)):
+        raise InputError(f"{where}: a B-spline needs degree ≥ 0 and finite, non-decreasing knots")
+    try:
+        with np.errstate(all="ignore"):
+            probe = rail(np.linspace(0.0, 1.0, 5), der=1)
+    except ValueError as exc:
+        raise InputError(f"{where}: cannot be evaluated: {exc}") from None
+    if not np.isfinite(probe).all():
+        raise InputError(f"{where}: does not evaluate to finite points on [0, 1]")
 
 
 def recognition_to_dict(rec, n_rules=DEFAULT_JSON_RULES):
@@ -132,6 +160,8 @@ def read_recognition(path):
             data = json.load(fh)
     except OSError as exc:
         raise InputError(f"{path}: cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not UTF-8 text (a recognition JSON file?)") from None
     except json.JSONDecodeError as exc:
         raise InputError(f"{path}, line {exc.lineno}: not valid JSON ({exc.msg})") from None
     return recognition_from_dict(data, str(path))

@@ -29,6 +29,7 @@ from flankcam.model import MOVE_KINDS, Cutter, ToolPath
 
 _NUM = "{:.6f}"
 _DIR = "{:.9f}"
+_MAX_VALUE = 1e12  # largest |number| read, mm or mm/min (as flankcam.io.MAX_COORDINATE)
 
 
 def _fmt(x, pattern=_NUM):
@@ -126,6 +127,8 @@ def _numbers(args, where, count=None):
         raise InputError(f"{where}: expected {count} numbers, got {len(vals)}")
     if not all(np.isfinite(vals)):
         raise InputError(f"{where}: numbers must be finite")
+    if any(abs(v) > _MAX_VALUE for v in vals):  # 1e308 would overflow the axis norm
+        raise InputError(f"{where}: numbers must be within ±{_MAX_VALUE:g}")
     return vals
 
 
