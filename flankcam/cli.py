@@ -310,12 +310,233 @@ def _run_recognize(args):
     return 0
 
 
+# --------------------------------------------------------------------------- plan / verify
+
+PLAN_EXIT_CODES = """exit codes:
+  0    planned (or verified) within the overcut tolerance
+  2    usage or input error (bad option, unreadable or malformed file, unwritable output)
+  3    a stage could not complete (too few points after filtering, fit or positioning failure)
+  4    planned (files written) but the overcut exceeds the tolerance; the report says where
+  5    the face is not a ruled surface (use --fallback 3axis)
+  130  interrupted (Ctrl-C)"""
+
+
+def _plan_nonneg(name):
+    def parse(text):
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not (value >= 0 and value < float("inf")):
+            raise argparse.ArgumentTypeError(f"{name} must be >= 0, got {text}")
+        return value
+
+    return parse
+
+
+def _plan_point(name):
+    def parse(text):
+        try:
+            return _viewpoint(text)
+        except argparse.ArgumentTypeError:
+            raise argparse.ArgumentTypeError(
+                f"{name} must be three numbers X,Y,Z (mm), got {text!r}") from None
+
+    return parse
+
+
+def _add_plan(sub):
+    from flankcam.pipeline import DEFAULT_POST, FALLBACKS
+    from flankcam.recognize.recognition import METHODS
+    from flankcam.toolpath import STRATEGIES
+
+    p = sub.add_parser(
+        "plan",
+        help="scan to 5-axis flank-milling program + overcut report, in one command",
+        description="Filter (paper §3) → recognise the ruled face (§4) → position the cutter "
+        "(optimized on a non-developable face, exact offset on a developable one) → post → "
+        "overcut report. Writes next to the cloud (unless -o / --report-dir): the program "
+        "(.ngc/.nc/.mpf/.h/.apt by the post), <name>.report.html, <name>.report.json, "
+        "<name>.deviation.png, <name>.surface.stl (rebuilt surface) and <name>.surface.json "
+        "(what `verify --surface` reads). All files are written atomically. " + UNITS_NOTE,
+        epilog=PLAN_EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("cloud", help="raw scan (.xyz .txt .asc .csv .pts .ply .pcd .stl .obj)")
+    p.add_argument("--tool-radius", type=_positive_float("--tool-radius"), required=True,
+                   metavar="R", help="cutter radius R, mm")
+    p.add_argument("--flute-length", type=_positive_float("--flute-length"), metavar="L",
+                   help="cutting length, mm (default: just long enough for the longest rule)")
+    p.add_argument("--tool-length", type=_positive_float("--tool-length"), metavar="G",
+                   help="gauge length tip to spindle, mm (default flute + 2R + 20)")
+    p.add_argument("--strategy", choices=("auto",) + tuple(STRATEGIES), default="auto",
+                   help="positioning (default auto: developable offset or optimized)")
+    p.add_argument("--post", default=DEFAULT_POST, metavar="NAME|FILE",
+                   help=f"post-processor (default {DEFAULT_POST}; `flankcam posts` lists them)")
+    p.add_argument("-o", "--output", metavar="PROGRAM", help="program file (default: next to "
+                   "the cloud, extension by the post's dialect)")
+    p.add_argument("--cl", metavar="OUT.apt", help="also write the CL path as APT CLDATA")
+    p.add_argument("--report-dir", metavar="DIR", help="folder of the report files (default: "
+                   "the cloud's folder)")
+    p.add_argument("--overcut-tol", type=_plan_nonneg("--overcut-tol"), default=0.01,
+                   metavar="T", help="largest overcut allowed, mm (default 0.01)")
+    p.add_argument("--chord-tol", type=_positive_float("--chord-tol"), default=0.005,
+                   metavar="T", help="interpolation (chord) tolerance, mm (default 0.005)")
+    p.add_argument("--confidence", type=_positive_float("--confidence"), default=0.95,
+                   metavar="C", help="level of the per-rule regression intervals (default 0.95)")
+    p.add_argument("--viewpoint", type=_viewpoint, metavar="X,Y,Z",
+                   help="a point on the tool side, mm (default: normals, the +Z view, else the "
+                   "side is assumed and reported)")
+    p.add_argument("--feed", type=_positive_float("--feed"), default=1000.0, metavar="F",
+                   help="cutting feed, mm/min (default 1000)")
+    p.add_argument("--rpm", type=_positive_float("--rpm"), default=10000.0, metavar="S",
+                   help="spindle speed, rev/min (default 10000)")
+    p.add_argument("--stepdown", type=_positive_float("--stepdown"), metavar="D",
+                   help="axial depth per level, mm (needed when a rule is longer than the flute)")
+    p.add_argument("--stock", type=_plan_nonneg("--stock"), default=0.0, metavar="S",
+                   help="radial stock removed in --passes passes, mm (default 0)")
+    p.add_argument("--passes", type=_positive_int("--passes"), default=1, metavar="N",
+                   help="radial passes, the last the finish pass (default 1)")
+    p.add_argument("--origin", type=_plan_point("--origin"), metavar="X,Y,Z",
+                   help="cloud point that becomes program zero, mm (default: bottom centre of "
+                   "the face)")
+    p.add_argument("--clearance", type=_positive_float("--clearance"), default=5.0, metavar="C",
+                   help="approach/retract distance and height above the face, mm (default 5)")
+    p.add_argument("--no-compare", action="store_true",
+                   help="skip the strategy comparison table (faster)")
+    p.add_argument("--fallback", choices=FALLBACKS,
+                   help="3axis: a ball-end 3-axis finishing path when the face is not ruled")
+    p.add_argument("--ball-radius", type=_positive_float("--ball-radius"), metavar="R",
+                   help="--fallback 3axis: ball radius, mm (default --tool-radius)")
+    p.add_argument("--stepover", type=_positive_float("--stepover"), metavar="S",
+                   help="--fallback 3axis: distance between passes, mm (default ball radius / 4)")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    g = p.add_argument_group("post flags")
+    g.add_argument("--tcp", choices=("on", "off"), help="TCP on/off (default: the post's)")
+    g.add_argument("--lin-tol", type=_positive_float("--lin-tol"), metavar="T",
+                   help="TCP off: tip linearisation tolerance, mm (default 0.01)")
+    g.add_argument("--inches", action="store_true", help="program in inches (angles unscaled)")
+    g.add_argument("--precision", type=int, metavar="N", help="decimals of lengths (0-8)")
+    g.add_argument("--line-numbers", action="store_true", help="N words")
+    g.add_argument("--modal", action="store_true", help="suppress repeated words")
+    g.add_argument("--no-comments", action="store_true", help="no comments in the program")
+    g.add_argument("--program-name", metavar="NAME", help="program name (default: cloud name)")
+    f = p.add_argument_group("filter and recognition")
+    f.add_argument("--no-filter", action="store_true", help="skip the §3 filter")
+    f.add_argument("--accuracy", type=_positive_float("--accuracy"), metavar="P",
+                   help="filter: digitiser accuracy p, mm (default: estimated)")
+    f.add_argument("--method", choices=METHODS, default="auto", help="recognition method")
+    f.add_argument("--sample", type=int, default=None, metavar="N",
+                   help="for .stl/.obj meshes: sample N points on the surface")
+    f.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+
+
+def _plan_post_options(args):
+    opts = {}
+    if args.tcp is not None:
+        opts["tcp"] = args.tcp == "on"
+    if args.lin_tol is not None:
+        opts["lin_tol"] = args.lin_tol
+    if args.inches:
+        opts["inches"] = True
+    if args.precision is not None:
+        opts["precision"] = args.precision
+    if args.line_numbers:
+        opts["line_numbers"] = True
+    if args.modal:
+        opts["modal"] = True
+    if args.no_comments:
+        opts["comments"] = False
+    if args.program_name is not None:
+        opts["program_name"] = args.program_name
+    return opts
+
+
+def _run_plan(args):
+    from flankcam.pipeline import (
+        check_outputs,
+        format_plan_summary,
+        output_paths,
+        plan,
+        plan_summary_json,
+        write_plan,
+    )
+
+    if args.report_dir and not Path(args.report_dir).is_dir():
+        raise UsageError(f"--report-dir {args.report_dir}: not a folder")
+    if (args.ball_radius or args.stepover) and args.fallback != "3axis":
+        raise UsageError("--ball-radius and --stepover need --fallback 3axis")
+    paths = output_paths(args.cloud, args.post, args.output, args.report_dir, args.cl)
+    check_outputs(paths, [args.cloud])
+    result = plan(
+        args.cloud, args.tool_radius, flute_length=args.flute_length,
+        tool_length=args.tool_length, strategy=args.strategy, post=args.post,
+        overcut_tol=args.overcut_tol, chord_tol=args.chord_tol, confidence=args.confidence,
+        viewpoint=args.viewpoint, feed=args.feed, rpm=args.rpm, stepdown=args.stepdown,
+        stock=args.stock, passes=args.passes, origin=args.origin, clearance=args.clearance,
+        use_filter=not args.no_filter, accuracy=args.accuracy, method=args.method,
+        sample=args.sample, seed=args.seed, compare=not args.no_compare,
+        fallback=args.fallback, ball_radius=args.ball_radius, stepover=args.stepover,
+        post_options=_plan_post_options(args), progress=not (args.quiet or args.json),
+    )
+    write_plan(result, paths)
+    if args.json:
+        print(json.dumps(plan_summary_json(result.report), indent=2))
+    else:
+        _emit(args, format_plan_summary(result.report))
+    return result.exit_code
+
+
+def _add_verify(sub):
+    p = sub.add_parser(
+        "verify",
+        help="re-measure a program's overcut against a surface (forward kinematics)",
+        description="Read PROGRAM with flankcam's parser for --post, rebuild tool tip and axis "
+        "by forward kinematics and measure the swept-envelope deviation against the surface of "
+        "--surface (the <name>.surface.json of `plan`, or `recognize --json`). Prints the same "
+        "max_overcut_mm / max_undercut_mm as the plan's report. " + UNITS_NOTE,
+        epilog=PLAN_EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("program", help="program file in the post's dialect")
+    p.add_argument("--post", required=True, metavar="NAME|FILE", help="post-processor")
+    p.add_argument("--surface", required=True, metavar="PATCH.json",
+                   help="recognition JSON of the surface")
+    p.add_argument("--tool-radius", type=_positive_float("--tool-radius"), metavar="R",
+                   help="cutter radius, mm (default: the flankcam program header's)")
+    p.add_argument("--flute-length", type=_positive_float("--flute-length"), metavar="L",
+                   help="mm (default: the header's, else just long enough for the longest rule)")
+    p.add_argument("--tool-length", type=_positive_float("--tool-length"), metavar="G",
+                   help="gauge length, mm (matters with TCP off; default: the header's)")
+    p.add_argument("--overcut-tol", type=_plan_nonneg("--overcut-tol"), default=0.01,
+                   metavar="T", help="largest overcut allowed, mm (default 0.01)")
+    p.add_argument("--origin", type=_plan_point("--origin"), metavar="X,Y,Z",
+                   help="cloud point of program zero (default: the header's origin, else 0)")
+    p.add_argument("--patch", type=int, default=0, metavar="I", help="patch index (default 0)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
+
+
+def _run_verify(args):
+    from flankcam.pipeline import format_verify_summary, verify
+
+    result = verify(args.program, args.post, args.surface, args.tool_radius,
+                    flute_length=args.flute_length, tool_length=args.tool_length,
+                    overcut_tol=args.overcut_tol, origin=args.origin, patch_index=args.patch)
+    if args.json:
+        print(json.dumps(result.report, indent=2))
+    else:
+        _emit(args, format_verify_summary(result.report))
+    return result.exit_code
+
+
 # --------------------------------------------------------------------------- main
 
 COMMANDS = [
     ("filter", _add_filter, _run_filter),
     ("recognize", _add_recognize, _run_recognize),
     ("posts", _add_posts, _run_posts),
+    ("plan", _add_plan, _run_plan),
+    ("verify", _add_verify, _run_verify),
 ]
 
 

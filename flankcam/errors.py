@@ -86,3 +86,11 @@ class OutputError(FlankcamError):
     """An output file cannot be written."""
 
     exit_code = 2
+
+
+class NotRuledError(FlankcamError):
+    """The face is not a ruled surface, so it cannot be flank milled (``plan`` without
+    ``--fallback 3axis``). Its own exit code: the run did what it should, the part does not fit.
+    """
+
+    exit_code = 5

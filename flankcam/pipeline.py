@@ -1,0 +1,828 @@
+"""The whole chain as library calls: ``plan`` (scan → program + report) and ``verify``.
+
+::
+
+    result = plan("samples/twisted_wall.xyz", tool_radius=6.0)      # PlanResult, nothing written
+    written = write_plan(result)                                     # program, report, surface …
+    check = verify("twisted_wall.ngc", "linuxcnc-xyzac-trt", "twisted_wall.surface.json", 6.0)
+
+``plan`` runs filter (paper §3) → recognise (§4) → position (``optimized`` on a non-developable
+patch, the exact offset on a developable one) → post → re-reads the program it wrote with the
+post's own parser and measures the swept-envelope deviation of *that* program against the
+rebuilt surface. ``verify`` does the same measurement from the files alone, so both report the
+same ``max_overcut_mm`` / ``max_undercut_mm`` (positive numbers, mm).
+
+Exit codes of the commands (also on the results as ``exit_code``): :data:`EXIT_OK` planned within
+tolerance, :data:`EXIT_OUT_OF_TOLERANCE` planned (files written) but overcut beyond the
+tolerance, :data:`EXIT_NOT_RULED` the face is not ruled (``NotRuledError``), 2 usage / input.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from flankcam import __version__
+from flankcam.errors import InputError, NotRuledError, ToolpathError, UsageError
+from flankcam.model import Cutter, Recognition, RuledPatch
+
+EXIT_OK = 0
+EXIT_OUT_OF_TOLERANCE = 4
+EXIT_NOT_RULED = NotRuledError.exit_code
+
+DEFAULT_POST = "linuxcnc-xyzac-trt"
+COMPARE_STRATEGIES = ("spo", "dpo", "rails", "optimized")
+DEVIATION_SAMPLES = (201, 21)
+FALLBACKS = ("3axis",)
+
+
+@dataclass
+class PlanResult:
+    """Everything ``plan`` computed (nothing is written until :func:`write_plan`).
+
+    Attributes
+    ----------
+    report : dict
+        The JSON report (every number of the HTML), deterministic: no dates, no timings.
+    program : str
+        Program text for the post.
+    toolpath : ToolPath
+        The planned CL path (cloud coordinates).
+    patch : RuledPatch or None
+        Rebuilt surface, tool side resolved (None for a 3-axis fallback without a ruled fit).
+    recognition : Recognition
+    cloud : Cloud
+        The filtered points (what was fitted).
+    deviation : DeviationMap or None
+        Envelope deviation of the program as written (re-read by the parser).
+    exit_code : int
+    timings : dict
+        Seconds per stage (not in the report: the report is byte-identical run to run).
+    """
+
+    report: dict
+    program: str
+    toolpath: object
+    patch: object
+    recognition: object
+    cloud: object
+    deviation: object
+    exit_code: int
+    outputs: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+    mesh: object = None
+
+
+@dataclass
+class VerifyResult:
+    """What ``verify`` measured on a program.
+
+    Attributes
+    ----------
+    report : dict
+        JSON-ready: ``max_overcut_mm``, ``max_undercut_mm`` (positive, mm), worst point, …
+    deviation : DeviationMap
+    toolpath : ToolPath
+        The program read back (cloud coordinates).
+    exit_code : int
+    """
+
+    report: dict
+    deviation: object
+    toolpath: object
+    exit_code: int
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _r6(x):
+    return None if x is None or not np.isfinite(x) else round(float(x), 6)
+
+
+def strip_timings(obj):
+    """A copy of a JSON-ready object without wall-clock timings (they differ run to run)."""
+    if isinstance(obj, dict):
+        return {k: strip_timings(v) for k, v in obj.items()
+                if k not in ("timings_s", "time_s", "timings")}
+    if isinstance(obj, list | tuple):
+        return [strip_timings(v) for v in obj]
+    return obj
+
+
+def longest_rule(patch, n=1001):
+    """Length of the longest rule |b(u) − a(u)|, mm."""
+    a, b = patch.rule(np.linspace(0.0, 1.0, n))
+    return float(np.linalg.norm(b - a, axis=1).max())
+
+
+def default_flute(patch):
+    """A flute just long enough for the longest rule, rounded up to 0.1 mm."""
+    return math.ceil(longest_rule(patch) * 10.0 - 1e-9) / 10.0
+
+
+def _bbox(patch, n=41):
+    g = np.linspace(0.0, 1.0, n)
+    pts = patch.point(*np.meshgrid(g, g, indexing="ij")).reshape(-1, 3)
+    return pts.min(axis=0), pts.max(axis=0)
+
+
+def default_origin(patch):
+    """Program zero: the centre of the patch's bounding box in X, Y, its bottom in Z (mm).
+
+    Centred, the part stays inside the small sample machine's travel when the table turns.
+    """
+    lo, hi = _bbox(patch)
+    # Rounded to 1 µm: the program header records it with 4 decimals, so a program read back
+    # (``verify``) lands in exactly the same frame.
+    return np.round(np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), lo[2]]), 3)
+
+
+def assume_tool_side(patch):
+    """Resolve an undetermined tool side the same way every run, and say how.
+
+    The scan gives no side when a wall is near-vertical and the cloud has no normals. The
+    planner then takes the side towards which the largest horizontal component of the
+    patch-centre normal is positive (e.g. +Y for a wall along X) and records it; ``--viewpoint``
+    chooses the other side.
+    """
+    n = patch.normal(np.array([0.5]), np.array([0.5]))[0]
+    k = int(np.argmax(np.abs(n[:2])))
+    sign = 1.0 if n[k] > 0 else -1.0
+    flipped = sign * patch.normal_sign
+    axis = "XY"[k]
+    stats = dict(patch.statistics)
+    centre = (sign * n).tolist()
+    stats["tool_side"] = {
+        "source": f"assumed by plan: the +{axis} side (no normals, near-vertical wall)",
+        "reason": patch.statistics.get("tool_side", {}).get("reason", ""),
+        "tool_side_normal": centre,
+    }
+    out = RuledPatch(patch.rails, flipped, patch.ruled, patch.developable, stats, patch.source)
+    note = (f"tool side not determined by the scan; assumed the +{axis} side (normal "
+            f"({centre[0]:+.3f}, {centre[1]:+.3f}, {centre[2]:+.3f}) at the patch centre); give "
+            "--viewpoint X,Y,Z to choose")
+    return out, note
+
+
+def _deviation_summary(dev, tol):
+    d = dev.deviation
+    over = -d[d < 0]
+    under = d[d > 0]
+    u_w, v_w, d_w = dev.worst()
+    i_o = np.unravel_index(np.argmin(d), d.shape)
+    return {
+        "max_overcut_mm": _r6(dev.max_overcut),
+        "max_undercut_mm": _r6(dev.max_undercut),
+        "mean_overcut_mm": _r6(over.mean()) if over.size else 0.0,
+        "mean_undercut_mm": _r6(under.mean()) if under.size else 0.0,
+        "overcut_fraction": _r6(over.size / d.size),
+        "overcut_tol_mm": tol,
+        "within_tolerance": bool(dev.max_overcut <= tol + 1e-9),
+        "worst": {"u": _r6(u_w), "v": _r6(v_w), "deviation_mm": _r6(d_w)},
+        "deepest_overcut": {"u": _r6(dev.u[i_o[0]]), "v": _r6(dev.v[i_o[1]]),
+                            "deviation_mm": _r6(d[i_o])},
+        "samples": [int(len(dev.u)), int(len(dev.v))],
+    }
+
+
+def _program_facts(plan, toolpath):
+    """Cutting time, rotary ranges, singularities and reconfigurations of a post plan."""
+    post = plan.post
+    names = list(post.chain)
+    rates = np.array([post.rotaries[n].max_rate for n in names])
+    feed_min = rapid_mm = feed_mm = 0.0
+    angles = []
+    prev = None
+    for op in plan.operations:
+        for k, m in enumerate(op.moves):
+            angles.append(np.degrees(m.angles))
+            if prev is not None:
+                length = float(np.linalg.norm(m.tip - prev.tip))
+                if m.rapid or k == 0:
+                    rapid_mm += length
+                else:
+                    dtheta = np.abs(np.degrees(m.angles - prev.angles))
+                    feed_min += max(length / m.feed, float(np.max(dtheta / rates)))
+                    feed_mm += length
+            prev = m
+    ang = np.array(angles)
+    ranges = {n: {"min_deg": _r6(ang[:, j].min()), "max_deg": _r6(ang[:, j].max())}
+              for j, n in enumerate(names)}
+    r = plan.report
+    return {
+        "moves": int(len(plan.moves)),
+        "operations": int(len(plan.operations)),
+        "tcp": bool(plan.tcp),
+        "rotary_ranges": ranges,
+        "singular_stations": list(r.get("singular_stations", [])),
+        "singular_max_axis_error_deg": _r6(r.get("singular_max_axis_error_deg", 0.0)),
+        "reconfigurations": list(r.get("reconfigurations", [])),
+        "linearisation_points": int(r.get("linearisation_points", 0)),
+        "rate_capped_blocks": int(r.get("rate_capped_blocks", 0)),
+        "inverse_time_clamped_blocks": int(r.get("inverse_time_clamped_blocks", 0)),
+        "feed_time_min": _r6(feed_min),
+        "feed_length_mm": _r6(feed_mm),
+        "rapid_length_mm": _r6(rapid_mm),
+        "cutting_time_note": "feed moves at the programmed feed, each block no shorter than its "
+                             "rotary moves at the axes' max_rate; rapids not timed (their length "
+                             "is given)",
+    }
+
+
+def _apt_facts(toolpath):
+    feed_min = rapid_mm = feed_mm = 0.0
+    for i in range(1, len(toolpath)):
+        length = float(np.linalg.norm(toolpath.tips[i] - toolpath.tips[i - 1]))
+        if toolpath.kinds[i] == "rapid":
+            rapid_mm += length
+        else:
+            feed_min += length / toolpath.feeds[i]
+            feed_mm += length
+    return {"moves": int(len(toolpath)), "operations": None, "tcp": None, "rotary_ranges": {},
+            "singular_stations": [], "singular_max_axis_error_deg": 0.0,
+            "reconfigurations": [], "linearisation_points": 0, "rate_capped_blocks": 0,
+            "inverse_time_clamped_blocks": 0, "feed_time_min": _r6(feed_min),
+            "feed_length_mm": _r6(feed_mm), "rapid_length_mm": _r6(rapid_mm),
+            "cutting_time_note": "CL data: feed moves at the programmed feed (no machine)"}
+
+
+def _stage(label, enabled):
+    from flankcam.progress import Progress
+
+    bar = Progress(label, 1, enabled=enabled)
+    bar.update(0)
+    return bar
+
+
+def _check_choice(name, value, choices):
+    if value not in choices:
+        raise UsageError(f"`{name}` must be one of {', '.join(map(str, choices))}, got {value!r}")
+
+
+def _post_options(post_options):
+    allowed = {"tcp", "lin_tol", "inches", "precision", "line_numbers", "comments", "modal",
+               "program_name"}
+    opts = dict(post_options or {})
+    bad = sorted(set(opts) - allowed)
+    if bad:
+        raise UsageError(f"unknown post option(s) {', '.join(bad)}; allowed: "
+                         f"{', '.join(sorted(allowed))}")
+    return opts
+
+
+# --------------------------------------------------------------------------- plan
+
+
+def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="auto",
+         post=DEFAULT_POST, overcut_tol=0.01, chord_tol=0.005, confidence=0.95, viewpoint=None,
+         feed=1000.0, rpm=10000.0, stepdown=None, stock=0.0, passes=1, origin=None,
+         clearance=5.0, use_filter=True, accuracy=None, method="auto", sample=None, seed=0,
+         compare=True, fallback=None, ball_radius=None, stepover=None, post_options=None,
+         progress=False):
+    """Plan one face end to end: scan → filtered cloud → ruled patch → CL path → program.
+
+    Parameters
+    ----------
+    cloud : str or Path or Cloud
+        Scan file (any format ``flankcam.io`` reads) or a Cloud.
+    tool_radius : float
+        Cutter radius R, mm.
+    flute_length : float, optional
+        Cutting length, mm; default: just long enough for the longest rule (0.1 mm up).
+    tool_length : float, optional
+        Gauge length (tip to spindle gauge line), mm; default flute + 2R + 20.
+    strategy : {"auto", "developable", "spo", "dpo", "rails", "optimized"}
+    post : str
+        Shipped post name or a ``.toml`` path.
+    overcut_tol, chord_tol : float
+        mm.
+    confidence : float
+        Level of the per-rule regression intervals (paper §5).
+    viewpoint : (3,) float, optional
+        A point on the tool side; default: from normals, the +Z view, else assumed (reported).
+    feed, rpm, stepdown, stock, passes, clearance
+        Passed to :func:`flankcam.toolpath.plan_toolpath`.
+    origin : (3,) float, optional
+        Cloud point that becomes program zero; default: :func:`default_origin`.
+    use_filter, accuracy, method, sample, seed
+        Filtering (paper §3) and recognition options.
+    compare : bool
+        Also plan spo / dpo / rails / optimized (or the exact offset) on this patch for the
+        report's strategy table.
+    fallback : {None, "3axis"}
+        What to do with a face that is not ruled: refuse (``NotRuledError``) or a ball-end
+        3-axis finishing path with opencamlib (:mod:`flankcam.fallback`).
+    ball_radius, stepover : float, optional
+        3-axis fallback: ball radius (default ``tool_radius``) and stepover, mm.
+    post_options : dict, optional
+        ``tcp``, ``lin_tol``, ``inches``, ``precision``, ``line_numbers``, ``comments``,
+        ``modal``, ``program_name`` of :func:`flankcam.post.post_program`.
+    progress : bool
+        Progress bars on stderr.
+
+    Returns
+    -------
+    PlanResult
+    """
+    from flankcam.io import read_cloud
+    from flankcam.model import Cloud
+    from flankcam.post import load_post
+
+    timings = {}
+    t_all = time.perf_counter()
+    if not (isinstance(tool_radius, int | float) and np.isfinite(tool_radius) and tool_radius > 0):
+        raise UsageError(f"`tool_radius` must be > 0 mm, got {tool_radius!r}")
+    if fallback is not None:
+        _check_choice("fallback", fallback, FALLBACKS)
+    popts = _post_options(post_options)
+    post_def = load_post(post)  # a bad post name fails before the long stages
+
+    t = time.perf_counter()
+    if isinstance(cloud, Cloud):
+        raw, source = cloud, cloud.source or "<cloud>"
+    else:
+        source = str(cloud)
+        bar = _stage("read", progress)
+        raw = read_cloud(cloud, sample=sample, seed=seed)
+        bar.close()
+    timings["read_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    filter_info = None
+    pts = raw
+    if use_filter:
+        from flankcam.recognize.filtering import filter_cloud
+
+        fres = filter_cloud(raw, accuracy=accuracy, seed=seed, progress=progress)
+        pts = fres.cloud
+        filter_info = strip_timings(fres.to_dict())
+    timings["filter_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    from flankcam.recognize.recognition import recognize
+
+    bar = _stage("recognize", progress)
+    rec = recognize(pts, method=method, viewpoint=viewpoint, require_tool_side=False, seed=seed)
+    bar.close()
+    timings["recognize_s"] = time.perf_counter() - t
+    notes = []
+    patch = rec.patches[0]
+    if patch.statistics.get("tool_side", {}).get("source") == "undetermined":
+        patch, note = assume_tool_side(patch)
+        notes.append(note)
+    meta = dict(rec.meta)
+    if filter_info is not None:
+        meta["filter"] = filter_info
+    rec = Recognition((patch,) + tuple(rec.patches[1:]), rec.method, source, {}, meta)
+
+    params = {
+        "tool_radius_mm": float(tool_radius), "flute_length_mm": flute_length,
+        "tool_length_mm": tool_length, "strategy": strategy, "post": str(post),
+        "overcut_tol_mm": overcut_tol, "chord_tol_mm": chord_tol, "confidence": confidence,
+        "viewpoint": None if viewpoint is None else [float(c) for c in viewpoint],
+        "feed_mm_min": feed, "rpm": rpm, "stepdown_mm": stepdown, "stock_mm": stock,
+        "passes": passes, "clearance_mm": clearance,
+        "origin": None if origin is None else [float(c) for c in origin],
+        "filter": bool(use_filter), "accuracy_mm": accuracy, "method": method, "sample": sample,
+        "seed": seed, "compare": bool(compare), "fallback": fallback,
+        "ball_radius_mm": ball_radius, "stepover_mm": stepover,
+        "post_options": {k: popts[k] for k in sorted(popts)},
+    }
+
+    if not patch.ruled:
+        rt = {"ruled_rms": np.nan, "free_rms": np.nan, "F": np.nan, "p_value": np.nan,
+              **patch.statistics.get("ruled_test", {})}
+        evidence = (f"ruled RMS {rt['ruled_rms']:.4f} mm vs free bicubic RMS "
+                    f"{rt['free_rms']:.4f} mm, F = {rt['F']:.3g}, p = {rt['p_value']:.3g}")
+        if fallback != "3axis":
+            raise NotRuledError(
+                f"{source}: the face is not a ruled surface ({evidence}), so it cannot be flank "
+                "milled; use --fallback 3axis for a ball-end 3-axis finishing path")
+        from flankcam.fallback import plan_3axis
+
+        return plan_3axis(raw, pts, rec, patch, tool_radius, params=params, notes=notes,
+                          post_def=post_def, post=post, popts=popts, timings=timings,
+                          evidence=evidence, progress=progress, t_start=t_all)
+
+    return _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timings,
+                       progress, t_all)
+
+
+def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timings, progress,
+                t_all):
+    from flankcam.post import parse_program, plan_program, post_program
+    from flankcam.toolpath import envelope_deviation, plan_toolpath
+
+    R = params["tool_radius_mm"]
+    L_rule = longest_rule(patch)
+    flute_assumed = params["flute_length_mm"] is None
+    flute = default_flute(patch) if flute_assumed else float(params["flute_length_mm"])
+    if flute_assumed:
+        notes.append(f"no --flute-length: assumed a flute of {flute:.1f} mm, just long enough "
+                     f"for the longest rule ({L_rule:.3f} mm)")
+    try:
+        cutter = Cutter(R, flute, params["tool_length_mm"])
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    lo, hi = _bbox(patch)
+    origin = default_origin(patch) if params["origin"] is None else np.asarray(params["origin"])
+    safe_z = float(hi[2]) + params["clearance_mm"]
+    common = dict(overcut_tol=params["overcut_tol_mm"], chord_tol=params["chord_tol_mm"],
+                  stepdown=params["stepdown_mm"], stock=params["stock_mm"],
+                  passes=params["passes"], feed=params["feed_mm_min"], rpm=params["rpm"],
+                  safe_z=safe_z, clearance=params["clearance_mm"], points=pts.points,
+                  confidence=params["confidence"], on_overcut="report",
+                  samples=DEVIATION_SAMPLES)
+
+    t = time.perf_counter()
+    bar = _stage("toolpath", progress)
+    strategy = params["strategy"]
+    toolpath, tp_report = plan_toolpath(patch, cutter, strategy, **common)
+    bar.close()
+    timings["toolpath_s"] = time.perf_counter() - t
+    chosen = tp_report["strategy"]
+
+    t = time.perf_counter()
+    comparison = []
+    if params["compare"]:
+        # On a developable patch the exact offset is the answer; the optimiser (seconds on a
+        # fine cone) is left out of the table unless it was asked for.
+        names = (("developable", "spo", "dpo", "rails") if patch.developable
+                 else COMPARE_STRATEGIES)
+        if chosen not in names:
+            names = names + (chosen,)
+        from flankcam.progress import Progress
+
+        cbar = Progress("strategies", len(names), enabled=progress)
+        for k, name in enumerate(names):
+            if name == chosen:
+                rep = tp_report
+                error = None
+            else:
+                try:
+                    _tp, rep = plan_toolpath(patch, cutter, name, **common)
+                    error = None
+                except ToolpathError as exc:
+                    rep, error = None, str(exc)
+            comparison.append(_comparison_row(name, rep, error, name == chosen))
+            cbar.update(k + 1)
+        cbar.close()
+    timings["compare_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    bar = _stage("post", progress)
+    program_name = popts.pop("program_name", _program_name(rec.source))
+    text = post_program(toolpath, post_def, origin=origin, program_name=program_name, **popts)
+    if post_def.dialect.kind == "apt":
+        facts = _apt_facts(toolpath)
+    else:
+        pp = plan_program(toolpath, post_def, tcp=popts.get("tcp"),
+                          lin_tol=popts.get("lin_tol", 0.01), origin=origin,
+                          inches=popts.get("inches", False))
+        facts = _program_facts(pp, toolpath)
+    popts["program_name"] = program_name
+    bar.close()
+    timings["post_s"] = time.perf_counter() - t
+
+    # The headline: the program as written, read back by the post's parser (what verify does).
+    t = time.perf_counter()
+    bar = _stage("deviation", progress)
+    parsed = parse_program(text, post_def, origin=origin, cutter=cutter, source="<program>")
+    dev = envelope_deviation(patch, parsed.toolpath, nu=DEVIATION_SAMPLES[0],
+                             nv=DEVIATION_SAMPLES[1])
+    bar.close()
+    timings["deviation_s"] = time.perf_counter() - t
+
+    tol = params["overcut_tol_mm"]
+    headline = _deviation_summary(dev, tol)
+    within = headline["within_tolerance"]
+    if not within:
+        w = headline["deepest_overcut"]
+        notes.append(f"OUT OF TOLERANCE: overcut {headline['max_overcut_mm']:.4f} mm > "
+                     f"{tol} mm, deepest at u={w['u']:.3f}, v={w['v']:.3f}")
+    band_over = tp_report.get("max_overcut_with_band_mm")
+    if band_over is not None and band_over > tol + 1e-9:
+        notes.append(f"counting the measurement band (prediction interval, confidence "
+                     f"{params['confidence']}), the overcut could reach {band_over:.4f} mm")
+    tp_clean = strip_timings(tp_report)
+    machining = {
+        "kind": "flank (5-axis)",
+        "strategy": chosen,
+        "comparison": comparison,
+        "stations": tp_clean["stations"],
+        "path_points": tp_clean["path_points"],
+        "passes": tp_clean["passes"],
+        "planned_envelope": tp_clean["envelope"],
+        "per_position": tp_clean["per_position"],
+        "max_overcut_with_band_mm": tp_clean.get("max_overcut_with_band_mm"),
+        "planning_overcut_limit_mm": tp_clean.get("planning_overcut_limit_mm"),
+        "overcut_refinements": tp_clean.get("overcut_refinements"),
+        "optimizer": tp_clean.get("optimizer"),
+        "intervals": tp_clean.get("intervals"),
+        "max_normal_twist_rad": tp_clean.get("max_normal_twist_rad"),
+        "program": facts,
+        "program_path_points": int(len(parsed.toolpath)),
+    }
+    tool = {"radius_mm": R, "diameter_mm": 2 * R, "flute_length_mm": flute,
+            "flute_assumed": flute_assumed, "gauge_length_mm": float(cutter.gauge_length),
+            "number": int(cutter.number), "longest_rule_mm": _r6(L_rule)}
+    from flankcam.report import build_report
+
+    report = build_report(
+        source=rec.source, raw_points=len(raw), fitted_points=len(pts), rec=rec, patch=patch,
+        params=params, tool=tool, post_def=post_def, origin=origin, headline=headline,
+        machining=machining, deviation=dev, notes=notes,
+        exit_code=EXIT_OK if within else EXIT_OUT_OF_TOLERANCE)
+    timings["total_s"] = time.perf_counter() - t_all
+    return PlanResult(report, text, toolpath, patch, rec, pts, dev,
+                      EXIT_OK if within else EXIT_OUT_OF_TOLERANCE, timings=timings)
+
+
+def _comparison_row(name, rep, error, chosen):
+    if rep is None:
+        return {"strategy": name, "chosen": chosen, "error": error}
+    env = rep["envelope"]
+    return {"strategy": name, "chosen": chosen, "error": None,
+            "stations": rep["stations"],
+            "max_overcut_mm": env["max_overcut_mm"], "max_undercut_mm": env["max_undercut_mm"],
+            "max_overcut_with_band_mm": rep.get("max_overcut_with_band_mm"),
+            "within_tolerance": rep["within_tolerance"]}
+
+
+def _program_name(source):
+    stem = re.sub(r"[^A-Za-z0-9_-]", "_", Path(str(source)).stem)[:24]
+    return stem or "FLANKCAM"
+
+
+# --------------------------------------------------------------------------- outputs
+
+
+def output_paths(cloud_path, post, program=None, report_dir=None, cl=None):
+    """Where ``plan`` writes: {"program", "report_json", "report_html", "deviation_png",
+    "mesh", "surface", "cl"?} (Paths). Program next to the input unless ``program``; the report
+    files next to the input unless ``report_dir``."""
+    from flankcam.post import load_post
+
+    src = Path(cloud_path)
+    name = src.stem
+    post_def = load_post(post)
+    prog = Path(program) if program else src.with_name(name + post_def.dialect.extension)
+    folder = Path(report_dir) if report_dir else src.parent
+    out = {
+        "program": prog,
+        "report_json": folder / f"{name}.report.json",
+        "report_html": folder / f"{name}.report.html",
+        "deviation_png": folder / f"{name}.deviation.png",
+        "mesh": folder / f"{name}.surface.stl",
+        "surface": folder / f"{name}.surface.json",
+    }
+    if cl:
+        out["cl"] = Path(cl)
+        if out["cl"].suffix.lower() != ".apt":
+            raise UsageError(f"--cl must end in .apt, got {cl!r}")
+    return out
+
+
+def check_outputs(paths, inputs):
+    """Refuse outputs that overwrite an input, collide, or sit in a missing folder."""
+    from flankcam.atomic import check_output_path
+
+    seen = {}
+    for key, p in paths.items():
+        check_output_path(p, inputs)
+        r = str(Path(p).resolve())
+        if r in seen:
+            raise UsageError(f"{p}: used for both the {seen[r]} and the {key} output")
+        seen[r] = key
+
+
+def write_plan(result, paths, date=None):
+    """Write every output of a plan atomically; returns {kind: path} written.
+
+    The program is written last: a failure on any other output leaves no program behind.
+    """
+    import json
+
+    from flankcam.atomic import atomic_write
+    from flankcam.recognize.output import recognition_to_dict
+    from flankcam.report import render_html, render_pictures
+
+    report = dict(result.report)
+    files = {k: str(v) for k, v in paths.items()}
+    report["files"] = files
+    result.report = report
+    pictures = render_pictures(result)
+    atomic_write(paths["deviation_png"], pictures["deviation"])
+    if result.mesh is not None:
+        atomic_write(paths["mesh"], result.mesh.export(file_type="stl"))
+    else:
+        from flankcam.recognize.output import write_mesh
+
+        write_mesh(result.patch, paths["mesh"])
+    surface = recognition_to_dict(result.recognition)
+    surface["input"] = result.recognition.source
+    atomic_write(paths["surface"], json.dumps(strip_timings(surface), indent=2) + "\n")
+    atomic_write(paths["report_json"], json.dumps(report, indent=2) + "\n")
+    atomic_write(paths["report_html"], render_html(report, pictures, date=date))
+    if "cl" in paths:
+        from flankcam.toolpath import write_apt
+
+        write_apt(paths["cl"], result.toolpath, partno=_program_name(result.recognition.source))
+    atomic_write(paths["program"], result.program)
+    result.outputs = files
+    return files
+
+
+# --------------------------------------------------------------------------- verify
+
+_TOOL_COMMENT = re.compile(
+    r"tool T(\d+): flat end mill D([0-9.]+) flute ([0-9.]+) gauge ([0-9.]+) mm")
+
+
+def _tool_from_header(text):
+    m = _TOOL_COMMENT.search(text[:4000])
+    if not m:
+        return None
+    return {"number": int(m.group(1)), "radius": float(m.group(2)) / 2.0,
+            "flute": float(m.group(3)), "gauge": float(m.group(4))}
+
+
+def verify(program, post, surface, tool_radius=None, *, flute_length=None, tool_length=None,
+           overcut_tol=0.01, origin=None, patch_index=0):
+    """Re-measure a program against a surface: parse → forward kinematics → swept envelope.
+
+    Parameters
+    ----------
+    program : str or Path
+        Program file in the dialect of ``post`` (written by flankcam or not).
+    post : str
+        Shipped post name or ``.toml`` path.
+    surface : str or Path
+        Recognition JSON (``<name>.surface.json`` of ``plan``, ``recognize --json``).
+    tool_radius : float, optional
+        R, mm; default: from the program's flankcam header comment.
+    flute_length, tool_length : float, optional
+        mm; default: the header's, else a flute just long enough for the longest rule.
+    overcut_tol : float
+        Tolerance of the verdict, mm.
+    origin : (3,) float, optional
+        Cloud point of program zero; default: the header's ``origin`` comment, else 0.
+
+    Returns
+    -------
+    VerifyResult
+    """
+    from flankcam.post import load_post, parse_program
+    from flankcam.recognize.output import read_patch
+    from flankcam.toolpath import envelope_deviation
+
+    path = Path(program)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"{program}: cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{program}: not a text program (not UTF-8)") from None
+    post_def = load_post(post)
+    patch = read_patch(surface, patch_index)
+    notes = []
+    header = _tool_from_header(text)
+    if tool_radius is None:
+        if header is None:
+            raise UsageError(f"{program}: no flankcam tool comment in the header; give "
+                             "--tool-radius R")
+        tool_radius = header["radius"]
+        notes.append(f"tool radius {tool_radius:g} mm from the program header")
+    if flute_length is None:
+        if header is not None:
+            flute_length = header["flute"]
+            if tool_length is None:
+                tool_length = header["gauge"]
+            notes.append(f"flute {flute_length:g} mm and gauge {tool_length:g} mm from the "
+                         "program header")
+        else:
+            flute_length = default_flute(patch)
+            notes.append(f"no --flute-length: assumed a flute of {flute_length:.1f} mm, just "
+                         f"long enough for the longest rule ({longest_rule(patch):.3f} mm)")
+    try:
+        cutter = Cutter(float(tool_radius), float(flute_length), tool_length,
+                        header["number"] if header else 1)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    parsed = parse_program(text, post_def, origin=origin, cutter=cutter, source=str(program))
+    if len(parsed.toolpath) < 2:
+        raise InputError(f"{program}: fewer than two tool positions to measure")
+    dev = envelope_deviation(patch, parsed.toolpath, nu=DEVIATION_SAMPLES[0],
+                             nv=DEVIATION_SAMPLES[1])
+    summary = _deviation_summary(dev, overcut_tol)
+    report = {
+        "program": str(program),
+        "post": post_def.name,
+        "surface": str(surface),
+        "flankcam_version": __version__,
+        "max_overcut_mm": summary["max_overcut_mm"],
+        "max_undercut_mm": summary["max_undercut_mm"],
+        "overcut_tol_mm": overcut_tol,
+        "within_tolerance": summary["within_tolerance"],
+        "deviation": summary,
+        "tool": {"radius_mm": cutter.radius, "flute_length_mm": cutter.flute_length,
+                 "gauge_length_mm": cutter.gauge_length, "number": cutter.number},
+        "path_points": int(len(parsed.toolpath)),
+        "notes": notes,
+    }
+    code = EXIT_OK if summary["within_tolerance"] else EXIT_OUT_OF_TOLERANCE
+    report["exit_code"] = code
+    return VerifyResult(report, dev, parsed.toolpath, code)
+
+
+# --------------------------------------------------------------------------- summaries
+
+
+def _mm(x):
+    return "–" if x is None else f"{x:.4f} mm"
+
+
+def format_plan_summary(report):
+    """The short terminal table of a plan (verdicts, strategy, deviation, program, files)."""
+    r = report
+    rec, m = r["recognition"], r["machining"]
+    p = m["program"]
+    ev = rec["evidence"]
+    lines = [f"planned {r['part']['cloud']}: {r['verdict']} (exit {r['exit_code']})"]
+    if rec["ruled"] is not None:
+        lines.append(f"  recognition    ruled {'yes' if rec['ruled'] else 'no'}, developable "
+                     f"{'yes' if rec['developable'] else 'no'} ({rec['method']}; fit RMS "
+                     f"{_mm(ev['fit_rms_mm'])}; {r['part']['points_fitted']} of "
+                     f"{r['part']['points_read']} points)")
+    passes = m.get("passes") or []
+    lines.append(f"  machining      {m['kind']}, strategy {m['strategy']}, "
+                 f"{m.get('stations', '–')} stations, {len(passes)} pass(es)")
+    lines.append(f"  max overcut    {_mm(r['max_overcut_mm'])}  (tolerance "
+                 f"{_mm(r['overcut_tol_mm'])}: {'ok' if r['within_tolerance'] else 'EXCEEDED'})")
+    lines.append(f"  max undercut   {_mm(r['max_undercut_mm'])}")
+    if m.get("max_overcut_with_band_mm") is not None:
+        lines.append(f"  with band      {_mm(m['max_overcut_with_band_mm'])} overcut counting "
+                     "the measurement band")
+    ranges = ", ".join(f"{k} {v['min_deg']:.2f}..{v['max_deg']:.2f} deg"
+                       for k, v in p["rotary_ranges"].items()) or "–"
+    lines.append(f"  rotaries       {ranges}; singular stations {len(p['singular_stations'])}, "
+                 f"reconfigurations {len(p['reconfigurations'])}")
+    lines.append(f"  cutting time   {p['feed_time_min']:.2f} min ({p['feed_length_mm']:.0f} mm "
+                 f"of feed moves, rapids {p['rapid_length_mm']:.0f} mm)")
+    comp = [c for c in m.get("comparison") or [] if not c.get("error")]
+    if comp:
+        lines.append("  strategies     " + ", ".join(
+            f"{c['strategy']}{'*' if c['chosen'] else ''} over {c['max_overcut_mm']:.4f}/under "
+            f"{c['max_undercut_mm']:.4f}" for c in comp))
+    for note in r.get("notes", []):
+        lines.append(f"  note           {note}")
+    files = r.get("files") or {}
+    if files:
+        lines.append("  files")
+        for k, v in files.items():
+            lines.append(f"    {k:<14} {v}")
+    return "\n".join(lines)
+
+
+def plan_summary_json(report):
+    """The ``plan --json`` summary (stdout): headline keys, verdict, files."""
+    m = report["machining"]
+    return {
+        "cloud": report["part"]["cloud"],
+        "verdict": report["verdict"],
+        "exit_code": report["exit_code"],
+        "within_tolerance": report["within_tolerance"],
+        "max_overcut_mm": report["max_overcut_mm"],
+        "max_undercut_mm": report["max_undercut_mm"],
+        "overcut_tol_mm": report["overcut_tol_mm"],
+        "ruled": report["recognition"]["ruled"],
+        "developable": report["recognition"]["developable"],
+        "machining": m["kind"],
+        "strategy": m["strategy"],
+        "stations": m.get("stations"),
+        "rotary_ranges": m["program"]["rotary_ranges"],
+        "feed_time_min": m["program"]["feed_time_min"],
+        "notes": report.get("notes", []),
+        "files": report.get("files", {}),
+    }
+
+
+def format_verify_summary(report):
+    r = report
+    d = r["deviation"]
+    lines = [f"verified {r['program']} ({r['post']}) against {r['surface']}: "
+             f"{'within tolerance' if r['within_tolerance'] else 'OUT OF TOLERANCE'} "
+             f"(exit {r['exit_code']})",
+             f"  max overcut    {_mm(r['max_overcut_mm'])}  (tolerance {_mm(r['overcut_tol_mm'])})",
+             f"  max undercut   {_mm(r['max_undercut_mm'])}",
+             f"  worst          {d['worst']['deviation_mm']:+.4f} mm at u={d['worst']['u']:.4f}, "
+             f"v={d['worst']['v']:.4f}",
+             f"  path points    {r['path_points']}"]
+    lines += [f"  note           {n}" for n in r["notes"]]
+    return "\n".join(lines)

@@ -1,0 +1,150 @@
+"""The report's pictures as PNG bytes (matplotlib, Agg canvas: no display, no pyplot state).
+
+* ``deviation`` — heat map of the signed deviation over (u, v): overcut red, undercut blue
+  (diverging, centred on 0), the overcut tolerance drawn as a dashed contour and marked on the
+  colour bar;
+* ``along_u`` — per sample rule the min and max deviation along u, the tolerance, and the
+  prediction-interval band of the measurement (paper §5) where it was computed;
+* ``view3d`` — a static 3D view of the measured cloud, the rebuilt surface and the tool axes.
+
+The PNGs carry no date or version, so they are byte-identical run to run.
+"""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+
+DPI = 100
+_META = {"Software": None}
+
+
+def _figure(w, h):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(w, h), dpi=DPI)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _png(fig):
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=DPI, metadata=_META)
+    return buf.getvalue()
+
+
+def deviation_png(dev, tol, title="Signed deviation (negative = overcut)", xlabel="u",
+                  ylabel="v (rail a → rail b)"):
+    """Heat map of ``dev.deviation`` (nu, nv) over (u, v), mm; tolerance ``tol`` marked."""
+    from matplotlib.colors import TwoSlopeNorm
+
+    d = np.asarray(dev.deviation)
+    span = max(float(np.nanmax(np.abs(d))), 1.5 * tol, 1e-6)
+    fig = _figure(9.0, 3.6)
+    ax = fig.add_subplot(1, 1, 1)
+    norm = TwoSlopeNorm(vmin=-span * 1000.0, vcenter=0.0, vmax=span * 1000.0)
+    mesh = ax.pcolormesh(dev.u, dev.v, d.T * 1000.0, cmap="RdBu", shading="nearest", norm=norm)
+    if np.nanmin(d) < -tol:
+        ax.contour(dev.u, dev.v, d.T, levels=[-tol], colors="k", linestyles="--",
+                   linewidths=1.2)
+    bar = fig.colorbar(mesh, ax=ax, pad=0.02)
+    bar.set_label("deviation, µm  (red: overcut, blue: undercut)")
+    for y in (-tol * 1000.0,):
+        bar.ax.axhline(y, color="k", linestyle="--", linewidth=1.2)
+    bar.ax.text(1.6, -tol * 1000.0, f" −tol {tol * 1000:g} µm", va="center", fontsize=7,
+                transform=bar.ax.get_yaxis_transform())
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def along_u_png(dev, tol, band_u=None, band_half=None, xlabel="u (along the rails)"):
+    """Max / min deviation per sample rule along u, tolerance line, prediction band."""
+    lo, hi = dev.per_rule()
+    fig = _figure(9.0, 3.2)
+    ax = fig.add_subplot(1, 1, 1)
+    if band_u is not None and len(band_u):
+        bu = np.asarray(band_u, dtype=float)
+        bh = np.asarray(band_half, dtype=float) * 1000.0
+        ok = np.isfinite(bh)
+        ax.fill_between(bu[ok], -bh[ok], bh[ok], color="0.85", step="mid",
+                        label="prediction interval (measurement band)")
+    ax.plot(dev.u, hi * 1000.0, color="tab:blue", linewidth=1.3, label="max (undercut side)")
+    ax.plot(dev.u, lo * 1000.0, color="tab:red", linewidth=1.3, label="min (overcut side)")
+    ax.axhline(-tol * 1000.0, color="k", linestyle="--", linewidth=1.0,
+               label=f"overcut tolerance −{tol * 1000:g} µm")
+    ax.axhline(0.0, color="0.4", linewidth=0.6)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("deviation, µm")
+    ax.set_title("Deviation along u (per sample rule: min and max along v)", fontsize=10)
+    ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    return _png(fig)
+
+
+def view3d_png(cloud_points, surface_grid, tips, axes, axis_length, max_points=2500,
+               max_axes=40, title="Cloud, rebuilt surface and tool axes"):
+    """Static 3D view: measured points, the surface grid (nu, nv, 3), tool-axis segments."""
+    fig = _figure(7.0, 5.6)
+    ax = fig.add_subplot(1, 1, 1, projection="3d")
+    pts = np.asarray(cloud_points)
+    if len(pts) > max_points:
+        pts = pts[np.linspace(0, len(pts) - 1, max_points).astype(int)]
+    g = np.asarray(surface_grid)
+    ax.plot_surface(g[..., 0], g[..., 1], g[..., 2], color="tab:orange", alpha=0.45,
+                    linewidth=0, shade=True, rstride=1, cstride=1)
+    ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], s=1.0, c="tab:blue", depthshade=False,
+               label="measured points")
+    tips = np.asarray(tips)
+    axes = np.asarray(axes)
+    if len(tips):
+        pick = np.unique(np.linspace(0, len(tips) - 1, min(max_axes, len(tips))).astype(int))
+        for i in pick:
+            a, b = tips[i], tips[i] + axis_length * axes[i]
+            ax.plot([a[0], b[0]], [a[1], b[1]], [a[2], b[2]], color="k", linewidth=0.8)
+        ax.plot([], [], color="k", linewidth=0.8, label="tool axes (tip → flute top)")
+    allp = np.vstack([pts, g.reshape(-1, 3)])
+    lo, hi = allp.min(axis=0), allp.max(axis=0)
+    ax.set_box_aspect(np.maximum(hi - lo, 1e-3 * max(float(np.max(hi - lo)), 1.0)))
+    ax.set_xlabel("X, mm")
+    ax.set_ylabel("Y, mm")
+    ax.set_zlabel("Z, mm")
+    ax.set_title(title, fontsize=10)
+    ax.view_init(elev=25, azim=-60)
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    return _png(fig)
+
+
+def render_pictures(result):
+    """{"deviation", "along_u", "view3d"} PNG bytes for a PlanResult."""
+    rep = result.report
+    tol = float(rep["overcut_tol_mm"])
+    dev = result.deviation
+    fallback = rep["machining"].get("kind", "").startswith("3-axis")
+    labels = {}
+    if fallback:
+        labels = {"xlabel": "x (normalised over the face)", "ylabel": "y (normalised)"}
+    out = {"deviation": deviation_png(dev, tol, **labels)}
+    band = (rep["machining"].get("intervals") or {}).get("rules") or []
+    bu = [r["u"] for r in band]
+    bh = [np.nan if r["prediction_half_width_mm"] is None else r["prediction_half_width_mm"]
+          for r in band]
+    out["along_u"] = along_u_png(dev, tol, bu, bh,
+                                 xlabel="x (normalised)" if fallback else "u (along the rails)")
+    tp = result.toolpath
+    cut = np.array([k == "cut" for k in tp.kinds])
+    if result.patch is not None and not fallback:
+        g = np.linspace(0.0, 1.0, 25)
+        grid = result.patch.point(*np.meshgrid(g, g, indexing="ij"))
+        length = float(tp.cutter.flute_length)
+    else:
+        grid = np.asarray(dev.points)
+        grid = grid[:: max(1, grid.shape[0] // 25), :: max(1, grid.shape[1] // 25)]
+        length = float(rep["tool"].get("flute_length_mm") or 10.0)
+    out["view3d"] = view3d_png(result.cloud.points, grid, tp.tips[cut], tp.axes[cut], length)
+    return out
