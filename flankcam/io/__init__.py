@@ -23,9 +23,6 @@ from flankcam.model import Cloud
 TEXT_EXTENSIONS = (".xyz", ".txt", ".asc", ".csv", ".pts")
 SUPPORTED_READ = TEXT_EXTENSIONS + (".ply", ".pcd", ".stl", ".obj")
 SUPPORTED_WRITE = (".xyz", ".ply")
-MAX_COORDINATE = 1e12
-"""Largest accepted |coordinate|, mm (float64 still resolves 1e-4 mm there; beyond it
-distances overflow or lose the part's detail)."""
 
 __all__ = ["SUPPORTED_READ", "SUPPORTED_WRITE", "read_cloud", "write_cloud"]
 
@@ -100,27 +97,12 @@ def read_cloud(path, sample=None, seed=0, min_points=1):
             keep = np.sort(rng.choice(len(points), size=int(sample), replace=False))
             points = points[keep]
             normals = None if normals is None else normals[keep]
-    check_range(path, points)
     if len(points) < min_points:
         raise TooFewPointsError(
             f"{path}: {len(points)} point{'s' if len(points) != 1 else ''}, "
             f"at least {min_points} needed"
         )
     return Cloud(points, normals, str(path))
-
-
-def check_range(path, points):
-    """Raise CloudFormatError when a coordinate exceeds ±MAX_COORDINATE mm (e.g. 1e308)."""
-    if len(points) == 0 or -MAX_COORDINATE <= points.min() <= points.max() <= MAX_COORDINATE:
-        return  # min/max allocate nothing: the common case costs two passes over the data
-    big = np.abs(points).max(axis=1) > MAX_COORDINATE
-    if big.any():
-        i = int(np.argmax(big))
-        raise CloudFormatError(
-            path,
-            f"point {i + 1} has a coordinate beyond ±{MAX_COORDINATE:g} mm "
-            f"({max(points[i], key=abs):.6g}); is the file in the right units?",
-        )
 
 
 def write_cloud(cloud, path):

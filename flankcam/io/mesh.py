@@ -88,13 +88,17 @@ def read_mesh(path, sample, seed):
     if not np.isfinite(vertices).all():
         i = int(np.argmax(~np.isfinite(vertices).all(axis=1)))
         raise CloudFormatError(path, f"vertex {i + 1} has a NaN/Inf coordinate")
-    from flankcam.io import check_range
-
-    check_range(path, vertices)  # before the areas, whose products would overflow
     if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
         raise CloudFormatError(path, "a face refers to a vertex that does not exist")
     tri = vertices[faces]
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # |cross| = 2 × area
+    with np.errstate(over="ignore", invalid="ignore"):  # huge coordinates: reported below
+        cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # |cross| = 2 × area
+        area2 = np.linalg.norm(cross, axis=1)
+    if not np.isfinite(area2).all():
+        i = int(np.argmax(~np.isfinite(area2)))
+        raise CloudFormatError(
+            path, f"face {i + 1} is too large to compute its area (coordinates up to "
+            f"{np.abs(tri[i]).max():.3g} mm)")
     if sample is None:
         _, first, inverse = np.unique(vertices, axis=0, return_index=True, return_inverse=True)
         order = np.argsort(first)  # unique rows in order of first appearance
@@ -106,16 +110,19 @@ def read_mesh(path, sample, seed):
             # Area-weighted mean of the normals of the faces around each (merged) vertex.
             vid = rank[inverse.reshape(-1)][faces]
             acc = np.zeros_like(points)
-            for k in range(3):
-                np.add.at(acc, vid[:, k], cross)
-            length = np.linalg.norm(acc, axis=1)
-            if np.all(length > 0):
+            with np.errstate(over="ignore", invalid="ignore"):  # sums of huge faces: no normals
+                for k in range(3):
+                    np.add.at(acc, vid[:, k], cross)
+                length = np.linalg.norm(acc, axis=1)
+            if np.all(length > 0) and np.isfinite(length).all():
                 normals = acc / length[:, None]
         return points, normals
     if len(faces) == 0:
         raise CloudFormatError(path, f"mesh has no faces to sample {sample} points on")
-    area2 = np.linalg.norm(cross, axis=1)
-    total = area2.sum()
+    with np.errstate(over="ignore"):
+        total = area2.sum()
+    if not np.isfinite(total):
+        raise CloudFormatError(path, "mesh too large to compute its surface area")
     if not total > 0:
         raise CloudFormatError(path, "mesh has zero surface area: nothing to sample")
     rng = np.random.default_rng(seed)

@@ -29,7 +29,7 @@ from flankcam.model import MOVE_KINDS, Cutter, ToolPath
 
 _NUM = "{:.6f}"
 _DIR = "{:.9f}"
-_MAX_VALUE = 1e12  # largest |number| read, mm or mm/min (as flankcam.io.MAX_COORDINATE)
+_MAX_VALUE = 1e12  # largest |number| read, mm or mm/min (1e308 would overflow the norms)
 
 
 def _fmt(x, pattern=_NUM):
