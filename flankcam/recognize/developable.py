@@ -161,7 +161,7 @@ def family_basis(fit):
     from flankcam.recognize.rails import RailBasis
 
     b = max((fit.basis_a, fit.basis_b), key=lambda x: x.size)
-    if b.kind == "bezier" and b.degree + 3 < fit.n_params:
+    if b.kind == "bezier" and (b.degree + 2 + 1) + 1 < fit.n_params:  # fewer parameters
         return RailBasis.bezier(b.degree + 2)
     return b
 

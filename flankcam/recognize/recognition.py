@@ -59,7 +59,7 @@ DEFAULT_VIEW_MIN_DEG = 2.0
 
 
 def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alpha=1e-3,
-              seed=0, fit_sample=3000, test_sample=8000):
+              seed=0, fit_sample=2500, test_sample=5000):
     """Recognise the face in ``cloud`` (one four-sided face, already filtered).
 
     Parameters
@@ -157,7 +157,7 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
     # spans), so the comparison is about the rules, not about the rails.
     quick_basis = RailBasis.bspline(3, 6)
     quick = [fit_ruled(points[sub], c["u"][sub], c["v"][sub], quick_basis, quick_basis,
-                       iterations=15) for c in candidates]
+                       iterations=10) for c in candidates]
     best_rss = min(q.rss for q in quick)
     tol = best_rss * (1.0 + 3.0 * np.sqrt(2.0 / len(sub)))
     lengths = [np.mean(np.linalg.norm(q.cb[[0, -1]] - q.ca[[0, -1]], axis=1)) for q in quick]
@@ -187,6 +187,21 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
     t3 = time.perf_counter()
     full = fit_ruled(points, start["u"], start["v"], basis_a, basis_b, iterations=6,
                      tol=1e-6, robust=True, ca=sub_fit.ca, cb=sub_fit.cb)
+    # Points the filter left off the surface (beyond 5 robust σ of the fit's distances) are
+    # not part of the face: they are set aside, counted, and everything after uses the rest.
+    dev = full.distances - np.median(full.distances)
+    scale = 1.4826 * np.median(np.abs(dev))
+    inliers = np.abs(dev) <= 5.0 * max(scale, 1e-12)
+    n_out = int(n - inliers.sum())
+    if n_out and inliers.sum() >= MIN_POINTS:
+        kept = np.flatnonzero(inliers)
+        points = points[kept]
+        cloud = cloud.subset(kept)
+        n = len(points)
+        full = RuledFit(full.basis_a, full.basis_b, full.ca, full.cb, full.u[kept],
+                        full.v[kept], full.distances[kept], full.iterations, full.converged)
+        sub = np.sort(rng.choice(n, size=min(n, fit_sample), replace=False))
+    meta["off_surface_points_removed"] = n_out
     full = normalise_parameters(full, points, iterations=3, robust=True)
     full, confirm = confirm_degrees(points, full, iterations=4)
     table = table + [dict(c, scope="all points") for c in confirm]
@@ -198,7 +213,7 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
     # chosen rails are a special case) against the free model, so the test is about the
     # straightness of the rules, not about the rail degree.
     # The test runs on a random sample of at most `test_sample` points (any random subset is
-    # a valid sample for the F-test; 8000 points resolve a misfit far below the noise).
+    # a valid sample for the F-test; 5000 points resolve a misfit far below the noise).
     u_basis = max((full.basis_a, full.basis_b), key=lambda b: b.size).elevated_to(3)
     ts = np.sort(rng.choice(n, size=min(n, test_sample), replace=False))
     pts_t = points[ts]
@@ -230,7 +245,8 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
     families = []
     family_used = None
     if ruled_ev["ruled"]:
-        sub_norm = normalise_parameters(sub_fit, points[sub])
+        sub_norm = RuledFit(full.basis_a, full.basis_b, full.ca, full.cb, full.u[sub],
+                            full.v[sub], full.distances[sub], full.iterations, full.converged)
         fams = fit_developable_families(points[sub], sub_norm, iterations=15)
         families = [family_test(f, sub_norm, len(sub), alpha) for f in fams]
         accepted = [(ev["p_value"], f) for ev, f in zip(families, fams, strict=True)

@@ -222,6 +222,12 @@ def developable_test(fit, sigma, alpha, k=41):
 
 
 def family_test(fam, fit, n, alpha):
+    """Does a cone/cylinder fit as well as the ruled fit? F-test (variance ratio when the
+    family does not have fewer parameters)."""
     fstat, p, df1, df2 = f_test(fam.rss, fam.n_params, fit.rss, fit.n_params, n)
+    if fam.n_params >= fit.n_params:
+        df1, df2 = float(n - fam.n_params), float(n - fit.n_params)
+        fstat = float((fam.rss / df1) / max(fit.rss / df2, 1e-300))
+        p = float(f_dist.sf(fstat, df1, df2))
     return {"family": fam.kind, "rms": fam.rms, "params": fam.n_params, "F": fstat,
             "df": [df1, df2], "p_value": p, "accepted": bool(p >= alpha)}

@@ -1,0 +1,106 @@
+#!/usr/bin/env python3
+"""Recognition figures for issue 3: accuracy against ground truth, verdicts, and speed.
+
+    python benchmarks/bench_recognize.py            # full table + 1M-point timing
+    python benchmarks/bench_recognize.py --quick    # fewer points, no 1M run
+
+Part 1 — every ground-truth face of ``flankcam.recognize.synthetic`` sampled three ways
+(unorganised + random rotation/translation; axis-aligned scan profiles z = c; angled profiles
++ random rotation/translation), Gaussian noise σ per axis. Columns: points, method used,
+verdicts (truth in brackets), rebuilt-vs-true surface RMS and max in units of σ (targets
+≤ 0.5 and ≤ 3 + 1 µm/σ), worst rule-direction error (rad, target ≤ 1e-3), time.
+Part 2 — the rule directions of the non-developable faces against σ (a statistical limit).
+Part 3 — a 1M-point unorganised scan of a twisted wall: filter (paper §3) + recognition.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from flankcam.recognize import synthetic as S
+from flankcam.recognize.recognition import recognize
+
+
+def sample(face, mode, sigma, n, rng):
+    rot, shift = S.random_rotation(rng), rng.uniform(-400.0, 400.0, 3)
+    moved = face if mode == "axis" else face.transformed(rot, shift)
+    if mode == "unorganised+rot":
+        return moved, S.sample_unorganised(moved, n, sigma, rng)
+    if mode == "axis":
+        return moved, S.sample_profiles(moved, (0.0, 0.0, 1.0), 60, n // 60, sigma, rng)
+    return moved, S.sample_profiles(moved, rot @ np.array([0.3, -0.2, 1.0]), 60, n // 60,
+                                    sigma, rng)
+
+
+def row(face, mode, sigma, n, rng):
+    moved, cloud = sample(face, mode, sigma, n, rng)
+    t = time.perf_counter()
+    rec = recognize(cloud, require_tool_side=False, seed=1)
+    dt = time.perf_counter() - t
+    p = rec.patches[0]
+    rms, worst = S.surface_error(moved, p)
+    rd = S.rule_direction_error(moved, p) if face.ruled else float("nan")
+    ok = (p.ruled == face.ruled and p.developable == face.developable)
+    if face.ruled:
+        ok = ok and rms <= 0.5 * sigma and worst <= 3.0 * sigma + 1e-3
+    return (f"{face.name:17s} {mode:16s} {len(cloud):7d} {rec.method:11s} "
+            f"{_yn(p.ruled)}({_yn(face.ruled)})  {_yn(p.developable)}({_yn(face.developable)})  "
+            f"{rms / sigma:8.3f} {worst / sigma:8.3f} {rd:9.1e} {dt:6.2f}  "
+            f"{'ok' if ok else 'MISS'}")
+
+
+def _yn(b):
+    return "y" if b else "n"
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    rng = np.random.default_rng(2026)
+    sigma = 0.01
+    n = 6000 if args.quick else 20000
+    print(f"Part 1: σ = {sigma} mm, ~{n} points per cloud (profiles: 60 planes)")
+    print(f"{'face':17s} {'sampling':16s} {'points':>7s} {'method':11s} ruled  devel.  "
+          f"{'RMS/σ':>8s} {'max/σ':>8s} {'rule dir':>9s} {'time s':>6s}")
+    for face in S.ruled_cases() + S.non_ruled_cases():
+        for mode in ("unorganised+rot", "axis", "angled+rot"):
+            print(row(face, mode, sigma, n, rng), flush=True)
+
+    print("\nPart 2: worst rule-direction error (rad) of the non-developable faces, unorganised "
+          f"+ rotation, {n} points")
+    print(f"{'face':17s} " + " ".join(f"σ={s:<8g}" for s in (0.01, 0.005, 0.002)))
+    for face in (S.twisted_wall(), S.blade()):
+        cells = []
+        for s in (0.01, 0.005, 0.002):
+            moved, cloud = sample(face, "unorganised+rot", s, n, rng)
+            p = recognize(cloud, require_tool_side=False, seed=1).patches[0]
+            cells.append(f"{S.rule_direction_error(moved, p):10.1e}")
+        print(f"{face.name:17s} " + " ".join(cells), flush=True)
+
+    if args.quick:
+        return
+    from flankcam.recognize.filtering import filter_cloud
+
+    print("\nPart 3: 1,000,000-point unorganised scan of a 120 × 40 mm twisted wall, σ = 0.01 mm")
+    face = S.twisted_wall(length=120.0, height=40.0)
+    cloud = S.sample_unorganised(face, 1_000_000, 0.01, np.random.default_rng(0))
+    t0 = time.perf_counter()
+    kept = filter_cloud(cloud, seed=0).cloud
+    t1 = time.perf_counter()
+    rec = recognize(kept, require_tool_side=False, seed=0)
+    t2 = time.perf_counter()
+    p = rec.patches[0]
+    rms, worst = S.surface_error(face, p)
+    print(f"filter {t1 - t0:.2f} s ({len(cloud)} -> {len(kept)} points), recognition "
+          f"{t2 - t1:.2f} s, total {t2 - t0:.2f} s (target ≤ 5 s)")
+    print(f"verdicts ruled={p.ruled} developable={p.developable}; rebuilt vs true RMS "
+          f"{rms * 1000:.2f} µm, max {worst * 1000:.2f} µm")
+    print("recognition steps (s): " + ", ".join(f"{k} {v:.2f}" for k, v in rec.timings.items()))
+
+
+if __name__ == "__main__":
+    main()
