@@ -45,7 +45,6 @@ from flankcam.progress import NullProgress, Progress
 from flankcam.recognize.neighbours import (
     Grid,
     grid_available,
-    priority_order,
     squared_distances,
 )
 
@@ -116,11 +115,7 @@ def decimate(points, radius, tree=None, method="auto", batch=512, progress=None)
     if method not in ("auto", "grid", "tree"):
         raise ValueError(f"`method` must be one of 'auto', 'grid', 'tree', got {method!r}")
     if method == "grid" or (method == "auto" and grid_available(points, radius)):
-        grid = Grid(points, radius)
-        order = priority_order(grid.counts())
-        if progress is not None:
-            progress.update(len(points) // 2)
-        kept = grid.greedy(order)
+        kept = Grid(points, radius).decimate()
         if progress is not None:
             progress.update(len(points))
         return kept

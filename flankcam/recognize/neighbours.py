@@ -99,11 +99,16 @@ class Grid:
         out[self.order] = lowest[root_sorted]
         return out
 
-    def greedy(self, priority_order):
-        """Sequential decimation visiting points in ``priority_order``; kept indices, ascending."""
-        rank = np.empty(len(self.order), dtype=np.int64)
-        rank[self.order] = np.arange(len(self.order))
-        visit = rank[np.asarray(priority_order, dtype=np.int64)]
+    def decimate(self):
+        """The paper's greedy decimation at ``radius``; kept point indices, ascending.
+
+        Visits points by decreasing exact neighbour count (ties: lowest point index), keeps
+        each one still present and deletes the points within ``radius`` of it.
+        """
+        kernel = _count_within_par if len(self.order) >= PARALLEL_MIN else _count_within
+        sorted_counts = kernel(self.sorted_points, self.radius**2, self.start, self.block,
+                               self.cell_of)
+        visit = _visit_order(sorted_counts, self.order)
         kept = _greedy(self.sorted_points, self.radius**2, self.start, self.block,
                        self.cell_of, visit)
         return np.sort(self.order[kept])
@@ -242,6 +247,22 @@ def _nearest_within_py(points, r2, start, block, cell_of):
                     best = d
         out[i] = np.sqrt(best) if best <= r2 else np.inf
     return out
+
+
+@njit(cache=True)
+def _visit_order(sorted_counts, order):
+    # sorted positions by decreasing count, ties by increasing original index
+    n = len(order)
+    counts = np.empty(n, dtype=np.int64)
+    rank = np.empty(n, dtype=np.int64)
+    for p in range(n):
+        counts[order[p]] = sorted_counts[p]
+        rank[order[p]] = p
+    by_count = priority_order(counts)
+    visit = np.empty(n, dtype=np.int64)
+    for k in range(n):
+        visit[k] = rank[by_count[k]]
+    return visit
 
 
 @njit(cache=True)
