@@ -148,3 +148,36 @@ def test_recognition_json_keeps_method_and_meta():
     back = recognition_from_dict(d)
     assert back.method == "unorganised" and d["meta"]["n_points"] == 1500
     assert back.patches[0].developable is True
+
+
+@pytest.mark.parametrize("name,developable", [("twisted_wall", False), ("drafted_cone", True)])
+def test_shipped_samples(name, developable, tmp_path, capsys):
+    """The bundled scans (samples/make_samples.py): filtered, then recognised."""
+    from pathlib import Path
+
+    src = Path(__file__).resolve().parent.parent / "samples" / f"{name}.xyz"
+    if not src.exists():
+        pytest.skip(f"{src} not present")
+    out = tmp_path / f"{name}.json"
+    assert main(["recognize", str(src), "--json", str(out), "--rules", "3"]) == 0
+    text = capsys.readouterr().out
+    assert "ruled        yes" in text
+    assert ("developable  yes" if developable else "developable  no") in text
+    patch = read_patch(out)
+    st = patch.statistics
+    if name == "twisted_wall":
+        # σ = 0.02 mm; outliers left by the filter are set aside, not fitted
+        assert st["ruled_test"]["ruled_rms"] < 0.025
+        assert st["tool_side"]["source"] == "input normals"  # tool side -Y
+        assert patch.normal(np.array([0.5]), np.array([0.5]))[0][1] < -0.99
+        a, b = patch.rule([0.0, 1.0])
+        lengths = np.linalg.norm(b - a, axis=1)
+        assert np.all(np.abs(lengths - np.hypot(40.0, 4.0)) < 0.3)
+    else:
+        assert st["developable_test"]["family"] == "cone"
+        a, b = patch.rule(np.linspace(0, 1, 5))
+        d = (b - a) / np.linalg.norm(b - a, axis=1, keepdims=True)
+        # every rule leans 5° off vertical (the draft), towards the axis
+        assert np.allclose(np.abs(d[:, 2]), np.cos(np.radians(5.0)), atol=2e-3)
+        assert np.allclose(np.linalg.norm(b - a, axis=1), 30.0 / np.cos(np.radians(5.0)),
+                           atol=0.5)
