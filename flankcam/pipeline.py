@@ -416,7 +416,7 @@ def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="a
 
 def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timings, progress,
                 t_all):
-    from flankcam.post import parse_program, plan_program, post_program
+    from flankcam.post import parse_program
     from flankcam.toolpath import envelope_deviation, plan_toolpath
 
     R = params["tool_radius_mm"]
@@ -477,16 +477,7 @@ def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timi
 
     t = time.perf_counter()
     bar = _stage("post", progress)
-    program_name = popts.pop("program_name", _program_name(rec.source))
-    text = post_program(toolpath, post_def, origin=origin, program_name=program_name, **popts)
-    if post_def.dialect.kind == "apt":
-        facts = _apt_facts(toolpath)
-    else:
-        pp = plan_program(toolpath, post_def, tcp=popts.get("tcp"),
-                          lin_tol=popts.get("lin_tol", 0.01), origin=origin,
-                          inches=popts.get("inches", False))
-        facts = _program_facts(pp, toolpath)
-    popts["program_name"] = program_name
+    text, facts = post_with_facts(toolpath, post_def, origin, popts, _program_name(rec.source))
     bar.close()
     timings["post_s"] = time.perf_counter() - t
 
@@ -542,6 +533,34 @@ def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timi
     timings["total_s"] = time.perf_counter() - t_all
     return PlanResult(report, text, toolpath, patch, rec, pts, dev,
                       EXIT_OK if within else EXIT_OUT_OF_TOLERANCE, timings=timings)
+
+
+def post_with_facts(toolpath, post_def, origin, popts, default_name):
+    """Program text and the post plan's facts, planning the moves once (post_program would
+    plan them again; on a 3000-station 3-axis path that is seconds)."""
+    from flankcam.post import plan_program, post_program
+    from flankcam.post.writer import WriteOptions, write_program
+
+    opts = dict(popts)
+    name = opts.pop("program_name", default_name)
+    if post_def.dialect.kind == "apt":
+        opts.pop("tcp", None)
+        opts.pop("lin_tol", None)
+        text = post_program(toolpath, post_def, origin=origin, program_name=name, **opts)
+        return text, _apt_facts(toolpath)
+    precision = opts.get("precision")
+    if precision is not None and not (isinstance(precision, int) and 0 <= precision <= 8):
+        raise UsageError(f"--precision must be an integer in [0, 8], got {precision!r}")
+    if not re.fullmatch(r"[A-Za-z0-9_-]{1,24}", name):
+        raise UsageError(f"--program-name must be letters, digits, '_' or '-' (1-24), got "
+                         f"{name!r}")
+    pp = plan_program(toolpath, post_def, tcp=opts.get("tcp"), lin_tol=opts.get("lin_tol", 0.01),
+                      origin=origin, inches=opts.get("inches", False))
+    facts = _program_facts(pp, toolpath)
+    text = write_program(pp, WriteOptions(precision, opts.get("line_numbers", False), True,
+                                          opts.get("comments", True), opts.get("modal", False),
+                                          name))
+    return text, facts
 
 
 def _comparison_row(name, rep, error, chosen):

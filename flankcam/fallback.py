@@ -1,0 +1,296 @@
+"""3-axis fallback for faces that are not ruled: a ball-end finishing path with opencamlib.
+
+A face that fails the ruled test cannot be flank milled. ``flankcam plan --fallback 3axis``
+machines it instead with a ball-end mill from +Z, the tool axis fixed:
+
+1. the measured face (filtered points) is rebuilt as a smooth height field z(x, y) — a
+   smoothing bicubic spline with s = n·σ² (σ the measured noise) — sampled on a grid over the
+   points' X-Y box (1 % margin) and triangulated: the rebuilt mesh;
+2. opencamlib's ``PathDropCutter`` drops a ``BallCutter`` onto that mesh along zig-zag lines in
+   X, ``stepover`` apart in Y, the ball centre kept over the face (past its edge the ball would
+   drop beside it, into the neighbouring faces); the CL points of each line are thinned where a
+   straight move stays within ``chord_tol`` of the dropped points;
+3. each line is one pass: rapid at the safe height, plunge, cut, retract;
+4. the deviation of the mesh from the swept ball — the signed distance of the mesh's grid
+   vertices to the ball-centre path minus R, negative = overcut — (scallops between passes show
+   as undercut).
+
+opencamlib is imported lazily (wheels for CPython ≤ 3.11 only); without it this raises
+``MissingDependencyError`` naming the package. The CL point is the ball's tip (lowest point), as
+in opencamlib. The post writes it like any path whose axis is +Z (the rotaries stay at A0, C
+held).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from flankcam.errors import MissingDependencyError, ToolpathError, UsageError
+from flankcam.model import Cutter, ToolPath
+
+
+def _ocl():
+    try:
+        import opencamlib as ocl
+    except ImportError:
+        try:
+            import ocl
+        except ImportError:
+            raise MissingDependencyError(
+                "--fallback 3axis needs opencamlib (pip install opencamlib; wheels exist for "
+                "CPython 3.7-3.11)") from None
+    return ocl
+
+
+def height_field_mesh(points, noise_sigma=None, spacing=0.5, margin=0.01):
+    """Rebuild the face as a smooth height field z(x, y) and triangulate it on a grid.
+
+    A smoothing bicubic spline (``scipy.interpolate.SmoothBivariateSpline``, smoothing
+    s = n·σ² with σ the measured noise) over the points' X-Y box shrunk by ``margin`` on each
+    side, sampled every ``spacing`` mm: a ball dropped on raw noisy points would ride the noise.
+
+    Returns
+    -------
+    vertices : (nx·ny, 3) float
+    faces : (m, 3) int, oriented upwards
+    shape : (nx, ny)
+    """
+    from scipy.interpolate import SmoothBivariateSpline
+
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) < 16:
+        raise ToolpathError(f"3-axis fallback: {len(pts)} points are too few to rebuild the face")
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    ext = hi - lo
+    if min(ext[0], ext[1]) <= 0:
+        raise ToolpathError("3-axis fallback: the face has no extent in X or Y")
+    sigma = float(noise_sigma) if noise_sigma else 0.01
+    spline = SmoothBivariateSpline(pts[:, 0], pts[:, 1], pts[:, 2], kx=3, ky=3,
+                                   s=len(pts) * sigma ** 2)
+    x0, x1 = lo[0] + margin * ext[0], hi[0] - margin * ext[0]
+    y0, y1 = lo[1] + margin * ext[1], hi[1] - margin * ext[1]
+    nx = max(int(np.ceil((x1 - x0) / spacing)) + 1, 2)
+    ny = max(int(np.ceil((y1 - y0) / spacing)) + 1, 2)
+    gx, gy = np.linspace(x0, x1, nx), np.linspace(y0, y1, ny)
+    gz = spline(gx, gy)  # (nx, ny) on the grid
+    X, Y = np.meshgrid(gx, gy, indexing="ij")
+    vertices = np.stack([X.ravel(), Y.ravel(), gz.ravel()], axis=1)
+    idx = np.arange(nx * ny).reshape(nx, ny)
+    a, b = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel()
+    c, d = idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    return vertices, faces, (nx, ny)
+
+
+def _steep_fraction(vertices, faces, max_deg=75.0):
+    p = vertices[faces]
+    n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+    return float(np.mean(n[:, 2] < np.cos(np.radians(max_deg))))
+
+
+def drop_lines(vertices, faces, ball_radius, stepover, sampling, flute_length):
+    """Zig-zag CL points of a ball cutter dropped on the mesh: list of (k, 3) arrays."""
+    ocl = _ocl()
+    if len(faces) == 0:
+        raise ToolpathError("3-axis fallback: the mesh has no triangles")
+    surf = ocl.STLSurf()
+    for t in vertices[faces]:
+        surf.addTriangle(ocl.Triangle(ocl.Point(*t[0]), ocl.Point(*t[1]), ocl.Point(*t[2])))
+    cutter = ocl.BallCutter(2.0 * ball_radius, flute_length)  # takes the diameter
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    n_lines = int(np.ceil((hi[1] - lo[1]) / stepover - 1e-9)) + 1
+    ys = lo[1] + (hi[1] - lo[1] - (n_lines - 1) * stepover) / 2.0 + stepover * np.arange(n_lines)
+    # The ball centre stays over the face: past its edge the ball would drop beside it, into
+    # whatever neighbours the face on the real part.
+    x0, x1 = lo[0], hi[0]
+    # One BatchDropCutter for every sample of every line: opencamlib builds its kd-tree of the
+    # triangles once per run (a PathDropCutter per line rebuilt it each time: 18 s on a
+    # 20k-triangle face, measured), and drops the points in parallel.
+    n_x = max(int(np.ceil((x1 - x0) / sampling)) + 1, 2)
+    xs = np.linspace(x0, x1, n_x)
+    bdc = ocl.BatchDropCutter()
+    bdc.setSTL(surf)
+    bdc.setCutter(cutter)
+    z_start = float(lo[2] - 2.0 * ball_radius)
+    for y in ys:
+        for x in xs:
+            bdc.appendPoint(ocl.CLPoint(float(x), float(y), z_start))
+    bdc.run()
+    cl = np.array([[p.x, p.y, p.z] for p in bdc.getCLPoints()], dtype=np.float64)
+    want = np.stack(np.meshgrid(xs, ys, indexing="xy"), axis=-1).reshape(-1, 2)
+    if cl.shape != (len(want), 3) or not np.allclose(cl[:, :2], want, atol=1e-6):
+        raise ToolpathError("3-axis fallback: opencamlib returned the CL points out of order")
+    cl = cl.reshape(len(ys), n_x, 3)
+    lines = [cl[k] if k % 2 == 0 else cl[k, ::-1] for k in range(len(ys))]
+    if not lines:
+        raise ToolpathError("3-axis fallback: opencamlib returned no cutter locations")
+    return lines
+
+
+def thin_line(cl, tol):
+    """Keep the CL points needed so straight moves stay within ``tol`` of all of them."""
+    keep = [0]
+    i = 0
+    n = len(cl)
+    while i < n - 1:
+        j = i + 1
+        while j + 1 < n:
+            a, b = cl[i], cl[j + 1]
+            ab = b - a
+            t = np.clip(((cl[i + 1:j + 1] - a) @ ab) / max(float(ab @ ab), 1e-300), 0.0, 1.0)
+            dist = np.linalg.norm(cl[i + 1:j + 1] - (a + t[:, None] * ab), axis=1)
+            if dist.max() > tol:
+                break
+            j += 1
+        keep.append(j)
+        i = j
+    return cl[keep]
+
+
+def build_toolpath(lines, cutter, feed, rpm, safe_z, clearance, plunge_feed=None):
+    """Passes: rapid at safe_z → rapid down to clearance → plunge → cut → retract → safe_z."""
+    plunge = 0.5 * feed if plunge_feed is None else plunge_feed
+    tips, kinds, feeds = [], [], []
+    for cl in lines:
+        start, end = cl[0], cl[-1]
+        tips += [[start[0], start[1], safe_z], start + [0, 0, clearance], start]
+        kinds += ["rapid", "rapid", "approach"]
+        feeds += [0.0, 0.0, plunge]
+        for p in cl[1:]:
+            tips.append(p)
+            kinds.append("cut")
+            feeds.append(feed)
+        tips += [end + [0, 0, clearance], [end[0], end[1], safe_z]]
+        kinds += ["retract", "rapid"]
+        feeds += [feed, 0.0]
+    tips = np.array(tips, dtype=np.float64)
+    axes = np.tile([0.0, 0.0, 1.0], (len(tips), 1))
+    return ToolPath(tips, axes, kinds, np.array(feeds), cutter, rpm, None, "3axis-ball",
+                    {"strategy": "3axis-ball", "passes": len(lines)})
+
+
+def ball_deviation(vertices, shape, toolpath, ball_radius, step=None):
+    """Signed deviation of the rebuilt grid mesh from the swept ball of the cut moves.
+
+    Returns a :class:`~flankcam.toolpath.DeviationMap` whose (u, v) are the grid's X and Y
+    normalised to [0, 1]; negative = overcut (inside the ball), positive = material left.
+    """
+    from scipy.spatial import cKDTree
+
+    from flankcam.toolpath import DeviationMap
+
+    nx, ny = shape
+    pts = vertices.reshape(nx, ny, 3)
+    centres = []
+    step = ball_radius / 40.0 if step is None else step
+    tips = toolpath.tips
+    for i in range(1, len(tips)):
+        if toolpath.kinds[i] == "rapid":
+            continue
+        a, b = tips[i - 1], tips[i]
+        k = max(1, int(np.ceil(np.linalg.norm(b - a) / step)))
+        f = np.linspace(0.0, 1.0, k + 1)[:, None]
+        centres.append(a + f * (b - a))
+    c = np.vstack(centres) + np.array([0.0, 0.0, ball_radius])
+    d, _ = cKDTree(c).query(vertices, workers=-1)
+    dev = (d - ball_radius).reshape(nx, ny)
+    return DeviationMap(np.linspace(0.0, 1.0, nx), np.linspace(0.0, 1.0, ny), dev, pts,
+                        "3-axis ball envelope")
+
+
+def plan_3axis(raw, pts, rec, patch, tool_radius, *, params, notes, post_def, post, popts,
+               timings, evidence, progress, t_start):
+    """The ``plan --fallback 3axis`` branch of :func:`flankcam.pipeline.plan`."""
+    import trimesh
+
+    from flankcam.pipeline import (
+        EXIT_OK,
+        EXIT_OUT_OF_TOLERANCE,
+        PlanResult,
+        _deviation_summary,
+        _program_name,
+        _stage,
+        post_with_facts,
+    )
+    from flankcam.report import build_report
+
+    r = float(params["ball_radius_mm"] or tool_radius)
+    stepover = float(params["stepover_mm"] or r / 4.0)
+    if stepover > 2.0 * r:
+        raise UsageError(f"--stepover ({stepover} mm) must be ≤ the ball diameter ({2 * r} mm)")
+    chord = float(params["chord_tol_mm"])
+    notes.append(f"the face is not ruled ({evidence}): machined with the 3-axis fallback, a "
+                 f"ball-end R {r:g} mm finishing path over the rebuilt mesh, stepover "
+                 f"{stepover:g} mm (opencamlib PathDropCutter)")
+    t = time.perf_counter()
+    bar = _stage("3-axis path", progress)
+    sigma = patch.statistics.get("ruled_test", {}).get("noise_sigma")
+    # Triangles of r/3: the linear mesh stays within ~(r/3)²/(8ρ) of the spline (2 µm for
+    # r = 3 mm on a 80 mm radius); finer meshes cost opencamlib time ∝ triangles under the ball.
+    vertices, faces, shape = height_field_mesh(pts.points, sigma, spacing=max(0.25, r / 3.0))
+    steep = _steep_fraction(vertices, faces)
+    if steep > 0.05:
+        raise ToolpathError(f"3-axis fallback: {100 * steep:.0f} % of the face is steeper than "
+                            "75° from +Z (not a height field a ball end reaches from above)")
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    flute = float(params["flute_length_mm"] or max(2.0 * r, float(hi[2] - lo[2]) + r))
+    try:
+        cutter = Cutter(r, flute, params["tool_length_mm"])
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    lines = drop_lines(vertices, faces, r, stepover, min(0.25, r / 8.0), flute)
+    lines = [thin_line(cl, chord) for cl in lines]
+    safe_z = float(hi[2]) + params["clearance_mm"]
+    toolpath = build_toolpath(lines, cutter, params["feed_mm_min"], params["rpm"], safe_z,
+                              params["clearance_mm"])
+    bar.close()
+    timings["toolpath_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    origin = (np.round(np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), lo[2]]), 3)
+              if params["origin"] is None else np.asarray(params["origin"]))
+    text, facts = post_with_facts(toolpath, post_def, origin, popts, _program_name(rec.source))
+    timings["post_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    dev = ball_deviation(vertices, shape, toolpath, r)
+    timings["deviation_s"] = time.perf_counter() - t
+    tol = params["overcut_tol_mm"]
+    headline = _deviation_summary(dev, tol)
+    within = headline["within_tolerance"]
+    if not within:
+        notes.append(f"OUT OF TOLERANCE: overcut {headline['max_overcut_mm']:.4f} mm > {tol} mm")
+    machining = {
+        "kind": "3-axis ball-end fallback",
+        "strategy": "3axis-ball (opencamlib PathDropCutter, zig-zag in X)",
+        "comparison": [],
+        "stations": int(sum(len(cl) for cl in lines)),
+        "path_points": int(len(toolpath)),
+        "passes": [{"pass": k, "y_mm": round(float(cl[0, 1]), 6), "cut_points": int(len(cl))}
+                   for k, cl in enumerate(lines)],
+        "stepover_mm": stepover,
+        "ball_radius_mm": r,
+        "mesh": {"vertices": int(len(vertices)), "faces": int(len(faces)),
+                 "grid": [int(shape[0]), int(shape[1])], "noise_sigma_mm": sigma},
+        "program": facts,
+        "deviation_note": "signed distance of the rebuilt mesh's grid vertices to the swept "
+                          "ball; the flank-milling verify does not apply",
+    }
+    tool = {"ball_radius_mm": r, "radius_mm": r, "diameter_mm": 2 * r, "flute_length_mm": flute,
+            "flute_assumed": params["flute_length_mm"] is None,
+            "gauge_length_mm": float(cutter.gauge_length), "number": int(cutter.number)}
+    code = EXIT_OK if within else EXIT_OUT_OF_TOLERANCE
+    report = build_report(
+        source=rec.source, raw_points=len(raw), fitted_points=len(pts), rec=rec, patch=patch,
+        params=params, tool=tool, post_def=post_def, origin=origin, headline=headline,
+        machining=machining, deviation=dev, notes=notes, exit_code=code)
+    report["deviation_measured_on"] = ("the rebuilt mesh of the measured face against the "
+                                       "swept ball of the 3-axis path (negative = overcut, "
+                                       "positive = undercut); u, v are X, Y normalised")
+    timings["total_s"] = time.perf_counter() - t_start
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    return PlanResult(report, text, toolpath, patch, rec, pts, dev, code, timings=timings,
+                      mesh=mesh)
