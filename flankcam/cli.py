@@ -107,6 +107,11 @@ def _run_filter(args):
     if args.json:
         check_output_path(args.json, [args.cloud, args.output])
     cloud = read_cloud(args.cloud, sample=args.sample, seed=args.seed)
+    from flankcam.plausibility import check_spread, pieces_warning, scale_warning
+
+    check_spread(cloud)
+    if warning := scale_warning(cloud):
+        print(f"flankcam filter: warning: {warning}", file=sys.stderr)
     result = filter_cloud(
         cloud,
         accuracy=args.accuracy,
@@ -115,6 +120,8 @@ def _run_filter(args):
         seed=args.seed,
         progress=not args.quiet,
     )
+    if warning := pieces_warning(result):
+        print(f"flankcam filter: warning: {warning}", file=sys.stderr)
     report = result.to_dict()
     report["input"] = str(args.cloud)
     report["output"] = str(args.output)
@@ -229,9 +236,10 @@ def _positive_int(name):
     return parse
 
 
-def _add_recognize(sub):
-    from flankcam.recognize.recognition import METHODS
+RECOGNIZE_METHODS = ("auto", "profiles", "unorganised", "delaunay", "hull")  # = recognition.METHODS
 
+
+def _add_recognize(sub):
     p = sub.add_parser(
         "recognize",
         help="recognise a ruled surface in a cloud (paper §4): rails, rules, verdicts",
@@ -250,7 +258,7 @@ def _add_recognize(sub):
     p.add_argument("--rules", type=_positive_int("--rules"), metavar="N",
                    help="print N rules in the paper's Fig. 4 style")
     p.add_argument("--mesh", metavar="OUT.stl|.ply", help="write the rebuilt surface (trimesh)")
-    p.add_argument("--method", choices=METHODS, default="auto",
+    p.add_argument("--method", choices=RECOGNIZE_METHODS, default="auto",
                    help="profiles (scan profiles, any orientation), unorganised, delaunay "
                    "(paper §4.1) or hull (paper §4.2); auto (default) picks the general ones")
     p.add_argument("--viewpoint", type=_viewpoint, metavar="X,Y,Z",
@@ -281,6 +289,11 @@ def _run_recognize(args):
         if not args.mesh.lower().endswith((".stl", ".ply")):
             raise UsageError(f"--mesh must end in .stl or .ply, got {args.mesh!r}")
     cloud = read_cloud(args.cloud, sample=args.sample, seed=args.seed)
+    from flankcam.plausibility import check_spread, pieces_warning, scale_warning
+
+    check_spread(cloud)
+    if warning := scale_warning(cloud):
+        print(f"flankcam recognize: warning: {warning}", file=sys.stderr)
     filter_line = None
     meta = {}
     if not args.no_filter:
@@ -289,6 +302,8 @@ def _run_recognize(args):
         n_in = len(cloud)
         result = filter_cloud(cloud, accuracy=args.accuracy, seed=args.seed,
                               progress=not args.quiet)
+        if warning := pieces_warning(result):
+            print(f"flankcam recognize: warning: {warning}", file=sys.stderr)
         cloud = result.cloud
         meta["filter"] = result.to_dict()
         filter_line = (f"filter       {n_in} -> {len(cloud)} points (sphere radius "
