@@ -107,11 +107,6 @@ def _run_filter(args):
     if args.json:
         check_output_path(args.json, [args.cloud, args.output])
     cloud = read_cloud(args.cloud, sample=args.sample, seed=args.seed)
-    from flankcam.plausibility import check_spread, pieces_warning, scale_warning
-
-    check_spread(cloud)
-    if warning := scale_warning(cloud):
-        print(f"flankcam filter: warning: {warning}", file=sys.stderr)
     result = filter_cloud(
         cloud,
         accuracy=args.accuracy,
@@ -120,8 +115,6 @@ def _run_filter(args):
         seed=args.seed,
         progress=not args.quiet,
     )
-    if warning := pieces_warning(result):
-        print(f"flankcam filter: warning: {warning}", file=sys.stderr)
     report = result.to_dict()
     report["input"] = str(args.cloud)
     report["output"] = str(args.output)
@@ -289,11 +282,6 @@ def _run_recognize(args):
         if not args.mesh.lower().endswith((".stl", ".ply")):
             raise UsageError(f"--mesh must end in .stl or .ply, got {args.mesh!r}")
     cloud = read_cloud(args.cloud, sample=args.sample, seed=args.seed)
-    from flankcam.plausibility import check_spread, pieces_warning, scale_warning
-
-    check_spread(cloud)
-    if warning := scale_warning(cloud):
-        print(f"flankcam recognize: warning: {warning}", file=sys.stderr)
     filter_line = None
     meta = {}
     if not args.no_filter:
@@ -302,8 +290,6 @@ def _run_recognize(args):
         n_in = len(cloud)
         result = filter_cloud(cloud, accuracy=args.accuracy, seed=args.seed,
                               progress=not args.quiet)
-        if warning := pieces_warning(result):
-            print(f"flankcam recognize: warning: {warning}", file=sys.stderr)
         cloud = result.cloud
         meta["filter"] = result.to_dict()
         filter_line = (f"filter       {n_in} -> {len(cloud)} points (sphere radius "
