@@ -1,0 +1,286 @@
+"""`flankcam plan` end to end on the bundled samples: files, headline numbers, exit codes,
+determinism, atomic outputs, every program through LinuxCNC's rs274, verify agreeing with plan.
+"""
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+from flankcam import pipeline
+from flankcam.cli import main
+from flankcam.post import linuxcnc as lc
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLES = ROOT / "samples"
+REQUIRED = os.environ.get("CI") not in (None, "", "0", "false") or os.environ.get(
+    "FLANKCAM_REQUIRE_LINUXCNC") not in (None, "", "0")
+
+
+def run_in(folder, argv, capsys):
+    """main(argv) with the working directory in ``folder``; (code, stdout, stderr)."""
+    old = os.getcwd()
+    os.chdir(folder)
+    try:
+        code = main(argv)
+    finally:
+        os.chdir(old)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def copy_sample(folder, name):
+    folder.mkdir(parents=True, exist_ok=True)
+    shutil.copy(SAMPLES / name, folder / name)
+    return folder / name
+
+
+@pytest.fixture(scope="module")
+def planned(tmp_path_factory):
+    """Both samples planned by the library, written as `plan` writes them."""
+    out = {}
+    for name in ("twisted_wall.xyz", "drafted_cone.xyz"):
+        folder = tmp_path_factory.mktemp(name.split(".")[0])
+        src = copy_sample(folder, name)
+        old = os.getcwd()
+        os.chdir(folder)
+        try:
+            result = pipeline.plan(name, 6.0)
+            paths = pipeline.output_paths(name, pipeline.DEFAULT_POST)
+            pipeline.write_plan(result, paths)
+        finally:
+            os.chdir(old)
+        out[src.stem] = (folder, result)
+    return out
+
+
+def report_of(folder, stem):
+    return json.loads((folder / f"{stem}.report.json").read_text())
+
+
+@pytest.mark.parametrize("stem", ["twisted_wall", "drafted_cone"])
+def test_every_output_is_written_next_to_the_input(planned, stem):
+    folder, result = planned[stem]
+    for suffix in (".ngc", ".report.html", ".report.json", ".deviation.png", ".surface.stl",
+                   ".surface.json"):
+        f = folder / f"{stem}{suffix}"
+        assert f.is_file() and f.stat().st_size > 100, f
+    assert not list(folder.glob(".*.tmp"))  # no temporary file left behind
+    assert result.exit_code == 0
+
+
+def test_twisted_wall_is_planned_optimized_within_tolerance(planned):
+    folder, _ = planned["twisted_wall"]
+    r = report_of(folder, "twisted_wall")
+    assert r["recognition"]["ruled"] is True and r["recognition"]["developable"] is False
+    assert r["machining"]["strategy"] == "optimized"
+    assert 0.0 <= r["max_overcut_mm"] <= 0.01
+    assert r["within_tolerance"] is True and r["exit_code"] == 0
+    # undercut left is material, bounded by the measurement band the optimiser shifts by
+    band = r["machining"]["intervals"]["max_prediction_half_width_mm"]
+    assert 0.0 <= r["max_undercut_mm"] <= band + 0.01
+    # the flute was assumed and the report says so
+    assert r["tool"]["flute_assumed"] is True
+    assert r["tool"]["longest_rule_mm"] <= r["tool"]["flute_length_mm"] < \
+        r["tool"]["longest_rule_mm"] + 0.1 + 1e-9
+    assert any("assumed a flute" in n for n in r["notes"])
+    # the sample's scanner normals say the tool side is −Y
+    side = r["recognition"]["tool_side"]
+    assert side["source"] == "input normals" and side["tool_side_normal"][1] < -0.99
+
+
+def test_undetermined_tool_side_is_assumed_and_said():
+    from flankcam.model import RuledPatch
+    from flankcam.toolpath.shapes import twisted_wall
+
+    wall = twisted_wall()
+    for sign in (1.0, -1.0):
+        patch = RuledPatch(wall.rails, sign, True, False,
+                           {"tool_side": {"source": "undetermined", "reason": "near-vertical"}})
+        fixed, note = pipeline.assume_tool_side(patch)
+        n = fixed.normal(0.5, 0.5)
+        k = int(abs(n[1]) > abs(n[0]))
+        assert n[k] > 0.9  # the +X or +Y side, whichever the wall faces, whatever the fit's sign
+        assert "assumed the +" in note and "--viewpoint" in note
+        assert fixed.statistics["tool_side"]["source"].startswith("assumed by plan")
+
+
+def test_strategy_table_shows_why_the_optimiser_is_used(planned):
+    folder, _ = planned["twisted_wall"]
+    rows = {c["strategy"]: c for c in report_of(folder, "twisted_wall")["machining"]["comparison"]}
+    assert set(rows) == {"spo", "dpo", "rails", "optimized"}
+    assert rows["optimized"]["chosen"] and rows["optimized"]["within_tolerance"]
+    # spo lays each rule on its cylinder and overcuts the twisted neighbours (envelope)
+    assert rows["spo"]["max_overcut_mm"] > 0.002
+    assert rows["optimized"]["max_overcut_with_band_mm"] <= 0.01
+
+
+def test_drafted_cone_takes_the_exact_offset(planned):
+    folder, _ = planned["drafted_cone"]
+    r = report_of(folder, "drafted_cone")
+    assert r["recognition"]["developable"] is True
+    assert r["machining"]["strategy"] == "developable"
+    assert r["max_overcut_mm"] <= 0.01 and r["max_undercut_mm"] <= 0.01
+    names = [c["strategy"] for c in r["machining"]["comparison"]]
+    assert names[0] == "developable"
+
+
+@pytest.mark.parametrize("stem", ["twisted_wall", "drafted_cone"])
+def test_report_json_carries_the_machining_facts(planned, stem):
+    folder, _ = planned[stem]
+    r = report_of(folder, stem)
+    m = r["machining"]
+    assert m["stations"] >= 10 and m["passes"]
+    assert set(m["program"]["rotary_ranges"]) == {"C", "A"}
+    assert m["program"]["feed_time_min"] > 0
+    # a flank pass of ~the part length at 1000 mm/min
+    assert 0.05 < m["program"]["feed_time_min"] < 2.0
+    assert len(m["intervals"]["rules"]) >= 3
+    assert len(r["recognition"]["rails"]) == 2
+    assert len(r["recognition"]["rules"]) == 11
+    assert len(r["deviation_along_u"]["u"]) == 201
+    grid = r["deviation_grid"]["deviation_mm"]
+    assert len(grid) == 201 and len(grid[0]) == 21
+    # the headline is the grid's extreme
+    assert r["max_overcut_mm"] == pytest.approx(max(0.0, -min(min(g) for g in grid)), abs=1e-6)
+    assert r["max_undercut_mm"] == pytest.approx(max(0.0, max(max(g) for g in grid)), abs=1e-6)
+    # no date and no timings in the JSON
+    text = (folder / f"{stem}.report.json").read_text()
+    assert "timings" not in text and "_s\"" not in text
+
+
+@pytest.mark.parametrize("stem", ["twisted_wall", "drafted_cone"])
+def test_verify_agrees_with_plan_within_a_micrometre(planned, stem, capsys):
+    folder, _ = planned[stem]
+    r = report_of(folder, stem)
+    code, out, err = run_in(folder, ["verify", f"{stem}.ngc", "--post", "linuxcnc-xyzac-trt",
+                                     "--surface", f"{stem}.surface.json", "--tool-radius", "6",
+                                     "--json"], capsys)
+    assert code == 0, err
+    v = json.loads(out)
+    assert abs(v["max_overcut_mm"] - r["max_overcut_mm"]) <= 1e-3 * 1e-3 + 1e-12
+    assert abs(v["max_undercut_mm"] - r["max_undercut_mm"]) <= 1e-6
+    assert v["within_tolerance"] is True
+
+
+def test_verify_reads_a_program_without_flankcam_header(planned, tmp_path, capsys):
+    """A program stripped of every comment: tool and origin come from the options."""
+    folder, result = planned["twisted_wall"]
+    r = report_of(folder, "twisted_wall")
+    lines = [ln for ln in (folder / "twisted_wall.ngc").read_text().splitlines()
+             if not ln.startswith("(")]
+    (tmp_path / "bare.ngc").write_text("\n".join(lines) + "\n")
+    shutil.copy(folder / "twisted_wall.surface.json", tmp_path / "s.json")
+    origin = ",".join(str(c) for c in r["post"]["origin"])
+    argv = ["verify", "bare.ngc", "--post", "linuxcnc-xyzac-trt", "--surface", "s.json",
+            "--tool-radius", "6", "--flute-length", str(r["tool"]["flute_length_mm"]),
+            f"--origin={origin}", "--json"]
+    code, out, err = run_in(tmp_path, argv, capsys)
+    assert code == 0, err
+    assert json.loads(out)["max_undercut_mm"] == pytest.approx(r["max_undercut_mm"], abs=1e-6)
+    # without --tool-radius there is nothing to go on: one clear line, exit 2
+    code, out, err = run_in(tmp_path, argv[:6], capsys)
+    assert code == 2 and err.count("\n") == 1 and "--tool-radius" in err
+
+
+@pytest.mark.parametrize("stem", ["twisted_wall", "drafted_cone"])
+def test_every_program_runs_through_rs274(planned, stem):
+    if not lc.rs274_available():
+        if REQUIRED:
+            pytest.fail("LinuxCNC's rs274 is required here (CI)")
+        pytest.skip("rs274 not installed (sh .ci/linuxcnc-setup.sh)")
+    folder, result = planned[stem]
+    rc, moves, _out, err = lc.run_rs274((folder / f"{stem}.ngc").read_text())
+    assert rc == 0, err
+    assert err.strip() in ("", "executing")
+    # every posted move reaches the controller
+    assert len(moves) >= result.report["machining"]["program"]["moves"] - 2
+
+
+def test_cli_plan_is_byte_identical_to_the_library_run(planned, tmp_path, capsys):
+    """Determinism: same input ⇒ byte-identical program, JSON, surface and picture."""
+    folder, _ = planned["twisted_wall"]
+    copy_sample(tmp_path, "twisted_wall.xyz")
+    code, out, err = run_in(tmp_path, ["plan", "twisted_wall.xyz", "--tool-radius", "6"], capsys)
+    assert code == 0, err
+    assert "within tolerance" in out and "max overcut" in out and "twisted_wall.ngc" in out
+    for suffix in (".ngc", ".report.json", ".surface.json", ".deviation.png", ".surface.stl"):
+        a = (folder / f"twisted_wall{suffix}").read_bytes()
+        b = (tmp_path / f"twisted_wall{suffix}").read_bytes()
+        assert a == b, suffix
+    # the date is in the HTML only, never in the program
+    html = (tmp_path / "twisted_wall.report.html").read_text()
+    import datetime
+
+    today = datetime.datetime.now(datetime.timezone.utc).date().isoformat()
+    assert today in html
+    assert today not in (tmp_path / "twisted_wall.ngc").read_text()
+
+
+def test_failed_write_leaves_no_program(planned, tmp_path, monkeypatch):
+    _, result = planned["twisted_wall"]
+    copy_sample(tmp_path, "twisted_wall.xyz")
+    paths = pipeline.output_paths(tmp_path / "twisted_wall.xyz", pipeline.DEFAULT_POST)
+
+    def broken(*_a, **_k):
+        raise OSError("disk full")
+
+    monkeypatch.setattr("flankcam.report.render_html", broken)
+    with pytest.raises(OSError):
+        pipeline.write_plan(result, paths)
+    assert not paths["program"].exists()
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_out_of_tolerance_other_post_report_dir_and_cl(tmp_path, capsys):
+    """A tolerance the exact offset cannot hold: files written, exit 4, the report says where;
+    a Fanuc post (.nc), report files in --report-dir, CL data on request; verify agrees."""
+    copy_sample(tmp_path, "drafted_cone.xyz")
+    (tmp_path / "rep").mkdir()
+    code, out, err = run_in(tmp_path, [
+        "plan", "drafted_cone.xyz", "--tool-radius", "6", "--overcut-tol", "0.001",
+        "--post", "fanuc-30i-ac-trt", "--report-dir", "rep", "--cl", "cone.apt",
+        "--no-compare", "--json"], capsys)
+    assert code == pipeline.EXIT_OUT_OF_TOLERANCE == 4, err
+    s = json.loads(out)
+    assert s["within_tolerance"] is False and s["max_overcut_mm"] > 0.001
+    assert (tmp_path / "drafted_cone.nc").is_file()
+    assert (tmp_path / "cone.apt").read_text().startswith("PARTNO")
+    r = json.loads((tmp_path / "rep" / "drafted_cone.report.json").read_text())
+    assert any("OUT OF TOLERANCE" in n and "u=" in n for n in r["notes"])
+    assert r["machining"]["comparison"] == []
+    assert "OUT OF TOLERANCE" in (tmp_path / "rep" / "drafted_cone.report.html").read_text()
+    code, out, err = run_in(tmp_path, [
+        "verify", "drafted_cone.nc", "--post", "fanuc-30i-ac-trt", "--surface",
+        "rep/drafted_cone.surface.json", "--overcut-tol", "0.001", "--json"], capsys)
+    assert code == 4, err
+    v = json.loads(out)
+    assert abs(v["max_overcut_mm"] - r["max_overcut_mm"]) <= 1e-6
+    assert "tool radius 6 mm from the program header" in v["notes"][0]
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["plan", "missing.xyz", "--tool-radius", "6"], ["missing.xyz"]),
+    (["plan", "twisted_wall.xyz"], ["--tool-radius"]),
+    (["plan", "twisted_wall.xyz", "--tool-radius", "-1"], ["--tool-radius"]),
+    (["plan", "twisted_wall.xyz", "--tool-radius", "6", "--post", "nope"], ["nope"]),
+    (["plan", "twisted_wall.xyz", "--tool-radius", "6", "--stepover", "1"], ["--fallback"]),
+    (["plan", "twisted_wall.xyz", "--tool-radius", "6", "-o", "twisted_wall.xyz"],
+     ["overwrite the input"]),
+    (["plan", "twisted_wall.xyz", "--tool-radius", "6", "--report-dir", "nowhere"],
+     ["nowhere"]),
+    (["plan", "twisted_wall.xyz", "--tool-radius", "6", "--cl", "x.txt"], [".apt"]),
+    (["verify", "nope.ngc", "--post", "linuxcnc-xyzac-trt", "--surface", "s.json"],
+     ["nope.ngc"]),
+])
+def test_usage_and_input_errors_are_one_line_exit_2(tmp_path, capsys, argv, words):
+    copy_sample(tmp_path, "twisted_wall.xyz")
+    code, out, err = run_in(tmp_path, argv, capsys)
+    assert code == 2
+    assert "Traceback" not in err
+    last = err.strip().splitlines()[-1]
+    for w in words:
+        assert w in last
+    assert not (tmp_path / "twisted_wall.ngc").exists()
