@@ -107,6 +107,11 @@ def _run_filter(args):
     if args.json:
         check_output_path(args.json, [args.cloud, args.output])
     cloud = read_cloud(args.cloud, sample=args.sample, seed=args.seed)
+    from flankcam.plausibility import check_spread, pieces_warning, scale_warning
+
+    check_spread(cloud)
+    if warning := scale_warning(cloud):
+        print(f"flankcam filter: warning: {warning}", file=sys.stderr)
     result = filter_cloud(
         cloud,
         accuracy=args.accuracy,
@@ -115,6 +120,8 @@ def _run_filter(args):
         seed=args.seed,
         progress=not args.quiet,
     )
+    if warning := pieces_warning(result):
+        print(f"flankcam filter: warning: {warning}", file=sys.stderr)
     report = result.to_dict()
     report["input"] = str(args.cloud)
     report["output"] = str(args.output)
@@ -188,7 +195,8 @@ def _run_posts(args):
         if args.output:
             from flankcam.atomic import atomic_write, check_output_path
 
-            check_output_path(args.output)
+            # a post given as a file is an input: never write the program over it
+            check_output_path(args.output, [p for p in [args.sign_check] if Path(p).is_file()])
             atomic_write(args.output, text)
             _emit(args, f"sign-check program for {args.sign_check} -> {args.output}")
         else:
@@ -282,6 +290,11 @@ def _run_recognize(args):
         if not args.mesh.lower().endswith((".stl", ".ply")):
             raise UsageError(f"--mesh must end in .stl or .ply, got {args.mesh!r}")
     cloud = read_cloud(args.cloud, sample=args.sample, seed=args.seed)
+    from flankcam.plausibility import check_spread, pieces_warning, scale_warning
+
+    check_spread(cloud)
+    if warning := scale_warning(cloud):
+        print(f"flankcam recognize: warning: {warning}", file=sys.stderr)
     filter_line = None
     meta = {}
     if not args.no_filter:
@@ -290,6 +303,8 @@ def _run_recognize(args):
         n_in = len(cloud)
         result = filter_cloud(cloud, accuracy=args.accuracy, seed=args.seed,
                               progress=not args.quiet)
+        if warning := pieces_warning(result):
+            print(f"flankcam recognize: warning: {warning}", file=sys.stderr)
         cloud = result.cloud
         meta["filter"] = result.to_dict()
         filter_line = (f"filter       {n_in} -> {len(cloud)} points (sphere radius "
