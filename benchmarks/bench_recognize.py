@@ -8,7 +8,8 @@ Part 1 — every ground-truth face of ``flankcam.recognize.synthetic`` sampled t
 (unorganised + random rotation/translation; axis-aligned scan profiles z = c; angled profiles
 + random rotation/translation), Gaussian noise σ per axis. Columns: points, method used,
 verdicts (truth in brackets), rebuilt-vs-true surface RMS and max in units of σ (targets
-≤ 0.5 and ≤ 3 + 1 µm/σ), worst rule-direction error (rad, target ≤ 1e-3), time.
+≤ 0.5 and ≤ 3 + 1 µm/σ), worst rule-direction error (rad, target ≤ 1e-3), the residual RMS
+of the ruled fit and of the free bicubic model (in σ), the F-test p-value, time.
 Part 2 — the rule directions of the non-developable faces against σ (a statistical limit).
 Part 3 — a 1M-point unorganised scan of a twisted wall: filter (paper §3) + recognition.
 """
@@ -41,15 +42,19 @@ def row(face, mode, sigma, n, rng):
     rec = recognize(cloud, require_tool_side=False, seed=1)
     dt = time.perf_counter() - t
     p = rec.patches[0]
-    rms, worst = S.surface_error(moved, p)
-    rd = S.rule_direction_error(moved, p) if face.ruled else float("nan")
+    rt = p.statistics["ruled_test"]
     ok = (p.ruled == face.ruled and p.developable == face.developable)
     if face.ruled:
+        rms, worst = S.surface_error(moved, p)
+        rd = S.rule_direction_error(moved, p)
         ok = ok and rms <= 0.5 * sigma and worst <= 3.0 * sigma + 1e-3
-    return (f"{face.name:17s} {mode:16s} {len(cloud):7d} {rec.method:11s} "
+        err = f"{rms / sigma:7.3f} {worst / sigma:7.3f} {rd:9.1e}"
+    else:  # no true rules: the rebuilt patch is only the best ruled approximation
+        err = f"{'-':>7s} {'-':>7s} {'-':>9s}"
+    return (f"{face.name:17s} {mode:16s} {len(cloud):6d} {rec.method:11s} "
             f"{_yn(p.ruled)}({_yn(face.ruled)})  {_yn(p.developable)}({_yn(face.developable)})  "
-            f"{rms / sigma:8.3f} {worst / sigma:8.3f} {rd:9.1e} {dt:6.2f}  "
-            f"{'ok' if ok else 'MISS'}")
+            f"{err} {rt['ruled_rms'] / sigma:8.2f} {rt['free_rms'] / sigma:8.2f} "
+            f"{rt['p_value']:8.2g} {dt:6.2f}  {'ok' if ok else 'MISS'}")
 
 
 def _yn(b):
@@ -64,8 +69,11 @@ def main():
     sigma = 0.01
     n = 6000 if args.quick else 20000
     print(f"Part 1: σ = {sigma} mm, ~{n} points per cloud (profiles: 60 planes)")
-    print(f"{'face':17s} {'sampling':16s} {'points':>7s} {'method':11s} ruled  devel.  "
-          f"{'RMS/σ':>8s} {'max/σ':>8s} {'rule dir':>9s} {'time s':>6s}")
+    print("true-surface RMS/max in σ, worst rule direction (rad); fit = ruled-fit RMS/σ, free = "
+          "free bicubic RMS/σ, p = ruled F-test")
+    print(f"{'face':17s} {'sampling':16s} {'points':>6s} {'method':11s} ruled  devel.  "
+          f"{'RMS/σ':>7s} {'max/σ':>7s} {'rule dir':>9s} {'fit':>8s} {'free':>8s} {'p':>8s} "
+          f"{'time s':>6s}")
     for face in S.ruled_cases() + S.non_ruled_cases():
         for mode in ("unorganised+rot", "axis", "angled+rot"):
             print(row(face, mode, sigma, n, rng), flush=True)

@@ -3,9 +3,11 @@
 Pipeline (paper §4.3 generalised; each step's module says more)::
 
     profiles? ──yes──▶ initial (u, v) from profile stack / position along profile (both ways)
+        (and, with --method auto, the straight-support scan as well)
         └─no──▶ rule families from the straight-support scan (unorganised clouds)
-    quick cubic fits on a sample ─▶ best start ─▶ rail bases by F-test (Bézier, B-spline)
-    ─▶ fit on all points (tangent distance + parameter correction, Huber) ─▶ u, v on [0, 1]²
+    quick cubic-spline fits on a sample ─▶ best start ─▶ rail bases by F-test (Bézier, B-spline)
+    ─▶ fit on all points (tangent distance + parameter correction, Huber); points beyond
+       5 robust σ set aside ─▶ u, v on [0, 1]², rails moved to the points' edges
     ─▶ ruled verdict: F-test against a free bicubic model
     ─▶ developable verdict: cone / cylinder sub-models (F-test) or det[a′, b − a, b′] = 0 test
     ─▶ tool side: input normals, --viewpoint, or the default viewpoint far above +Z
