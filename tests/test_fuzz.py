@@ -2,6 +2,7 @@
 benchmarks/fuzz_readers.py per reader), and one regression test per defect the fuzzer found."""
 
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -88,8 +89,8 @@ def test_apt_number_out_of_range_is_an_input_error():
 
 
 @pytest.mark.parametrize("value, message", [
-    ("[inf, 0.0, 0.0]", "expected a list of 3 finite numbers"),
-    ("[1" + "0" * 400 + ", 0, 0]", "expected a list of 3 finite numbers"),
+    ("[inf, 0.0, 0.0]", "expected a list of 3 numbers within ±1e12"),
+    ("[1" + "0" * 400 + ", 0, 0]", "expected a list of 3 numbers within ±1e12"),
 ])
 def test_post_vector_must_be_finite(value, message):
     """`vector = [inf, 0, 0]` became a NaN direction (inf/inf) with a RuntimeWarning."""
@@ -160,3 +161,33 @@ def test_recognition_json_old_file_oriented_by_tool_side_normal(tmp_path):
     n = patch.normal(np.array([0.5]), np.array([0.5]))[0]
     assert patch.normal_sign == -1.0
     np.testing.assert_allclose(n, p["tool_side_normal"], atol=1e-12)
+
+
+def _program(post):
+    return dict((p, d.decode()) for p, d in reversed(fuzz_readers.seeds_gcode()))[post]
+
+
+def test_program_zero_tool_axis_vector_is_a_post_error():
+    """`I0 J0 K0` divided by a zero norm (RuntimeWarning, NaN axis)."""
+    from flankcam.post import parse_program
+
+    text = _program("fanuc-30i-vector")
+    bad = text.replace("I0.044691 J0.220467 K0.97437", "I0. J0. K0.", 1)
+    assert bad != text
+    with pytest.raises(PostError, match=r"p\.nc, line 20: tool-axis vector \[0\.0, 0\.0, 0\.0\] "
+                                        r"is zero"):
+        parse_program(bad, "fanuc-30i-vector", source="p.nc")
+
+
+@pytest.mark.parametrize("post", ["linuxcnc-xyzac-trt", "heidenhain-tnc640-tcpm"])
+def test_program_number_out_of_range_is_a_post_error(post):
+    """A 400-digit word value became inf (NaN tips, OverflowError in int(float(v)) for T/M)."""
+    from flankcam.post import parse_program
+
+    text = _program(post)
+    big = "9" * 400
+    lines = text.splitlines()
+    i = next(k for k, ln in enumerate(lines) if re.search(r"(G1|L) X-\d", ln))
+    lines[i] = re.sub(r"X-?[0-9.]+", "X" + big, lines[i], count=1)
+    with pytest.raises(PostError, match=rf"p\.nc, line {i + 1}: X9{{20}} is out of range"):
+        parse_program("\n".join(lines) + "\n", post, source="p.nc")

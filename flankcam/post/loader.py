@@ -204,8 +204,8 @@ class _Reader:
                 or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
             ):
                 self.fail(key, "a list of 3 numbers [x, y, z]", value)
-            if not all(abs(v) <= 1e300 for v in value):  # no inf (NaN directions), no 10**400
-                self.fail(key, "a list of 3 finite numbers [x, y, z]", value)
+            if not all(abs(v) <= 1e12 for v in value):  # no inf (NaN directions), no overflow
+                self.fail(key, "a list of 3 numbers within ±1e12 [x, y, z]", value)
             value = np.array(value, dtype=np.float64)
         elif kind == "strlist":
             if not isinstance(value, list) or not all(isinstance(v, str) for v in value):

@@ -60,6 +60,16 @@ def _template_regex(line):
     return re.compile(r"^\s*" + "".join(out) + r"\s*$", re.IGNORECASE)
 
 
+_MAX_VALUE = 1e12  # largest |word value| read (400 digits would be inf, then NaN positions)
+
+
+def _check_numbers(words, source, lineno, raw):
+    for w, v in words:
+        if not abs(float(v)) <= _MAX_VALUE:
+            raise PostError(f"{source}, line {lineno}: {w}{v[:20]} is out of range "
+                            f"(±{_MAX_VALUE:g}) in {raw.strip()[:60]!r}")
+
+
 def parse_program(text, post, origin=None, cutter=None, source="<program>"):
     """Read a program written for ``post`` back into a ToolPath.
 
@@ -162,12 +172,14 @@ def parse_program(text, post, origin=None, cutter=None, source="<program>"):
             rapid = "FMAX" in body
             body = body.replace("FMAX", " ")
             words = word_re.findall(body)
+            _check_numbers(words, source, lineno, raw)
             if any(w.upper() == "M" and int(float(v)) == 91 for w, v in words):
                 xyz = [None, None, None]
                 continue
             motion_rapid = rapid
         else:
             words = word_re.findall(upper)
+            _check_numbers(words, source, lineno, raw)
             leftover = word_re.sub(" ", upper).strip()
             if leftover:
                 raise PostError(
@@ -256,6 +268,8 @@ def parse_program(text, post, origin=None, cutter=None, source="<program>"):
         lines[k] = ln
         if v is not None:
             vv = np.array(v, dtype=np.float64)
+            if not np.linalg.norm(vv) > 0:
+                raise PostError(f"{source}, line {ln}: tool-axis vector {vv.tolist()} is zero")
             axes[k] = vv / np.linalg.norm(vv)
             tips[k] = p
         else:
