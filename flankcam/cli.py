@@ -493,7 +493,8 @@ def _run_plan(args):
         use_filter=not args.no_filter, accuracy=args.accuracy, method=args.method,
         sample=args.sample, seed=args.seed, compare=not args.no_compare,
         fallback=args.fallback, ball_radius=args.ball_radius, stepover=args.stepover,
-        post_options=_plan_post_options(args), progress=not (args.quiet or args.json),
+        post_options=_plan_post_options(args),
+        progress=not (args.quiet or args.json) and sys.stderr.isatty(),
     )
     write_plan(result, paths)
     if args.json:

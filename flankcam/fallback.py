@@ -11,9 +11,9 @@ machines it instead with a ball-end mill from +Z, the tool axis fixed:
    drop beside it, into the neighbouring faces); the CL points of each line are thinned where a
    straight move stays within ``chord_tol`` of the dropped points;
 3. each line is one pass: rapid at the safe height, plunge, cut, retract;
-4. the deviation of the mesh from the swept ball — the signed distance of the mesh's grid
-   vertices to the ball-centre path minus R, negative = overcut — (scallops between passes show
-   as undercut).
+4. the deviation of the mesh from the swept ball — the signed distance of samples of the mesh
+   (R/8 apart, independent of the pass lines) to the ball-centre path minus R, negative =
+   overcut — is measured over the face (scallops between passes show as undercut).
 
 opencamlib is imported lazily (wheels for CPython ≤ 3.11 only); without it this raises
 ``MissingDependencyError`` naming the package. The CL point is the ball's tip (lowest point), as
@@ -102,7 +102,7 @@ def drop_lines(vertices, faces, ball_radius, stepover, sampling, flute_length):
     cutter = ocl.BallCutter(2.0 * ball_radius, flute_length)  # takes the diameter
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
     n_lines = int(np.ceil((hi[1] - lo[1]) / stepover - 1e-9)) + 1
-    ys = lo[1] + (hi[1] - lo[1] - (n_lines - 1) * stepover) / 2.0 + stepover * np.arange(n_lines)
+    ys = np.linspace(lo[1], hi[1], n_lines)  # first and last on the edges, ≤ stepover apart
     # The ball centre stays over the face: past its edge the ball would drop beside it, into
     # whatever neighbours the face on the real part.
     x0, x1 = lo[0], hi[0]
@@ -172,18 +172,48 @@ def build_toolpath(lines, cutter, feed, rpm, safe_z, clearance, plunge_feed=None
                     {"strategy": "3axis-ball", "passes": len(lines)})
 
 
-def ball_deviation(vertices, shape, toolpath, ball_radius, step=None):
+def sample_grid_mesh(vertices, shape, nu, nv):
+    """Points of the triangulated grid mesh (:func:`height_field_mesh`) on an (nu, nv) grid.
+
+    Exact on the mesh's triangles ((i, j), (i+1, j), (i+1, j+1)) and ((i, j), (i+1, j+1),
+    (i, j+1)), so the deviation is measured on the surface the cutter was dropped on, at
+    samples independent of the pass lines.
+    """
+    nx, ny = shape
+    g = vertices.reshape(nx, ny, 3)
+    gx, gy, gz = g[:, 0, 0], g[0, :, 1], g[..., 2]
+    uu, vv = np.linspace(0.0, 1.0, nu), np.linspace(0.0, 1.0, nv)
+    x = gx[0] + uu * (gx[-1] - gx[0])
+    y = gy[0] + vv * (gy[-1] - gy[0])
+    i = np.clip(np.searchsorted(gx, x, side="right") - 1, 0, nx - 2)
+    j = np.clip(np.searchsorted(gy, y, side="right") - 1, 0, ny - 2)
+    fx = np.clip((x - gx[i]) / (gx[i + 1] - gx[i]), 0.0, 1.0)[:, None]
+    fy = np.clip((y - gy[j]) / (gy[j + 1] - gy[j]), 0.0, 1.0)[None, :]
+    ii, jj = i[:, None], j[None, :]
+    za, zb, zc, zd = gz[ii, jj], gz[ii + 1, jj], gz[ii + 1, jj + 1], gz[ii, jj + 1]
+    lower = za + fx * (zb - za) + fy * (zc - zb)
+    upper = za + fy * (zd - za) + fx * (zc - zd)
+    z = np.where(fx >= fy, lower, upper)
+    X, Y = np.meshgrid(x, y, indexing="ij")
+    return uu, vv, np.stack([X, Y, z], axis=-1)
+
+
+def ball_deviation(vertices, shape, toolpath, ball_radius, spacing=None, step=None):
     """Signed deviation of the rebuilt grid mesh from the swept ball of the cut moves.
 
-    Returns a :class:`~flankcam.toolpath.DeviationMap` whose (u, v) are the grid's X and Y
-    normalised to [0, 1]; negative = overcut (inside the ball), positive = material left.
+    Samples ``spacing`` apart (default R/8, at most 400 per side) on the mesh. Returns a
+    :class:`~flankcam.toolpath.DeviationMap` whose (u, v) are X and Y normalised over the face;
+    negative = overcut (inside the ball), positive = material left.
     """
     from scipy.spatial import cKDTree
 
     from flankcam.toolpath import DeviationMap
 
-    nx, ny = shape
-    pts = vertices.reshape(nx, ny, 3)
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    spacing = ball_radius / 8.0 if spacing is None else spacing
+    nu = int(np.clip(np.ceil((hi[0] - lo[0]) / spacing) + 1, 2, 400))
+    nv = int(np.clip(np.ceil((hi[1] - lo[1]) / spacing) + 1, 2, 400))
+    uu, vv, pts = sample_grid_mesh(vertices, shape, nu, nv)
     centres = []
     step = ball_radius / 40.0 if step is None else step
     tips = toolpath.tips
@@ -195,10 +225,9 @@ def ball_deviation(vertices, shape, toolpath, ball_radius, step=None):
         f = np.linspace(0.0, 1.0, k + 1)[:, None]
         centres.append(a + f * (b - a))
     c = np.vstack(centres) + np.array([0.0, 0.0, ball_radius])
-    d, _ = cKDTree(c).query(vertices, workers=-1)
-    dev = (d - ball_radius).reshape(nx, ny)
-    return DeviationMap(np.linspace(0.0, 1.0, nx), np.linspace(0.0, 1.0, ny), dev, pts,
-                        "3-axis ball envelope")
+    d, _ = cKDTree(c).query(pts.reshape(-1, 3), workers=-1)
+    dev = (d - ball_radius).reshape(nu, nv)
+    return DeviationMap(uu, vv, dev, pts, "3-axis ball envelope")
 
 
 def plan_3axis(raw, pts, rec, patch, tool_radius, *, params, notes, post_def, post, popts,
@@ -276,8 +305,8 @@ def plan_3axis(raw, pts, rec, patch, tool_radius, *, params, notes, post_def, po
         "mesh": {"vertices": int(len(vertices)), "faces": int(len(faces)),
                  "grid": [int(shape[0]), int(shape[1])], "noise_sigma_mm": sigma},
         "program": facts,
-        "deviation_note": "signed distance of the rebuilt mesh's grid vertices to the swept "
-                          "ball; the flank-milling verify does not apply",
+        "deviation_note": "signed distance of samples of the rebuilt mesh (R/8 apart) to the "
+                          "swept ball; the flank-milling verify does not apply",
     }
     tool = {"ball_radius_mm": r, "radius_mm": r, "diameter_mm": 2 * r, "flute_length_mm": flute,
             "flute_assumed": params["flute_length_mm"] is None,
