@@ -105,15 +105,22 @@ def _header(r, date):
                            f"(dialect {_e(post['dialect'])}, TCP {_n(post.get('tcp'))})"),
         ("program zero", f"cloud point {_vec(post['origin'])} mm"),
     ]
-    params = r["parameters"]
-    prow = [(k, _e(json.dumps(v))) for k, v in params.items()]
+    items = [(k, _e(json.dumps(v))) for k, v in r["parameters"].items()]
+    cols = 3
+    rows = []
+    for i in range(0, len(items), cols):
+        row = []
+        for k, v in items[i:i + cols]:
+            row += [f"<span class=small>{_e(k)}</span>", v]
+        rows.append(row + ["", ""] * (cols - len(items[i:i + cols])))
     ok = r["within_tolerance"]
     cls = "ok" if ok else "bad"
     verdict = (f"<div class='verdict {cls}'>{_e(r['verdict'])} — max overcut "
                f"{_n(r['max_overcut_mm'])} mm (tolerance {_n(r['overcut_tol_mm'])} mm), max "
                f"undercut {_n(r['max_undercut_mm'])} mm · exit code {r['exit_code']}</div>")
     return (f"<h1>flankcam overcut report — {_e(r['part']['name'])}</h1>{verdict}"
-            + _kv(pairs) + "<h3>All parameters</h3>" + _kv(prow))
+            + _kv(pairs) + "<h3>All parameters</h3>"
+            + _table(["parameter", "value"] * cols, rows, left=tuple(range(2 * cols))))
 
 
 def _headline(r):
@@ -128,8 +135,9 @@ def _headline(r):
         ("overcut samples", f"{_n(100 * d['overcut_fraction'], 2)} %", "", ""),
         ("largest |deviation|", f"{_n(w['deviation_mm'])} mm at u={_n(w['u'])}, v={_n(w['v'])}",
          "", ""),
-        ("deepest overcut point", f"{_n(o['deviation_mm'])} mm at u={_n(o['u'])}, "
-                                  f"v={_n(o['v'])}", "", ""),
+        ("deepest overcut point", (f"{_n(o['deviation_mm'])} mm at u={_n(o['u'])}, "
+                                   f"v={_n(o['v'])}") if o["deviation_mm"] < 0 else
+         "none (nothing overcut)", "", ""),
     ]
     return ("<h2>Deviation of the program</h2><p class=small>" + _e(r["deviation_measured_on"])
             + f"; {d['samples'][0]} × {d['samples'][1]} samples.</p>"

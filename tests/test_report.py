@@ -1,0 +1,151 @@
+"""The overcut report: JSON ↔ HTML consistency, offline HTML with embedded images, pictures,
+and a render in headless Chromium (screenshot non-blank, every image decoded)."""
+
+import base64
+import io
+import json
+import os
+import re
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flankcam import pipeline
+from flankcam.report import figures, render_html
+from flankcam.toolpath import DeviationMap
+
+ROOT = Path(__file__).resolve().parents[1]
+REQUIRED = os.environ.get("CI") not in (None, "", "0", "false")
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                  "--no-first-run", "--disable-background-networking",
+                  "--disable-component-update", "--disable-sync"]
+
+
+@pytest.fixture(scope="module")
+def wall(tmp_path_factory):
+    """The twisted-wall sample planned and written (strategy table skipped: speed)."""
+    folder = tmp_path_factory.mktemp("report")
+    src = folder / "twisted_wall.xyz"
+    shutil.copy(ROOT / "samples" / "twisted_wall.xyz", src)
+    result = pipeline.plan(src, 6.0, compare=False)
+    paths = pipeline.output_paths(src, pipeline.DEFAULT_POST)
+    pipeline.write_plan(result, paths, date="2026-01-02")
+    return folder, result, paths
+
+
+def png_pixels(data):
+    from matplotlib.image import imread
+
+    return imread(io.BytesIO(data), format="png")
+
+
+def test_json_headline_keys_are_positive_mm(wall):
+    _, _, paths = wall
+    r = json.loads(paths["report_json"].read_text())
+    for key in ("max_overcut_mm", "max_undercut_mm"):
+        assert isinstance(r[key], float) and r[key] >= 0.0
+    assert r["units"] == "mm"
+    assert r["deviation"]["worst"]["deviation_mm"] in (r["max_undercut_mm"],
+                                                       -r["max_overcut_mm"])
+
+
+def test_html_is_offline_and_embeds_three_pictures(wall):
+    _, _, paths = wall
+    html = paths["report_html"].read_text()
+    assert "2026-01-02" in html
+    assert not re.search(r"(src|href)=[\"']?(https?:)?//", html)  # no CDN, no network
+    imgs = re.findall(r'<img id="(\w+)"[^>]*src="data:image/png;base64,([^"]+)"', html)
+    assert [k for k, _ in imgs] == ["deviation", "along_u", "view3d"]
+    for _, b64 in imgs:
+        assert base64.b64decode(b64).startswith(b"\x89PNG")
+    # the deviation PNG file is the picture in the page
+    assert base64.b64decode(imgs[0][1]) == paths["deviation_png"].read_bytes()
+
+
+def test_every_headline_number_of_the_html_is_in_the_json(wall):
+    _, _, paths = wall
+    r = json.loads(paths["report_json"].read_text())
+    html = paths["report_html"].read_text()
+    for value in (r["max_overcut_mm"], r["max_undercut_mm"], r["mean_undercut_mm"],
+                  r["machining"]["program"]["feed_time_min"]):
+        assert f"{value:.4f}"[:5] in html
+    for rule in r["recognition"]["rules"]:
+        assert f"{rule['length_mm']:.4f}" in html
+        assert f"{rule['twist_deg']:.4f}" in html
+    for rail in r["recognition"]["rails"]:
+        for p in rail["control_points"]:
+            assert f"{p[0]:.4f}" in html
+    for row in r["machining"]["intervals"]["rules"]:
+        assert f"{row['prediction_half_width_mm']:.4f}" in html
+    for name, rng in r["machining"]["program"]["rotary_ranges"].items():
+        assert f"{name} {rng['min_deg']:.3f}°" in html
+    # every parameter is listed
+    for key in r["parameters"]:
+        assert f">{key}<" in html
+
+
+def test_html_of_an_out_of_tolerance_report_says_so(wall):
+    _, result, _ = wall
+    rep = json.loads(json.dumps(result.report))
+    rep["within_tolerance"] = False
+    rep["verdict"] = "planned, OUT OF TOLERANCE (overcut beyond the tolerance)"
+    rep["notes"] = ["OUT OF TOLERANCE: overcut 0.0200 mm > 0.01 mm, deepest at u=0.250"]
+    html = render_html(rep, {}, date="2026-01-02")
+    assert "class='verdict bad'" in html and "u=0.250" in html
+
+
+def test_deviation_picture_uses_diverging_colours():
+    u, v = np.linspace(0, 1, 41), np.linspace(0, 1, 11)
+    d = np.outer(np.linspace(-0.02, 0.02, 41), np.ones(11))  # overcut at u=0, undercut at u=1
+    dev = DeviationMap(u, v, d, np.zeros((41, 11, 3)))
+    img = png_pixels(figures.deviation_png(dev, 0.01))
+    h, w = img.shape[:2]
+    row = img[h // 2]
+    reds = np.flatnonzero((row[:, 0] > 0.6) & (row[:, 2] < 0.4))
+    blues = np.flatnonzero((row[:, 2] > 0.6) & (row[:, 0] < 0.4))
+    assert reds.size > 20 and blues.size > 20
+    assert reds.mean() < blues.mean()  # red (overcut) where the deviation is negative
+    # byte-identical on a second render (no date, no version in the PNG)
+    assert figures.deviation_png(dev, 0.01) == figures.deviation_png(dev, 0.01)
+
+
+def chromium():
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    if exe is None:
+        if REQUIRED:
+            pytest.fail("chromium is required here (CI): sh .ci/setup-chromium.sh")
+        pytest.skip("chromium not installed (sh .ci/setup-chromium.sh)")
+    return exe
+
+
+def run_chromium(exe, *args):
+    with tempfile.TemporaryDirectory() as profile:
+        proc = subprocess.run([exe, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", *args],
+                              capture_output=True, text=True, timeout=90,
+                              stdin=subprocess.DEVNULL)
+    return proc
+
+
+def test_report_renders_in_headless_chromium(wall, tmp_path):
+    exe = chromium()
+    _, _, paths = wall
+    url = paths["report_html"].resolve().as_uri()
+    shot = tmp_path / "shot.png"
+    proc = run_chromium(exe, f"--screenshot={shot}", "--window-size=1280,2000", url)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    img = png_pixels(shot.read_bytes())
+    assert img.shape[0] == 2000 and img.shape[1] == 1280
+    rgb = img[..., :3]
+    # non-blank: text, tables and the heat map give many distinct colours and dark pixels
+    assert rgb.std() > 0.05
+    assert np.mean(rgb.sum(axis=2) < 1.0) > 0.005
+    colours = np.unique((rgb * 255).astype(np.uint8).reshape(-1, 3), axis=0)
+    assert len(colours) > 200
+    # the page's own script counts the images that decoded (naturalWidth > 0)
+    proc = run_chromium(exe, "--dump-dom", "--virtual-time-budget=5000", url)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert 'data-images-loaded="3/3"' in proc.stdout
