@@ -38,6 +38,7 @@ EXIT_NOT_RULED = NotRuledError.exit_code
 DEFAULT_POST = "linuxcnc-xyzac-trt"
 COMPARE_STRATEGIES = ("spo", "dpo", "rails", "optimized")
 DEVIATION_SAMPLES = (201, 21)
+COMPARE_POINTS = 5000
 FALLBACKS = ("3axis",)
 
 
@@ -450,6 +451,7 @@ def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timi
 
     t = time.perf_counter()
     comparison = []
+    band_points = None
     if params["compare"]:
         # On a developable patch the exact offset is the answer; the optimiser (seconds on a
         # fine cone) is left out of the table unless it was asked for.
@@ -460,13 +462,18 @@ def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timi
         from flankcam.progress import Progress
 
         cbar = Progress("strategies", len(names), enabled=progress)
+        # The other strategies' measurement band from every k-th point (≤ COMPARE_POINTS):
+        # on a 1M-point scan the full projection costs ~1 s per strategy.
+        step = max(1, -(-len(pts) // COMPARE_POINTS))
+        sub = dict(common, points=pts.points[::step])
+        band_points = int(len(sub["points"]))
         for k, name in enumerate(names):
             if name == chosen:
                 rep = tp_report
                 error = None
             else:
                 try:
-                    _tp, rep = plan_toolpath(patch, cutter, name, **common)
+                    _tp, rep = plan_toolpath(patch, cutter, name, **sub)
                     error = None
                 except ToolpathError as exc:
                     rep, error = None, str(exc)
@@ -506,6 +513,7 @@ def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timi
         "kind": "flank (5-axis)",
         "strategy": chosen,
         "comparison": comparison,
+        "comparison_band_points": band_points,
         "stations": tp_clean["stations"],
         "path_points": tp_clean["path_points"],
         "passes": tp_clean["passes"],

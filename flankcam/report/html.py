@@ -199,6 +199,10 @@ def _machining(r):
                          _n(c["max_undercut_mm"]), _n(c["max_overcut_with_band_mm"]),
                          "yes" if c["within_tolerance"] else "<span class=sig>no</span>"])
         out.append("<h3>Strategies on this patch (planned path, swept envelope)</h3>")
+        if m.get("comparison_band_points"):
+            out.append(f"<p class=small>The other strategies' measurement band from "
+                       f"{m['comparison_band_points']} of the measured points; the chosen "
+                       "one's from all of them.</p>")
         out.append(_table(["strategy", "stations", "max overcut, mm", "max undercut, mm",
                            "overcut with band, mm", "within tol."], rows, left=(0, 5)))
     p = m["program"]
