@@ -385,6 +385,7 @@ class Target:
     strategy: object
     call: object  # callable(case) -> None, raises
     atheris_prefix: object = None  # callable(bytes) -> case, for atheris' raw bytes
+    corpus: tuple = ()  # seed inputs for atheris, in the bytes atheris_prefix expects
 
 
 _TMP = {}
@@ -409,7 +410,8 @@ def _read_cloud_file(case):
 def _cloud_target(name, what, seeds, exts, magics=()):
     seed_bytes = [d for _, d in seeds]
     strat = st.tuples(st.sampled_from(exts), byte_inputs(seed_bytes, magics))
-    return Target(name, what, strat, _read_cloud_file, lambda b: (exts[0], b))
+    return Target(name, what, strat, _read_cloud_file, lambda b: (exts[0], b),
+                  tuple(seed_bytes))
 
 
 def _apt_call(data):
@@ -470,17 +472,21 @@ def build_targets():
                       [b"solid x\nfacet normal 0 0 1\n", b"\0" * 80 + b"\x02\0\0\0"]),
         _cloud_target("obj", "OBJ (trimesh)", seeds_mesh("obj"), ["obj"], [b"v 1 2 3\nf "]),
         Target("apt", "APT CLDATA parse_apt", byte_inputs([d for _, d in seeds_apt()],
-               [b"UNITS/MM\nMULTAX/ON\nCUTTER/6\nGOTO/"]), _apt_call),
+               [b"UNITS/MM\nMULTAX/ON\nCUTTER/6\nGOTO/"]), _apt_call,
+               corpus=tuple(d for _, d in seeds_apt())),
         Target("gcode", "program parser, 5 posts", gcode_strategy(), _gcode_call,
-               lambda b: (GCODE_POSTS[b[0] % len(GCODE_POSTS)] if b else GCODE_POSTS[0], b[1:])),
+               lambda b: (GCODE_POSTS[b[0] % len(GCODE_POSTS)] if b else GCODE_POSTS[0], b[1:]),
+               tuple(bytes([GCODE_POSTS.index(p)]) + d for p, d in gcode)),
         Target("post-toml", "post TOML parse_post", st.one_of(
             byte_inputs([d for _, d in posts], [b"[post]\nname = "]),
             st.sampled_from(post_docs).flatmap(tree_mutations).map(
-                lambda d: toml_dumps(d).encode())), _post_call),
+                lambda d: toml_dumps(d).encode())), _post_call,
+            corpus=tuple(d for _, d in posts)),
         Target("json", "recognition JSON read_patch", st.one_of(
             byte_inputs([d for _, d in jsons], [b'{"units": "mm", "patches": [']),
             st.sampled_from(json_docs).flatmap(tree_mutations).map(
-                lambda d: json.dumps(d).encode())), _json_call),
+                lambda d: json.dumps(d).encode())), _json_call,
+            corpus=tuple(d for _, d in jsons)),
     ]
     return {t.name: t for t in targets}
 
@@ -556,6 +562,8 @@ def run_atheris(target, cases, timeout):
 
     corpus = Path(_tmpdir()) / f"corpus-{target.name}"
     corpus.mkdir(exist_ok=True)
+    for i, data in enumerate(target.corpus):
+        (corpus / f"seed-{i}").write_bytes(data)
 
     def one_input(data):
         case = target.atheris_prefix(data) if target.atheris_prefix else data
@@ -566,15 +574,12 @@ def run_atheris(target, cases, timeout):
             except FlankcamError:
                 pass
 
-    t0 = time.perf_counter()
     argv = [sys.argv[0], str(corpus), f"-runs={cases}", f"-timeout={int(timeout)}",
-            "-max_len=4096", "-rss_limit_mb=4096", "-print_final_stats=1"]
-    try:
-        atheris.Setup(argv, one_input)
-        atheris.Fuzz()
-    finally:
-        print(f"{target.name}: atheris {cases} runs in {time.perf_counter() - t0:.1f} s",
-              flush=True)
+            "-max_len=8192", "-rss_limit_mb=4096", "-print_final_stats=1"]
+    # libFuzzer ends the process itself (exit code 0, or non-zero with a crash-* file on a
+    # finding) and prints its own statistics ("Done N runs in S second(s)")
+    atheris.Setup(argv, one_input)
+    atheris.Fuzz()
 
 
 def main(argv=None):
