@@ -51,13 +51,10 @@ def deviation_png(dev, tol, title="Signed deviation (negative = overcut)", xlabe
                    linewidths=1.2)
     bar = fig.colorbar(mesh, ax=ax, pad=0.02)
     bar.set_label("deviation, µm  (red: overcut, blue: undercut)")
-    for y in (-tol * 1000.0,):
-        bar.ax.axhline(y, color="k", linestyle="--", linewidth=1.2)
-    bar.ax.text(1.6, -tol * 1000.0, f" −tol {tol * 1000:g} µm", va="center", fontsize=7,
-                transform=bar.ax.get_yaxis_transform())
+    bar.ax.axhline(-tol * 1000.0, color="k", linestyle="--", linewidth=1.2)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
-    ax.set_title(title, fontsize=10)
+    ax.set_title(f"{title}; dashed: overcut tolerance −{tol * 1000:g} µm", fontsize=10)
     fig.tight_layout()
     return _png(fig)
 
@@ -109,12 +106,14 @@ def view3d_png(cloud_points, surface_grid, tips, axes, axis_length, max_points=2
         ax.plot([], [], color="k", linewidth=0.8, label="tool axes (tip → flute top)")
     allp = np.vstack([pts, g.reshape(-1, 3)])
     lo, hi = allp.min(axis=0), allp.max(axis=0)
-    ax.set_box_aspect(np.maximum(hi - lo, 1e-3 * max(float(np.max(hi - lo)), 1.0)))
+    # true proportions, except that a thin side is shown at least 1/5 of the longest
+    ext = hi - lo
+    ax.set_box_aspect(np.maximum(ext, 0.2 * max(float(np.max(ext)), 1e-3)))
     ax.set_xlabel("X, mm")
     ax.set_ylabel("Y, mm")
     ax.set_zlabel("Z, mm")
     ax.set_title(title, fontsize=10)
-    ax.view_init(elev=25, azim=-60)
+    ax.view_init(elev=22, azim=-68)
     ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     return _png(fig)
