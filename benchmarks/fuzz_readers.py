@@ -595,12 +595,19 @@ def main(argv=None):
     if args.atheris:
         import atheris
 
+        # the readers import their format modules lazily: import them here, instrumented
         with atheris.instrument_imports(include=["flankcam"]):
-            import flankcam.io  # noqa: F401
-            import flankcam.post  # noqa: F401
+            import flankcam.io.mesh  # noqa: F401
+            import flankcam.io.native  # noqa: F401
+            import flankcam.io.pcd  # noqa: F401
+            import flankcam.io.ply  # noqa: F401
+            import flankcam.io.text  # noqa: F401
+            import flankcam.post.apt  # noqa: F401
             import flankcam.recognize.output  # noqa: F401
+            import flankcam.recognize.rails  # noqa: F401
+            import flankcam.recognize.verdicts  # noqa: F401
             import flankcam.toolpath.apt  # noqa: F401
-        targets = build_targets()
+            targets = build_targets()
         run_atheris(targets[args.atheris], args.cases, args.timeout)
         return 0
 
