@@ -183,8 +183,15 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
 
     # ---- rails by statistics, then all points
     t2 = time.perf_counter()
+    # The local noise (quadric fits at 200 seeds) bounds the effort: a face missed by more
+    # than 25 σ even with 6-span spline rails gets no spline search for its rails.
+    from flankcam.recognize.unorganised import local_quadrics
+
+    seeds0 = sub[:: max(1, len(sub) // 200)]
+    sigma_local = float(np.median(local_quadrics(points, seeds0)[3]))
+    limit = np.inf if quick[choice].rms <= 25.0 * sigma_local else 0.0
     basis_a, basis_b, sub_fit, table = select_rail_bases(points[sub], quick[choice].u,
-                                                         quick[choice].v)
+                                                         quick[choice].v, spline_rms_limit=limit)
     timings["rail_degrees"] = time.perf_counter() - t2
     t3 = time.perf_counter()
     full = fit_ruled(points, start["u"], start["v"], basis_a, basis_b, iterations=6,

@@ -321,7 +321,8 @@ def f_test(rss_small, p_small, rss_big, p_big, n):
     return fstat, float(f_dist.sf(fstat, df1, df2)), float(df1), float(df2)
 
 
-def select_rail_bases(points, u, v, max_degree=10, max_spans=32, alpha=0.01, iterations=12):
+def select_rail_bases(points, u, v, max_degree=10, max_spans=32, alpha=0.01, iterations=12,
+                      spline_rms_limit=np.inf):
     """Choose the rail bases by statistics, not by hand (the paper's spurious high-order terms).
 
     Bézier degrees n = 1, 2, …: the lowest n that fits as well as n + 2 (extra-sum-of-squares
@@ -337,6 +338,9 @@ def select_rail_bases(points, u, v, max_degree=10, max_spans=32, alpha=0.01, ite
         Usually a sample of the patch (a few thousand points).
     u, v : (n,) float
         Parameters from a first fit; every candidate starts from them.
+    spline_rms_limit : float
+        No spline search when the highest Bézier misses by more than this RMS (mm): no rail
+        resolution makes such a face ruled, it only costs time.
 
     Returns
     -------
@@ -371,6 +375,8 @@ def select_rail_bases(points, u, v, max_degree=10, max_spans=32, alpha=0.01, ite
             break
     if chosen is None:
         top = fit(RailBasis.bezier(max_degree), RailBasis.bezier(max_degree))
+        if top.rms > spline_rms_limit:
+            max_spans = 0  # far from ruled: skip the spline search
         spans = 2
         spline = None
         while spans <= max_spans:
@@ -383,9 +389,11 @@ def select_rail_bases(points, u, v, max_degree=10, max_spans=32, alpha=0.01, ite
                 spline = f_small
                 break
             spans *= 2
-        if spline is None:
+        if spline is None and max_spans >= 2:
             spline = fit(RailBasis.bspline(3, max_spans), RailBasis.bspline(3, max_spans))
-        if spline.rss < top.rss:
+        if spline is None:
+            chosen = top
+        elif spline.rss < top.rss:
             if spline.n_params <= top.n_params:
                 chosen = spline
             else:
