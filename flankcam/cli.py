@@ -361,11 +361,15 @@ def _plan_point(name):
     return parse
 
 
-def _add_plan(sub):
-    from flankcam.pipeline import DEFAULT_POST, FALLBACKS
-    from flankcam.recognize.recognition import METHODS
-    from flankcam.toolpath import STRATEGIES
+# Choices spelled out so that building the parser (and --help) imports no library module;
+# tests/test_plan.py checks them against flankcam.toolpath.STRATEGIES and flankcam.pipeline.
+PLAN_STRATEGIES = ("auto", "developable", "spo", "dpo", "rails", "optimized")
+PLAN_DEFAULT_POST = "linuxcnc-xyzac-trt"
+PLAN_FALLBACKS = ("3axis",)
 
+
+def _add_plan(sub):
+    DEFAULT_POST, FALLBACKS, STRATEGIES = PLAN_DEFAULT_POST, PLAN_FALLBACKS, PLAN_STRATEGIES
     p = sub.add_parser(
         "plan",
         help="scan to 5-axis flank-milling program + overcut report, in one command",
@@ -385,7 +389,7 @@ def _add_plan(sub):
                    help="cutting length, mm (default: just long enough for the longest rule)")
     p.add_argument("--tool-length", type=_positive_float("--tool-length"), metavar="G",
                    help="gauge length tip to spindle, mm (default flute + 2R + 20)")
-    p.add_argument("--strategy", choices=("auto",) + tuple(STRATEGIES), default="auto",
+    p.add_argument("--strategy", choices=STRATEGIES, default="auto",
                    help="positioning (default auto: developable offset or optimized)")
     p.add_argument("--post", default=DEFAULT_POST, metavar="NAME|FILE",
                    help=f"post-processor (default {DEFAULT_POST}; `flankcam posts` lists them)")
@@ -441,7 +445,8 @@ def _add_plan(sub):
     f.add_argument("--no-filter", action="store_true", help="skip the §3 filter")
     f.add_argument("--accuracy", type=_positive_float("--accuracy"), metavar="P",
                    help="filter: digitiser accuracy p, mm (default: estimated)")
-    f.add_argument("--method", choices=METHODS, default="auto", help="recognition method")
+    f.add_argument("--method", choices=RECOGNIZE_METHODS, default="auto",
+                   help="recognition method")
     f.add_argument("--sample", type=int, default=None, metavar="N",
                    help="for .stl/.obj meshes: sample N points on the surface")
     f.add_argument("--seed", type=int, default=0, help="random seed (default 0)")

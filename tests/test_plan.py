@@ -284,3 +284,12 @@ def test_usage_and_input_errors_are_one_line_exit_2(tmp_path, capsys, argv, word
     for w in words:
         assert w in last
     assert not (tmp_path / "twisted_wall.ngc").exists()
+
+
+def test_cli_choices_match_the_library():
+    from flankcam import cli
+    from flankcam.toolpath import STRATEGIES
+
+    assert cli.PLAN_STRATEGIES == ("auto",) + tuple(STRATEGIES)
+    assert cli.PLAN_DEFAULT_POST == pipeline.DEFAULT_POST
+    assert cli.PLAN_FALLBACKS == pipeline.FALLBACKS
