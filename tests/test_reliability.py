@@ -239,6 +239,23 @@ def test_output_folder_is_a_file(tmp_path, capsys, scan, command):
     assert (tmp_path / "file.txt").read_text() == "x"
 
 
+@pytest.mark.parametrize("command", ["filter", "recognize"])
+def test_output_folder_immutable(tmp_path, capsys, scan, command):
+    """A folder nobody may write in, root included: `chattr +i` (where the filesystem has it)."""
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    if subprocess.run(["chattr", "+i", str(ro)], capture_output=True).returncode != 0:
+        pytest.skip("chattr +i is not available here")
+    try:
+        out = ro / ("out.xyz" if command == "filter" else "out.json")
+        args = [command, scan, "-o" if command == "filter" else "--json", out]
+        assert_refused(capsys, args, 2, f"{out}: output folder {ro} is not writable", [scan],
+                       [out])
+        assert list(ro.iterdir()) == []
+    finally:
+        subprocess.run(["chattr", "-i", str(ro)], check=True)
+
+
 def test_output_folder_not_writable(tmp_path, capsys, scan, monkeypatch):
     """What a non-root user gets for a read-only folder (os.access simulated)."""
     ro = tmp_path / "ro"
@@ -393,14 +410,15 @@ def big_scan(tmp_path_factory):
     return path
 
 
-def rss_mib(pid):
+def bytes_read(pid):
+    """Bytes the process has read so far (``rchar`` of /proc/PID/io)."""
     try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
+        for line in Path(f"/proc/{pid}/io").read_text().splitlines():
+            if line.startswith("rchar:"):
+                return int(line.split()[1])
     except (FileNotFoundError, ProcessLookupError):
         pass
-    return 0.0
+    return 0
 
 
 def leftovers(folder, name):
@@ -411,10 +429,11 @@ def test_ctrl_c_exit_130_one_line_nothing_written(big_scan, tmp_path):
     before = digest(big_scan)
     out = tmp_path / "out.xyz"
     p = flankcam("filter", big_scan, "-o", out, "--json", tmp_path / "r.json", "-q")
-    # wait until it holds the cloud (past the imports, inside read/filter), then Ctrl-C
+    # wait until it has read the cloud (past the imports, into the filter), then Ctrl-C
+    size = big_scan.stat().st_size
     t0 = time.monotonic()
-    while rss_mib(p.pid) < 400 and p.poll() is None and time.monotonic() - t0 < 60:
-        time.sleep(0.02)
+    while bytes_read(p.pid) < size and p.poll() is None and time.monotonic() - t0 < 60:
+        time.sleep(0.01)
     assert p.poll() is None, "filter finished before it could be interrupted"
     p.send_signal(signal.SIGINT)
     stdout, stderr = p.communicate(timeout=120)
