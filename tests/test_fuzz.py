@@ -1,5 +1,6 @@
-"""Fuzzed readers: only flankcam's own errors, whatever the bytes (a short run of
-benchmarks/fuzz_readers.py per reader), and one regression test per defect the fuzzer found."""
+"""Fuzzed readers: only flankcam's own errors, whatever the bytes (a short, derandomized run of
+benchmarks/fuzz_readers.py per reader: the same 150 cases each time), and one regression test per
+defect the fuzzer found."""
 
 import json
 import re
@@ -28,7 +29,7 @@ TARGETS = fuzz_readers.build_targets()
 def test_reader_raises_only_flankcam_errors(name):
     target = TARGETS[name]
 
-    @settings(max_examples=150, deadline=None, database=None,
+    @settings(max_examples=150, deadline=None, database=None, derandomize=True,
               suppress_health_check=list(HealthCheck))
     @given(target.strategy)
     def body(case):
