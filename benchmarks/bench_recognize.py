@@ -3,6 +3,7 @@
 
     python benchmarks/bench_recognize.py            # full table + 1M-point timing
     python benchmarks/bench_recognize.py --quick    # fewer points, no 1M run
+    python benchmarks/bench_recognize.py --only-1m  # the 1M-point timing alone
 
 Part 1 — every ground-truth face of ``flankcam.recognize.synthetic`` sampled three ways
 (unorganised + random rotation/translation; axis-aligned scan profiles z = c; angled profiles
@@ -64,7 +65,10 @@ def _yn(b):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--only-1m", action="store_true", help="run part 3 only")
     args = ap.parse_args()
+    if args.only_1m:
+        return part3()
     rng = np.random.default_rng(2026)
     sigma = 0.01
     n = 6000 if args.quick else 20000
@@ -89,8 +93,11 @@ def main():
             cells.append(f"{S.rule_direction_error(moved, p):10.1e}")
         print(f"{face.name:17s} " + " ".join(cells), flush=True)
 
-    if args.quick:
-        return
+    if not args.quick:
+        part3()
+
+
+def part3():
     from flankcam.recognize.filtering import filter_cloud
 
     print("\nPart 3: 1,000,000-point unorganised scan of a 120 × 40 mm twisted wall, σ = 0.01 mm")
