@@ -310,6 +310,7 @@ def plan_3axis(raw, pts, rec, patch, tool_radius, *, params, notes, post_def, po
     }
     tool = {"ball_radius_mm": r, "radius_mm": r, "diameter_mm": 2 * r, "flute_length_mm": flute,
             "flute_assumed": params["flute_length_mm"] is None,
+            "flute_note": "the face's height range + R, at least 2R",
             "gauge_length_mm": float(cutter.gauge_length), "number": int(cutter.number)}
     code = EXIT_OK if within else EXIT_OUT_OF_TOLERANCE
     report = build_report(

@@ -86,8 +86,9 @@ def _img(pictures, key, alt):
 def _header(r, date):
     tool = r["tool"]
     post = r["post"]
-    flute = _n(tool.get("flute_length_mm"), 3) + (" (assumed: just long enough for the longest "
-                                                  "rule)" if tool.get("flute_assumed") else "")
+    assumed = tool.get("flute_note", "just long enough for the longest rule")
+    flute = _n(tool.get("flute_length_mm"), 3) + (f" (assumed: {_e(assumed)})"
+                                                  if tool.get("flute_assumed") else "")
     if "ball_radius_mm" in tool:
         tool_txt = f"ball end mill R {_n(tool['ball_radius_mm'], 3)} mm, flute {flute} mm"
     else:
