@@ -1,0 +1,95 @@
+"""`flankcam verify` on every shipped post: the program read back by forward kinematics gives the
+plan's deviation (within the program's decimals); bad inputs are one-line errors."""
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+from flankcam import pipeline
+from flankcam.cli import main
+from flankcam.post import list_posts, load_post
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def cone(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("verify")
+    src = folder / "drafted_cone.xyz"
+    shutil.copy(ROOT / "samples" / "drafted_cone.xyz", src)
+    result = pipeline.plan(src, 6.0, compare=False)
+    paths = pipeline.output_paths(src, pipeline.DEFAULT_POST)
+    pipeline.write_plan(result, paths)
+    return folder, result, paths
+
+
+def run_in(folder, argv, capsys):
+    old = os.getcwd()
+    os.chdir(folder)
+    try:
+        code = main(argv)
+    finally:
+        os.chdir(old)
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+@pytest.mark.parametrize("name", list_posts())
+def test_every_post_verifies_to_the_plan(cone, name):
+    """The exact offset on the cone overcuts a few µm between stations: every dialect's program
+    re-measures the same overcut and undercut, to within a micrometre."""
+    folder, result, paths = cone
+    post = load_post(name)
+    origin = result.report["post"]["origin"]
+    text, _facts = pipeline.post_with_facts(result.toolpath, post, origin, {}, "CONE")
+    prog = folder / f"cone_{name}{post.dialect.extension}"
+    prog.write_text(text)
+    flute = result.report["tool"]["flute_length_mm"]
+    v = pipeline.verify(prog, name, paths["surface"], 6.0, flute_length=flute,
+                        origin=None if post.dialect.kind != "apt" else origin)
+    assert result.report["max_overcut_mm"] > 0.001  # a real overcut to agree on
+    assert abs(v.report["max_overcut_mm"] - result.report["max_overcut_mm"]) <= 1e-3
+    assert abs(v.report["max_undercut_mm"] - result.report["max_undercut_mm"]) <= 1e-3
+    if name == pipeline.DEFAULT_POST:  # the plan measured this very program: exact
+        assert v.report["max_overcut_mm"] == result.report["max_overcut_mm"]
+        assert v.report["max_undercut_mm"] == result.report["max_undercut_mm"]
+    assert v.exit_code == 0
+
+
+def test_verify_tolerance_sets_the_exit_code(cone, capsys):
+    folder, result, paths = cone
+    over = result.report["max_overcut_mm"]
+    base = ["verify", paths["program"].name, "--post", pipeline.DEFAULT_POST, "--surface",
+            paths["surface"].name, "--json"]
+    code, out, _ = run_in(folder, base + ["--overcut-tol", f"{over * 1.5:.6f}"], capsys)
+    assert code == 0 and json.loads(out)["within_tolerance"] is True
+    code, out, _ = run_in(folder, base + ["--overcut-tol", f"{over * 0.5:.6f}"], capsys)
+    assert code == 4 and json.loads(out)["within_tolerance"] is False
+    code, out, err = run_in(folder, base[:-1], capsys)  # the summary table
+    assert code == 0 and "max overcut" in out and f"{over:.4f} mm" in out
+
+
+def test_verify_bad_inputs_are_one_line(cone, tmp_path, capsys):
+    folder, _result, paths = cone
+    (tmp_path / "bad.json").write_text("{not json")
+    shutil.copy(paths["program"], tmp_path / "p.ngc")
+    shutil.copy(paths["surface"], tmp_path / "s.json")
+    (tmp_path / "inc.ngc").write_text("G21 G90\nG91 G1 X1 Y1 Z1 F100\nM30\n")
+    cases = [
+        (["verify", "p.ngc", "--post", "linuxcnc-xyzac-trt", "--surface", "bad.json"],
+         "bad.json"),
+        (["verify", "p.ngc", "--post", "linuxcnc-xyzac-trt", "--surface", "none.json"],
+         "none.json"),
+        (["verify", "p.ngc", "--post", "no-such-post", "--surface", "s.json"], "no-such-post"),
+        (["verify", "inc.ngc", "--post", "linuxcnc-xyzac-trt", "--surface", "s.json",
+          "--tool-radius", "6"], "inc"),
+    ]
+    for argv, word in cases:
+        code, out, err = run_in(tmp_path, argv, capsys)
+        assert code == 2, (argv, err)
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and word in lines[0] and "Traceback" not in err
+        assert out == ""
