@@ -6,10 +6,11 @@ machines it instead with a ball-end mill from +Z, the tool axis fixed:
 1. the measured face (filtered points) is rebuilt as a smooth height field z(x, y) — a
    smoothing bicubic spline with s = n·σ² (σ the measured noise) — sampled on a grid over the
    points' X-Y box (1 % margin) and triangulated: the rebuilt mesh;
-2. opencamlib's ``PathDropCutter`` drops a ``BallCutter`` onto that mesh along zig-zag lines in
-   X, ``stepover`` apart in Y, the ball centre kept over the face (past its edge the ball would
-   drop beside it, into the neighbouring faces); the CL points of each line are thinned where a
-   straight move stays within ``chord_tol`` of the dropped points;
+2. opencamlib's ``BatchDropCutter`` (the drop-cutter engine of ``PathDropCutter``) drops a
+   ``BallCutter`` onto that mesh along zig-zag lines in X, ``stepover`` apart in Y, the ball
+   centre kept over the face (past its edge the ball would drop beside it, into the
+   neighbouring faces); the CL points of each line are thinned where a straight move stays
+   within ``chord_tol`` of the dropped points;
 3. each line is one pass: rapid at the safe height, plunge, cut, retract;
 4. the deviation of the mesh from the swept ball — the signed distance of samples of the mesh
    (R/8 apart, independent of the pass lines) to the ball-centre path minus R, negative =
@@ -253,7 +254,7 @@ def plan_3axis(raw, pts, rec, patch, tool_radius, *, params, notes, post_def, po
     chord = float(params["chord_tol_mm"])
     notes.append(f"the face is not ruled ({evidence}): machined with the 3-axis fallback, a "
                  f"ball-end R {r:g} mm finishing path over the rebuilt mesh, stepover "
-                 f"{stepover:g} mm (opencamlib PathDropCutter)")
+                 f"{stepover:g} mm (opencamlib drop cutter)")
     t = time.perf_counter()
     bar = _stage("3-axis path", progress)
     sigma = patch.statistics.get("ruled_test", {}).get("noise_sigma")
@@ -294,7 +295,7 @@ def plan_3axis(raw, pts, rec, patch, tool_radius, *, params, notes, post_def, po
         notes.append(f"OUT OF TOLERANCE: overcut {headline['max_overcut_mm']:.4f} mm > {tol} mm")
     machining = {
         "kind": "3-axis ball-end fallback",
-        "strategy": "3axis-ball (opencamlib PathDropCutter, zig-zag in X)",
+        "strategy": "3axis-ball (opencamlib BatchDropCutter, zig-zag in X)",
         "comparison": [],
         "stations": int(sum(len(cl) for cl in lines)),
         "path_points": int(len(toolpath)),
