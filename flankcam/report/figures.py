@@ -55,7 +55,7 @@ def deviation_png(dev, tol, title="Signed deviation (negative = overcut)", xlabe
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(f"{title}; dashed: overcut tolerance −{tol * 1000:g} µm", fontsize=10)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.07, right=0.99, bottom=0.14, top=0.9)  # tight_layout: 2× slower
     return _png(fig)
 
 
@@ -79,7 +79,7 @@ def along_u_png(dev, tol, band_u=None, band_half=None, xlabel="u (along the rail
     ax.set_ylabel("deviation, µm")
     ax.set_title("Deviation along u (per sample rule: min and max along v)", fontsize=10)
     ax.legend(fontsize=7, loc="best")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.16, top=0.9)
     return _png(fig)
 
 
@@ -109,13 +109,17 @@ def view3d_png(cloud_points, surface_grid, tips, axes, axis_length, max_points=2
     # true proportions, except that a thin side is shown at least 1/5 of the longest
     ext = hi - lo
     ax.set_box_aspect(np.maximum(ext, 0.2 * max(float(np.max(ext)), 1e-3)))
+    from matplotlib.ticker import MaxNLocator
+
+    for axis, n in ((ax.xaxis, 7), (ax.yaxis, 3), (ax.zaxis, 5)):
+        axis.set_major_locator(MaxNLocator(n))
     ax.set_xlabel("X, mm")
     ax.set_ylabel("Y, mm")
     ax.set_zlabel("Z, mm")
     ax.set_title(title, fontsize=10)
     ax.view_init(elev=22, azim=-68)
     ax.legend(fontsize=7, loc="upper left")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.0, right=0.95, bottom=0.03, top=0.95)
     return _png(fig)
 
 
