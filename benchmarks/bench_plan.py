@@ -7,7 +7,8 @@
    run, the verdict, and ``flankcam verify`` on the program against plan's figures.
 2. A 1M-point raw scan: the twisted wall of samples/make_samples.py (200 horizontal profiles,
    σ = 0.01 mm, 1 % uniform outliers + 5 floating clusters, as benchmarks/bench_filter.py)
-   written as an .xyz file, planned the same way (target ≤ 15 s), with its stage times.
+   written as an .xyz file, planned the same way (best of ≤ 2 runs; target ≤ 15 s), with its
+   stage times. Timings on a shared 2-core machine are noisy: compare runs of one session.
 
 Run: python benchmarks/bench_plan.py [--points 1000000] [--repeat 3] [--skip-large]
 """
@@ -119,7 +120,7 @@ def main(argv=None):
         mb = big.stat().st_size / 1e6
         print(f"raw scan {big.name}: {len(points)} points, {mb:.1f} MB (target ≤ 15 s):")
         # no normals in this raw scan: the tool side (-Y) is given as a viewpoint
-        bench_file(big, 1, ("--viewpoint", "60,-200,20"),
+        bench_file(big, min(2, args.repeat), ("--viewpoint", "60,-200,20"),
                    {"viewpoint": (60.0, -200.0, 20.0)})
     return 0
 
