@@ -29,7 +29,7 @@ import numpy as np
 
 from flankcam import __version__
 from flankcam.errors import InputError, NotRuledError, ToolpathError, UsageError
-from flankcam.model import Cutter, Recognition, RuledPatch
+from flankcam.model import Cutter, Recognition
 
 EXIT_OK = 0
 EXIT_OUT_OF_TOLERANCE = 4
@@ -144,31 +144,17 @@ def default_origin(patch):
     return np.round(np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), lo[2]]), 3)
 
 
-def assume_tool_side(patch):
-    """Resolve an undetermined tool side the same way every run, and say how.
+def refuse_undetermined_side(patch, source):
+    """A tool side the scan does not decide is refused, never guessed.
 
-    The scan gives no side when a wall is near-vertical and the cloud has no normals. The
-    planner then takes the side towards which the largest horizontal component of the
-    patch-centre normal is positive (e.g. +Y for a wall along X) and records it; ``--viewpoint``
-    chooses the other side.
+    Machining the wrong side of a wall cuts into the part; the planner must be told.
     """
-    n = patch.normal(np.array([0.5]), np.array([0.5]))[0]
-    k = int(np.argmax(np.abs(n[:2])))
-    sign = 1.0 if n[k] > 0 else -1.0
-    flipped = sign * patch.normal_sign
-    axis = "XY"[k]
-    stats = dict(patch.statistics)
-    centre = (sign * n).tolist()
-    stats["tool_side"] = {
-        "source": f"assumed by plan: the +{axis} side (no normals, near-vertical wall)",
-        "reason": patch.statistics.get("tool_side", {}).get("reason", ""),
-        "tool_side_normal": centre,
-    }
-    out = RuledPatch(patch.rails, flipped, patch.ruled, patch.developable, stats, patch.source)
-    note = (f"tool side not determined by the scan; assumed the +{axis} side (normal "
-            f"({centre[0]:+.3f}, {centre[1]:+.3f}, {centre[2]:+.3f}) at the patch centre); give "
-            "--viewpoint X,Y,Z to choose")
-    return out, note
+    reason = patch.statistics.get("tool_side", {}).get("reason", "")
+    raise UsageError(
+        f"{source}: the tool side of this face is not determined"
+        + (f" ({reason})" if reason else "")
+        + "; give --viewpoint X,Y,Z (a point on the tool side, mm) or a scan with normals"
+    )
 
 
 def _deviation_summary(dev, tol):
@@ -306,7 +292,8 @@ def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="a
     confidence : float
         Level of the per-rule regression intervals (paper §5).
     viewpoint : (3,) float, optional
-        A point on the tool side; default: from normals, the +Z view, else assumed (reported).
+        A point on the tool side; default: from normals, else the +Z view; refused when neither
+        decides (a near-vertical wall without normals).
     feed, rpm, stepdown, stock, passes, clearance
         Passed to :func:`flankcam.toolpath.plan_toolpath`.
     origin : (3,) float, optional
@@ -375,8 +362,7 @@ def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="a
     notes = []
     patch = rec.patches[0]
     if patch.statistics.get("tool_side", {}).get("source") == "undetermined":
-        patch, note = assume_tool_side(patch)
-        notes.append(note)
+        refuse_undetermined_side(patch, source)
     meta = dict(rec.meta)
     if filter_info is not None:
         meta["filter"] = filter_info

@@ -7,6 +7,7 @@ import os
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from flankcam import pipeline
@@ -91,20 +92,22 @@ def test_twisted_wall_is_planned_optimized_within_tolerance(planned):
     assert side["source"] == "input normals" and side["tool_side_normal"][1] < -0.99
 
 
-def test_undetermined_tool_side_is_assumed_and_said():
-    from flankcam.model import RuledPatch
-    from flankcam.toolpath.shapes import twisted_wall
-
-    wall = twisted_wall()
-    for sign in (1.0, -1.0):
-        patch = RuledPatch(wall.rails, sign, True, False,
-                           {"tool_side": {"source": "undetermined", "reason": "near-vertical"}})
-        fixed, note = pipeline.assume_tool_side(patch)
-        n = fixed.normal(0.5, 0.5)
-        k = int(abs(n[1]) > abs(n[0]))
-        assert n[k] > 0.9  # the +X or +Y side, whichever the wall faces, whatever the fit's sign
-        assert "assumed the +" in note and "--viewpoint" in note
-        assert fixed.statistics["tool_side"]["source"].startswith("assumed by plan")
+def test_undetermined_tool_side_is_refused_not_guessed(tmp_path, capsys):
+    # the twisted wall without its normals: vertical, so the default +Z view cannot decide
+    raw = np.loadtxt(SAMPLES / "twisted_wall.xyz")[:, :3]
+    src = tmp_path / "wall.xyz"
+    np.savetxt(src, raw, fmt="%.4f")
+    rc = main(["plan", str(src), "--tool-radius", "6", "--no-compare"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2
+    assert len(err.splitlines()) == 1 and "--viewpoint" in err and "tool side" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["wall.xyz"]
+    # a viewpoint on the -Y side decides it
+    rc = main(["plan", str(src), "--tool-radius", "6", "--no-compare", "-q",
+               "--viewpoint", "60,-100,20", "--report-dir", str(tmp_path)])
+    assert rc == 0
+    side = json.loads((tmp_path / "wall.report.json").read_text())["recognition"]["tool_side"]
+    assert side["tool_side_normal"][1] < -0.99
 
 
 def test_strategy_table_shows_why_the_optimiser_is_used(planned):
