@@ -28,6 +28,7 @@ def parser_mode(request, monkeypatch):
         if native.parser() is None:
             pytest.skip(native.status())
         monkeypatch.setattr(text, "_CHUNK_MIN_BYTES", 16)  # exercise the threaded chunks
+        monkeypatch.setattr(text, "NATIVE_MIN_BYTES", 0)  # and the kernel on small files
     else:
         monkeypatch.setenv("FLANKCAM_NO_NATIVE", "1")
         if mode == "slow":

@@ -237,6 +237,10 @@ def _parse_numpy(path, data, start, lineno, ncol, delim, max_rows):
     return arr
 
 
+#: Files smaller than this are parsed by numpy (see parse_rows).
+NATIVE_MIN_BYTES = 4_000_000
+
+
 def parse_rows(path, data, start, lineno, ncol, delim, max_rows=None, allow_nan=False):
     """Rows of ``ncol`` numbers from ``data[start:]`` (line ``lineno`` is the first there).
 
@@ -244,7 +248,9 @@ def parse_rows(path, data, start, lineno, ncol, delim, max_rows=None, allow_nan=
     ``allow_nan`` (organized PCD clouds mark missing points with NaN).
     """
     arr = None
-    fn = native.parser()
+    # below a few MB the compiled parser's start-up (loading the kernel, starting threads)
+    # costs more than numpy's parse of the whole file
+    fn = native.parser() if len(data) - start >= NATIVE_MIN_BYTES else None
     if fn is not None:
         got = _parse_native(fn, path, data, start, lineno, ncol, delim, max_rows, allow_nan)
         if got is not None:

@@ -161,7 +161,7 @@ def fit_curve_with_degree(points, t, max_degree=9, alpha=0.01):
     -------
     dict with ``basis`` (RailBasis), ``control_points``, ``rss`` and ``table`` (per degree).
     """
-    from scipy.stats import f as f_dist
+    from flankcam.distributions import f_sf
 
     m = len(t)
     max_degree = int(min(max_degree, max(1, (m - 2) // 3)))
@@ -181,7 +181,7 @@ def fit_curve_with_degree(points, t, max_degree=9, alpha=0.01):
         else:
             df1 = 3 * (max_degree - n)
             fstat = ((rss - rss_max) / df1) / (rss_max / dof_max)
-            p = float(f_dist.sf(max(fstat, 0.0), df1, dof_max))
+            p = float(f_sf(max(fstat, 0.0), df1, dof_max))
         table.append({"degree": n, "rss": rss, "p_value": p})
         if p >= alpha and chosen == max_degree:
             chosen = n

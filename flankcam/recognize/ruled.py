@@ -19,8 +19,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.stats import f as f_dist
 
+from flankcam.distributions import f_sf
 from flankcam.recognize.rails import RailBasis
 
 _CHUNK = 40000
@@ -318,7 +318,7 @@ def f_test(rss_small, p_small, rss_big, p_big, n):
         return 0.0, 1.0, float(df1), float(df2)
     fstat = ((rss_small - rss_big) / df1) / (rss_big / df2)
     fstat = max(float(fstat), 0.0)
-    return fstat, float(f_dist.sf(fstat, df1, df2)), float(df1), float(df2)
+    return fstat, float(f_sf(fstat, df1, df2)), float(df1), float(df2)
 
 
 def select_rail_bases(points, u, v, max_degree=10, max_spans=32, alpha=0.01, iterations=12,

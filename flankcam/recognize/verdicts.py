@@ -30,9 +30,8 @@ Developable
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import f as f_dist
-from scipy.stats import norm
 
+from flankcam.distributions import f_sf, norm_sf
 from flankcam.recognize.rails import RailBasis
 from flankcam.recognize.ruled import (
     effective_params,
@@ -118,7 +117,7 @@ def ruled_test(fit, points, free, alpha):
         # nested that way round, so compare the residual variances instead.
         df1, df2 = n - p_ruled, n - p_free
         fstat = float((fit.rss / df1) / max(free["rss"] / df2, 1e-300))
-        p = float(f_dist.sf(fstat, df1, df2))
+        p = float(f_sf(fstat, df1, df2))
         test = "F, residual variance ratio, ruled vs free bicubic"
     sigma = float(np.sqrt(free["rss"] / max(n - p_free, 1)))
     return {
@@ -204,7 +203,7 @@ def developable_test(fit, sigma, alpha, k=41):
     sd = np.sqrt(np.maximum(var, 1e-300))
     z = d / sd
     zmax = float(np.max(np.abs(z)))
-    p = float(min(1.0, k * 2.0 * norm.sf(zmax)))
+    p = float(min(1.0, k * 2.0 * norm_sf(zmax)))
     twist, lam = rule_geometry(ba, bb, fit.ca, fit.cb, u)
     return {
         "det_test_developable": bool(p >= alpha),
@@ -228,6 +227,6 @@ def family_test(fam, fit, n, alpha):
     if fam.n_params >= fit.n_params:
         df1, df2 = float(n - fam.n_params), float(n - fit.n_params)
         fstat = float((fam.rss / df1) / max(fit.rss / df2, 1e-300))
-        p = float(f_dist.sf(fstat, df1, df2))
+        p = float(f_sf(fstat, df1, df2))
     return {"family": fam.kind, "rms": fam.rms, "params": fam.n_params, "F": fstat,
             "df": [df1, df2], "p_value": p, "accepted": bool(p >= alpha)}

@@ -142,7 +142,7 @@ def rule_intervals(patch, points, rules=41, confidence=0.95, max_offset=1.0):
     -------
     RuleIntervals
     """
-    from scipy.stats import t as student_t
+    from flankcam.distributions import t_ppf
 
     if not (0.0 < float(confidence) < 1.0):
         raise UsageError(f"`confidence` must be in (0, 1), got {confidence}")
@@ -184,7 +184,7 @@ def rule_intervals(patch, points, rules=41, confidence=0.95, max_offset=1.0):
         dof = np.where(ok, n - 2.0, np.nan)
         sse = np.maximum(syy - slope * sxy, 0.0)
         s = np.where(ok, np.sqrt(sse / np.where(ok, dof, 1.0)), np.nan)
-        tq = np.where(ok, student_t.ppf(0.5 * (1.0 + confidence), np.where(ok, dof, 1.0)),
+        tq = np.where(ok, t_ppf(0.5 * (1.0 + confidence), np.where(ok, dof, 1.0)),
                       np.nan)
         lev = np.maximum((0.0 - xm) ** 2, (length - xm) ** 2) / np.where(ok, sxx, 1.0)
         ci = tq * s * np.sqrt(1.0 / n + lev)
