@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from clirun import run_in
 
 from flankcam import fallback, pipeline
-from flankcam.cli import main
 from flankcam.errors import MissingDependencyError
 from flankcam.model import Cutter
 from flankcam.post import linuxcnc as lc
@@ -38,15 +38,6 @@ def dome_dir(tmp_path_factory):
     return folder
 
 
-def run_in(folder, argv, capsys):
-    old = os.getcwd()
-    os.chdir(folder)
-    try:
-        code = main(argv)
-    finally:
-        os.chdir(old)
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def test_not_ruled_face_is_refused_with_its_own_exit_code(dome_dir, capsys):

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from clirun import run_in
 
 from flankcam import pipeline
 from flankcam.cli import main
@@ -20,16 +21,6 @@ REQUIRED = os.environ.get("CI") not in (None, "", "0", "false") or os.environ.ge
     "FLANKCAM_REQUIRE_LINUXCNC") not in (None, "", "0")
 
 
-def run_in(folder, argv, capsys):
-    """main(argv) with the working directory in ``folder``; (code, stdout, stderr)."""
-    old = os.getcwd()
-    os.chdir(folder)
-    try:
-        code = main(argv)
-    finally:
-        os.chdir(old)
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def copy_sample(folder, name):

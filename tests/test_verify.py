@@ -2,14 +2,13 @@
 plan's deviation (within the program's decimals); bad inputs are one-line errors."""
 
 import json
-import os
 import shutil
 from pathlib import Path
 
 import pytest
+from clirun import run_in
 
 from flankcam import pipeline
-from flankcam.cli import main
 from flankcam.post import list_posts, load_post
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -26,15 +25,6 @@ def cone(tmp_path_factory):
     return folder, result, paths
 
 
-def run_in(folder, argv, capsys):
-    old = os.getcwd()
-    os.chdir(folder)
-    try:
-        code = main(argv)
-    finally:
-        os.chdir(old)
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 @pytest.mark.parametrize("name", list_posts())
