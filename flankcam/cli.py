@@ -498,6 +498,7 @@ def _run_plan(args):
         use_filter=not args.no_filter, accuracy=args.accuracy, method=args.method,
         sample=args.sample, seed=args.seed, compare=not args.no_compare,
         fallback=args.fallback, ball_radius=args.ball_radius, stepover=args.stepover,
+        warn=lambda line: print(f"flankcam plan: warning: {line}", file=sys.stderr),
         post_options=_plan_post_options(args),
         progress=not (args.quiet or args.json) and sys.stderr.isatty(),
     )

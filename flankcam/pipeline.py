@@ -271,8 +271,12 @@ def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="a
          feed=1000.0, rpm=10000.0, stepdown=None, stock=0.0, passes=1, origin=None,
          clearance=5.0, use_filter=True, accuracy=None, method="auto", sample=None, seed=0,
          compare=True, fallback=None, ball_radius=None, stepover=None, post_options=None,
-         progress=False):
+         progress=False, warn=None):
     """Plan one face end to end: scan → filtered cloud → ruled patch → CL path → program.
+
+    ``warn`` (a callable taking one line) hears the plausibility warnings as soon as they
+    arise — a cloud that looks like metres, a second face the filter dropped — so that they
+    reach the user even when a later stage fails; they are also kept in the notes.
 
     Parameters
     ----------
@@ -340,6 +344,18 @@ def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="a
         raw = read_cloud(cloud, sample=sample, seed=seed)
         bar.close()
     timings["read_s"] = time.perf_counter() - t
+    from flankcam.plausibility import check_spread, pieces_warning, scale_warning
+
+    check_spread(raw)
+    warnings = []
+
+    def _warn(line):
+        if line:
+            warnings.append(line)
+            if warn is not None:
+                warn(line)
+
+    _warn(scale_warning(raw))
 
     t = time.perf_counter()
     filter_info = None
@@ -350,6 +366,7 @@ def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="a
         fres = filter_cloud(raw, accuracy=accuracy, seed=seed, progress=progress)
         pts = fres.cloud
         filter_info = strip_timings(fres.to_dict())
+        _warn(pieces_warning(fres))
     timings["filter_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -359,7 +376,7 @@ def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="a
     rec = recognize(pts, method=method, viewpoint=viewpoint, require_tool_side=False, seed=seed)
     bar.close()
     timings["recognize_s"] = time.perf_counter() - t
-    notes = []
+    notes = list(warnings)
     patch = rec.patches[0]
     if patch.statistics.get("tool_side", {}).get("source") == "undetermined":
         refuse_undetermined_side(patch, source)

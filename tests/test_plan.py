@@ -287,3 +287,13 @@ def test_cli_choices_match_the_library():
     assert cli.PLAN_STRATEGIES == ("auto",) + tuple(STRATEGIES)
     assert cli.PLAN_DEFAULT_POST == pipeline.DEFAULT_POST
     assert cli.PLAN_FALLBACKS == pipeline.FALLBACKS
+
+
+def test_plan_says_when_the_cloud_looks_like_metres(tmp_path, capsys):
+    raw = np.loadtxt(SAMPLES / "twisted_wall.xyz")
+    src = tmp_path / "metres.xyz"
+    np.savetxt(src, np.c_[raw[:, :3] / 1000.0, raw[:, 3:]], fmt="%.7f")
+    code, out, err = run_in(tmp_path, ["plan", "metres.xyz", "--tool-radius", "6",
+                                       "--no-compare"], capsys)
+    # whatever the outcome on a 0.12 "mm" part, the planner is told why it looks wrong
+    assert "metres" in (out + err)
