@@ -350,6 +350,17 @@ def _plan_nonneg(name):
     return parse
 
 
+def _one_line_errors(parser):
+    """argparse's own errors (a bad --tool-radius, a missing option) as the one line every other
+    error is, without the usage block that precedes them (18 lines for `plan`)."""
+
+    def error(message):
+        parser.exit(2, f"{parser.prog}: error: {message}\n")
+
+    parser.error = error
+    return parser
+
+
 def _plan_point(name):
     def parse(text):
         try:
@@ -382,6 +393,7 @@ def _add_plan(sub):
         epilog=PLAN_EXIT_CODES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    _one_line_errors(p)
     p.add_argument("cloud", help="raw scan (.xyz .txt .asc .csv .pts .ply .pcd .stl .obj)")
     p.add_argument("--tool-radius", type=_positive_float("--tool-radius"), required=True,
                    metavar="R", help="cutter radius R, mm")
@@ -521,6 +533,7 @@ def _add_verify(sub):
         epilog=PLAN_EXIT_CODES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    _one_line_errors(p)
     p.add_argument("program", help="program file in the post's dialect")
     p.add_argument("--post", required=True, metavar="NAME|FILE", help="post-processor")
     p.add_argument("--surface", required=True, metavar="PATCH.json",

@@ -378,7 +378,10 @@ def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="a
     timings["recognize_s"] = time.perf_counter() - t
     notes = list(warnings)
     patch = rec.patches[0]
-    if patch.statistics.get("tool_side", {}).get("source") == "undetermined":
+    # A face that is not ruled is refused as such (exit 5) whatever its side: the side of a
+    # ruled fit to it may be undecidable, and no --viewpoint would make it millable.
+    if (patch.statistics.get("tool_side", {}).get("source") == "undetermined"
+            and (patch.ruled or fallback == "3axis")):
         refuse_undetermined_side(patch, source)
     meta = dict(rec.meta)
     if filter_info is not None:
@@ -435,6 +438,12 @@ def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timi
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     lo, hi = _bbox(patch)
+    extent = float(np.max(hi - lo))
+    if R > extent:
+        # otherwise a station count, a safe height or a machine limit fails, naming none of it
+        raise UsageError(
+            f"{rec.source}: --tool-radius {R:g} mm is larger than the part (the face is "
+            f"{extent:.1f} mm across at most); choose a cutter that fits the face")
     origin = default_origin(patch) if params["origin"] is None else np.asarray(params["origin"])
     safe_z = float(hi[2]) + params["clearance_mm"]
     common = dict(overcut_tol=params["overcut_tol_mm"], chord_tol=params["chord_tol_mm"],
@@ -675,6 +684,9 @@ _TOOL_COMMENT = re.compile(
     r"tool T(\d+): flat end mill D([0-9.]+) flute ([0-9.]+) gauge ([0-9.]+) mm")
 
 
+_POST_COMMENT = re.compile(r"flankcam \d[^\s)]* post ([A-Za-z0-9_.+-]+)")
+
+
 def _tool_from_header(text):
     m = _TOOL_COMMENT.search(text[:4000])
     if not m:
@@ -720,6 +732,11 @@ def verify(program, post, surface, tool_radius=None, *, flute_length=None, tool_
     except UnicodeDecodeError:
         raise InputError(f"{program}: not a text program (not UTF-8)") from None
     post_def = load_post(post)
+    written_for = _POST_COMMENT.search(text[:4000])
+    if written_for and written_for.group(1) != post_def.name:
+        # another machine's program may parse and still measure nonsense (a wrong verdict)
+        raise InputError(f"{program}: written by flankcam for post {written_for.group(1)}, "
+                         f"not {post_def.name}; give --post {written_for.group(1)}")
     patch = read_patch(surface, patch_index)
     notes = []
     header = _tool_from_header(text)
