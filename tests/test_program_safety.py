@@ -537,3 +537,80 @@ def test_the_property_wrote_programs_on_every_post():
     print(STATS)
     for name in POSTS:
         assert STATS["programs"].get(name, 0) >= 3, (name, STATS)
+
+
+# --------------------------------------------------------------------------- the checks can fail
+
+
+@pytest.fixture(scope="module")
+def blade_job():
+    tp, _ = plan_toolpath(BLADE, SHORT, "spo", chord_tol=0.05, on_overcut="report")
+    return tp
+
+
+def test_rotary_check_catches_a_wrap_and_a_flip(blade_job):
+    plan = plan_program(blade_job, "fanuc-30i-ac-trt", origin=(30, 0, 40))
+    kin = Kinematics(plan.post)
+    assert rotary_violation(plan, kin) is None
+    op = plan.operations[0]
+    k = next(i for i, m in enumerate(op.moves) if m.label == "cut" and i > 3)
+    op.moves[k].angles = op.moves[k].angles + [2 * math.pi, 0.0]  # same pose, C one turn on
+    assert "rotary jump" in rotary_violation(plan, kin)
+    op.moves[k].angles = op.moves[k].angles - [2 * math.pi, 0.0]
+    c, a = op.moves[k].angles
+    op.moves[k].angles = np.array([c + math.pi, -a])  # the other branch: same tool axis
+    assert np.allclose(kin.tool_axis(op.moves[k].angles), op.moves[k].axis, atol=1e-9)
+    assert "strays" in rotary_violation(plan, kin) or "rotary jump" in rotary_violation(plan, kin)
+
+
+def test_rate_check_uses_the_block_time(blade_job):
+    plan = plan_program(blade_job, "linuxcnc-xyzac-trt", origin=(30, 0, 40))
+    kin = Kinematics(plan.post)
+    assert rotary_violation(plan, kin) is None
+    m = next(m for m in plan.moves if m.inverse_time and m.label == "cut")
+    m.f_word *= 1e4  # the same rotation in a block 10⁴ times shorter
+    assert "max_rate" in rotary_violation(plan, kin)
+
+
+def test_limit_check_agrees_with_the_refusal(blade_job):
+    with pytest.raises(PostError, match="outside the machine limits"):
+        post_program(blade_job, "linuxcnc-xyzac-trt", origin=(30, 0, -40))
+    unchecked = plan_program(blade_job, "linuxcnc-xyzac-trt", origin=(30, 0, -40),
+                             check_limits=False)
+    assert "joint Z" in limit_violation(unchecked, Kinematics(unchecked.post))
+
+
+def test_rapid_check_catches_a_diagonal_plunge(blade_job):
+    tp = blade_job
+    rapid = np.array([k == "rapid" for k in tp.kinds])
+    keep = rapid | np.array([k in ("cut", "approach") for k in tp.kinds])
+    tips, axes, r = tp.tips[keep].copy(), tp.axes[keep], rapid[keep]
+    flags = np.zeros(len(tips), bool)
+    assert rapid_violation(tips, axes, r, tp.meta["safe_z_mm"], flags, 1e-6) is None
+    # the clearance point moved 3 mm sideways: below safe_z and off the tool axis
+    tips[1] += 3.0 * np.cross(axes[1], [0.0, 0.0, 1.0]) / np.linalg.norm(
+        np.cross(axes[1], [0.0, 0.0, 1.0]))
+    assert "off the tool axis" in rapid_violation(tips, axes, r, tp.meta["safe_z_mm"], flags,
+                                                  1e-6)
+    # a rapid from safe height straight to the lead-in's line, but not along it
+    tips = tp.tips[keep].copy()
+    tips[0] += [10.0, 0.0, 0.0]
+    assert "cuts across" in rapid_violation(tips, axes, r, tp.meta["safe_z_mm"], flags, 1e-6)
+
+
+def test_feed_and_header_checks_fail_on_bad_text(blade_job):
+    post = load_post("linuxcnc-xyzac-trt")
+    text = post_program(blade_job, post, origin=(30, 0, 40))
+    check_feeds(text, post)
+    plan = plan_program(blade_job, post, origin=(30, 0, 40))
+    check_header_footer(text, post, plan, SHORT, blade_job.rpm, False)
+    g93 = next(ln for ln in text.splitlines() if ln.startswith("G93"))
+    with pytest.raises(AssertionError, match="G93 block"):
+        check_feeds(text.replace(g93, re.sub(r" F\S+", "", g93)), post)
+    with pytest.raises(AssertionError, match="G93 block"):
+        check_feeds(text.replace(g93, re.sub(r" F\S+", " F0.0000", g93)), post)
+    with pytest.raises(AssertionError, match="safe header"):
+        check_header_footer(text.replace("M429\n", "", 1), post, plan, SHORT, blade_job.rpm,
+                            False)
+    with pytest.raises(AssertionError, match="footer"):
+        check_header_footer(text.replace("M30\n", ""), post, plan, SHORT, blade_job.rpm, False)
