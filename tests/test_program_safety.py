@@ -329,6 +329,40 @@ def rapid_violation(tips, axes, rapid, safe_z, new_op, tol):
     return None
 
 
+def rapid_path_violation(plan, kin, safe_z, lin_tol=0.01):
+    """A rapid whose tool tip, as the controller interpolates it (TCP on: the tip on the line;
+    TCP off: machine X Y Z and angles linear), dips below ``safe_z`` — or leaves the tool-axis
+    line — by more than the linearisation tolerance."""
+    gauge = float(plan.cutter.gauge_length)
+    for op in plan.operations:
+        for k in range(1, len(op.moves)):
+            m0, m1 = op.moves[k - 1], op.moves[k]
+            if not m1.rapid:
+                continue
+            if plan.tcp:
+                tips = m0.tip[None] + SAMPLES[:, None] * (m1.tip - m0.tip)[None]
+            else:
+                xyz = m0.xyz[None] + SAMPLES[:, None] * (m1.xyz - m0.xyz)[None]
+                ang = m0.angles[None] + SAMPLES[:, None] * (m1.angles - m0.angles)[None]
+                tips = kin.tips_from_machine(xyz, ang, gauge)
+            tips = tips + plan.origin
+            ends_high = min(m0.tip[2], m1.tip[2]) + plan.origin[2] >= safe_z - 1e-6
+            if ends_high and tips[:, 2].min() < safe_z - lin_tol - 1e-6:
+                return (
+                    f"rapid into station {m1.station}: the tip dips to z={tips[:, 2].min():.3f}"
+                    f" below safe_z {safe_z:.3f} on the way (TCP {'on' if plan.tcp else 'off'})"
+                )
+            if not ends_high:
+                d = m1.tip - m0.tip
+                L = float(np.linalg.norm(d))
+                if L > 1e-9:
+                    rel = tips - (m0.tip + plan.origin)
+                    off = np.linalg.norm(rel - np.outer(rel @ d / L, d / L), axis=1)
+                    if off.max() > lin_tol + 1e-6:
+                        return f"rapid into station {m1.station} leaves its line by {off.max()}"
+    return None
+
+
 def check_feeds(text, post):
     bl = blocks(text, post)
     names = [n.upper() for n in post.chain] + [v.upper() for v in post.dialect.vector_words]
@@ -444,6 +478,8 @@ def run_job(patch, cutter, options, post_opts):
         parsed = parse_program(text, post, origin=origin, cutter=cutter)
         check_program_matches_plan(parsed, plan, origin, post_opts["inches"])
         msg = rotary_violation(plan, kin)
+        assert msg is None, f"{name}: {msg}"
+        msg = rapid_path_violation(plan, kin, safe_z)
         assert msg is None, f"{name}: {msg}"
         msg = limit_violation(plan, kin)
         assert msg is None, f"{name}: program written with a move out of limits: {msg}"
@@ -614,3 +650,36 @@ def test_feed_and_header_checks_fail_on_bad_text(blade_job):
                             False)
     with pytest.raises(AssertionError, match="footer"):
         check_header_footer(text.replace("M30\n", ""), post, plan, SHORT, blade_job.rpm, False)
+
+
+def test_tcp_off_rapid_that_turns_a_rotary_stays_at_safe_height():
+    """Regression (found by the property test): with TCP off, the G0 between two passes turns
+    the rotaries; the controller interpolates machine X Y Z and angles linearly, so the tip used
+    to swing on an arc far below the safe height (sinumerik head-head, cone wall: from 65 mm
+    down to 23 mm, 3 mm above the part). Such rapids are now linearised like feed moves."""
+    patch = shapes.cone_wall(40.0, 20.0, 60.0, 110.0)
+    tp, _ = plan_toolpath(patch, Cutter(4.0, 40.0, 50.0, 1), "spo", chord_tol=0.05, passes=2,
+                          stock=0.5, on_overcut="report")
+    safe_z = tp.meta["safe_z_mm"]
+    plan = plan_program(tp, "sinumerik-840d-traori", tcp=False, origin=(30, 0, 40))
+    kin = Kinematics(plan.post)
+    turning = [
+        (op.moves[k - 1], m)
+        for op in plan.operations
+        for k, m in enumerate(op.moves)
+        if k > 0 and m.rapid and np.any(m.angles != op.moves[k - 1].angles)
+    ]
+    lowest = min(
+        float(kin.tips_from_machine(
+            m0.xyz[None] + SAMPLES[:, None] * (m1.xyz - m0.xyz)[None],
+            m0.angles[None] + SAMPLES[:, None] * (m1.angles - m0.angles)[None],
+            50.0,
+        )[:, 2].min()) + 40.0
+        for m0, m1 in turning
+    )
+    assert safe_z - 0.0101 <= lowest
+    assert len(turning) > 8  # the inter-pass rapid, split into pieces
+    assert rapid_path_violation(plan, kin, safe_z) is None
+    text = post_program(tp, "sinumerik-840d-traori", tcp=False, origin=(30, 0, 40))
+    assert len(parse_program(text, "sinumerik-840d-traori", cutter=tp.cutter).toolpath) == len(
+        plan.moves)

@@ -498,13 +498,15 @@ def _line_distance(p, a, b):
 
 
 def _linearise(kin, op, tol, gauge, max_depth=12):
-    """TCP off: split feed moves until the tip deviates ≤ tol from the straight line."""
+    """TCP off: split feed moves — and rapids that turn a rotary, which would otherwise swing
+    the tip off their line, below the safe height — until the tip deviates ≤ tol from the
+    straight line."""
     s = np.linspace(0.0, 1.0, 9)[1:-1]
     out = [op.moves[0]]
     added = 0
     for m1 in op.moves[1:]:
         m0 = out[-1]
-        if m1.rapid:
+        if m1.rapid and not np.any(m1.angles != m0.angles):
             out.append(m1)
             continue
         stack = [(m0, m1, 0)]
@@ -518,7 +520,7 @@ def _linearise(kin, op, tol, gauge, max_depth=12):
             mid_tip = 0.5 * (a.tip + b.tip)
             mid_ang = 0.5 * (a.angles + b.angles)
             mid = Move(
-                False,
+                b.rapid,
                 "lin",
                 mid_tip,
                 kin.tool_axis(mid_ang),
