@@ -26,10 +26,18 @@ program written:
 4. rapids: every rapid end point is at or above the tool path's ``safe_z`` or on the tool-axis
    line of its neighbouring cut station (on the spindle side); a rapid move joins two points
    above ``safe_z`` or two points of one such line — on the ToolPath and on the program read
-   back with :func:`parse_program`.
+   back with :func:`parse_program`; and along the rapid as the controller interpolates it (TCP
+   off: machine X Y Z and angles linear) the tip stays within the linearisation tolerance of
+   that (0.01 mm).
 5. feeds: every feed block in G93 has its own F > 0; every other feed block has an active F > 0.
 6. LinuxCNC: the real ``rs274`` accepts every LinuxCNC program (exit 0, nothing but
    "executing" on stderr, one canonical move per motion block, feed rate > 0 on every feed).
+
+The program text is first shown to say what the plan says (stations, kinds, tips, axes and the
+written angles, within the output precision), so the checks on the plan's moves are checks of
+the program. Each check is shown to fail on a broken plan or text by the tests at the end.
+Hypothesis runs derandomized (the same cases every run), without shrinking so that a failure
+stays within the time budget (``SAFETY_SHRINK=1`` shrinks, ``SAFETY_EXAMPLES=N`` runs more).
 """
 
 from __future__ import annotations
@@ -61,6 +69,7 @@ from flankcam.post.motion import INCH, wrap_degrees
 from flankcam.toolpath import plan_toolpath, shapes
 
 POSTS = list_posts()
+EXAMPLES = int(os.environ.get("SAFETY_EXAMPLES", "40"))  # deeper runs: SAFETY_EXAMPLES=300
 PHASES = [Phase.explicit, Phase.generate, Phase.shrink] if os.environ.get(
     "SAFETY_SHRINK") else [Phase.explicit, Phase.generate]
 SAMPLES = np.linspace(0.0, 1.0, 17)  # contains the planner's 9 samples per move
@@ -504,13 +513,13 @@ def run_job(patch, cutter, options, post_opts):
 
 
 def justify_refusal(tp, name, kwargs, exc):
+    if load_post(name).dialect.kind == "apt":
+        assert kwargs.get("inches") and "millimetres" in str(exc), exc  # mm only, no limits
+        return
     try:
         unchecked = plan_program(tp, name, check_limits=False, **kwargs)
     except PostError:
         return  # the angle choice refused (no solution within limits / flip): nothing written
-    if load_post(name).dialect.kind == "apt":
-        assert kwargs.get("inches"), exc  # the APT post only refuses inches
-        return
     msg = limit_violation(unchecked, Kinematics(load_post(name)))
     assert msg is not None, f"{name}: refused without an out-of-limit move: {exc}"
 
@@ -550,7 +559,7 @@ BLADE = shapes.cubic_blade(25.0, 1.0)
 SHORT = Cutter(4.0, 28.0, 40.0, 3)
 
 
-@settings(max_examples=30, deadline=None, derandomize=True, database=None,
+@settings(max_examples=EXAMPLES, deadline=None, derandomize=True, database=None,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
           phases=PHASES)
 @given(jobs())
