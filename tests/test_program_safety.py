@@ -19,6 +19,8 @@ program written:
    no ±360° jump" (docs/post.md, angle choice): |Δθ| < 180° per cutting block, and the tool axis
    the controller produces while interpolating the rotaries of the block never strays further
    from either end pose than the two end poses are apart (a flip or a wrap swings it away).
+   The rate cap is checked on the planned F and again on the F written in the program (allowed
+   excess: half a unit of the written F's last decimal; whole mm/min on Fanuc/Heidenhain).
 3. axis limits: every move (sampled along the joint interpolation the controller does) stays in
    the post's ``axes`` limits; a refusal is a :class:`PostError` before any text, and it must be
    justified (the same plan without the limit check has an out-of-limit move, or the angle
@@ -276,6 +278,35 @@ def rotary_violation(plan, kin):
     return None
 
 
+def written_rate_violation(text, parsed, plan):
+    """The rate cap as the program states it: block time from the F word written (rounded to
+    the post's feed decimals) instead of the planned one. Allowed excess: the rounding of that
+    F, half a unit of its last decimal (Fanuc/Heidenhain write whole mm/min)."""
+    post, d = plan.post, plan.post.dialect
+    rates = np.array([post.rotaries[n].max_rate for n in post.chain])
+    scale = 1.0 / INCH if plan.inches else 1.0
+    lines = text.splitlines()
+    moves = plan.moves
+    op_start = {id(op.moves[0]) for op in plan.operations}
+    for k in range(1, len(moves)):
+        m0, m1 = moves[k - 1], moves[k]
+        dth = np.abs(np.degrees(m1.angles - m0.angles))
+        if m1.rapid or id(m1) in op_start or dth.max() < 1e-9:
+            continue
+        f = [v for w, v in words(lines[parsed.lines[k] - 1]) if w == "F"]
+        dec = d.inverse_time_decimals if m1.inverse_time else d.feed_decimals
+        F = f[-1]
+        slack = 0.5 * 10.0**-dec / F + 1e-9
+        if m1.inverse_time:
+            T = 1.0 / F
+        else:
+            L = float(np.linalg.norm(m1.xyz - m0.xyz)) * scale
+            T = L / F if L > 1e-9 else float(dth.max()) / F
+        if np.any(dth / rates > T * (1.0 + slack) + 1e-9):
+            return f"line {parsed.lines[k]}: {dth.round(4)} deg in {T:.4g} min (F{F})"
+    return None
+
+
 def limit_violation(plan, kin):
     """First move outside the post's axis limits (sampled along the controller's interpolation)."""
     post = plan.post
@@ -488,6 +519,8 @@ def run_job(patch, cutter, options, post_opts):
         check_program_matches_plan(parsed, plan, origin, post_opts["inches"])
         msg = rotary_violation(plan, kin)
         assert msg is None, f"{name}: {msg}"
+        msg = written_rate_violation(text, parsed, plan)
+        assert msg is None, f"{name}: {msg}"
         msg = rapid_path_violation(plan, kin, safe_z)
         assert msg is None, f"{name}: {msg}"
         msg = limit_violation(plan, kin)
@@ -692,3 +725,13 @@ def test_tcp_off_rapid_that_turns_a_rotary_stays_at_safe_height():
     text = post_program(tp, "sinumerik-840d-traori", tcp=False, origin=(30, 0, 40))
     assert len(parse_program(text, "sinumerik-840d-traori", cutter=tp.cutter).toolpath) == len(
         plan.moves)
+
+
+def test_written_rate_check_reads_the_f_words(blade_job):
+    post = load_post("linuxcnc-xyzac-trt")
+    plan = plan_program(blade_job, post, origin=(30, 0, 40))
+    text = post_program(blade_job, post, origin=(30, 0, 40))
+    parsed = parse_program(text, post, origin=(30, 0, 40), cutter=SHORT)
+    assert written_rate_violation(text, parsed, plan) is None
+    fast = re.sub(r"F(\d+\.\d+)", lambda m: f"F{float(m.group(1)) * 1e4:.4f}", text)
+    assert "deg in" in written_rate_violation(fast, parsed, plan)
