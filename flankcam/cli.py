@@ -452,6 +452,9 @@ def _add_plan(sub):
     g.add_argument("--line-numbers", action="store_true", help="N words")
     g.add_argument("--modal", action="store_true", help="suppress repeated words")
     g.add_argument("--no-comments", action="store_true", help="no comments in the program")
+    g.add_argument("--stamp", action="store_true",
+                   help="write the UTC date and time in the program header (off by default, so "
+                   "the same input gives a byte-identical program)")
     g.add_argument("--program-name", metavar="NAME", help="program name (default: cloud name)")
     f = p.add_argument_group("filter and recognition")
     f.add_argument("--no-filter", action="store_true", help="skip the §3 filter")
@@ -466,6 +469,11 @@ def _add_plan(sub):
 
 def _plan_post_options(args):
     opts = {}
+    if args.stamp:
+        import datetime
+
+        now = datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0)
+        opts["stamp"] = now.strftime("%Y-%m-%dT%H:%M:%SZ")
     if args.tcp is not None:
         opts["tcp"] = args.tcp == "on"
     if args.lin_tol is not None:

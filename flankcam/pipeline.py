@@ -254,7 +254,7 @@ def _check_choice(name, value, choices):
 
 def _post_options(post_options):
     allowed = {"tcp", "lin_tol", "inches", "precision", "line_numbers", "comments", "modal",
-               "program_name"}
+               "program_name", "stamp"}
     opts = dict(post_options or {})
     bad = sorted(set(opts) - allowed)
     if bad:
@@ -399,7 +399,8 @@ def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="a
         "filter": bool(use_filter), "accuracy_mm": accuracy, "method": method, "sample": sample,
         "seed": seed, "compare": bool(compare), "fallback": fallback,
         "ball_radius_mm": ball_radius, "stepover_mm": stepover,
-        "post_options": {k: popts[k] for k in sorted(popts)},
+        # the --stamp time goes into the program only: the report JSON stays reproducible
+        "post_options": {k: popts[k] for k in sorted(popts) if k != "stamp"},
     }
 
     if not patch.ruled:
@@ -579,7 +580,7 @@ def post_with_facts(toolpath, post_def, origin, popts, default_name):
     facts = _program_facts(pp, toolpath)
     text = write_program(pp, WriteOptions(precision, opts.get("line_numbers", False), True,
                                           opts.get("comments", True), opts.get("modal", False),
-                                          name))
+                                          name, opts.get("stamp")))
     return text, facts
 
 

@@ -297,3 +297,24 @@ def test_plan_says_when_the_cloud_looks_like_metres(tmp_path, capsys):
                                        "--no-compare"], capsys)
     # whatever the outcome on a 0.12 "mm" part, the planner is told why it looks wrong
     assert "metres" in (out + err)
+
+
+def test_stamp_puts_the_time_in_the_program_only(tmp_path, capsys):
+    src = copy_sample(tmp_path, "drafted_cone.xyz")
+    base = ["plan", src.name, "--tool-radius", "6", "--no-compare", "-q"]
+    assert run_in(tmp_path, base, capsys)[0] == 0
+    plain = (tmp_path / "drafted_cone.ngc").read_text()
+    plain_json = (tmp_path / "drafted_cone.report.json").read_bytes()
+    assert "generated" not in plain
+    assert run_in(tmp_path, base + ["--stamp"], capsys)[0] == 0
+    stamped = (tmp_path / "drafted_cone.ngc").read_text()
+    extra = [line for line in stamped.splitlines() if line not in plain.splitlines()]
+    assert len(extra) == 1 and extra[0].startswith("(generated 20") and extra[0].endswith("Z)")
+    assert (tmp_path / "drafted_cone.report.json").read_bytes() == plain_json
+    # verify reads a stamped program like any other
+    code, out, _ = run_in(tmp_path, ["verify", "drafted_cone.ngc", "--post",
+                                     "linuxcnc-xyzac-trt", "--surface",
+                                     "drafted_cone.surface.json", "--tool-radius", "6",
+                                     "--json"], capsys)
+    assert code == 0
+    assert json.loads(out)["max_overcut_mm"] == json.loads(plain_json)["max_overcut_mm"]

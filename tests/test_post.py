@@ -841,3 +841,18 @@ def test_cli_posts_lists_checks_and_writes_sign_check(tmp_path, capsys):
     assert out_file.read_text().count("M0\n") == 3
     assert main(["posts", "--show", "apt-cl"]) == 0
     assert 'dialect = "apt"' in capsys.readouterr().out
+
+
+def test_stamp_is_one_header_comment_in_every_dialect():
+    tp = tilted_line()
+
+    def blocks(text):  # Heidenhain numbers every block: compare without the numbers
+        return [re.sub(r"^\d+ ", "", x) for x in text.splitlines()]
+
+    for name in ("linuxcnc-xyzac-trt", "heidenhain-tnc640-tcpm", "apt-cl"):
+        plain = blocks(post_program(tp, name))
+        stamped = blocks(post_program(tp, name, stamp="2026-12-12T09:00:00Z"))
+        extra = [x for x in stamped if x not in plain]
+        assert len(extra) == 1 and "generated 2026-12-12T09:00:00Z" in extra[0], name
+    with pytest.raises(PostError, match="`stamp`"):
+        post_program(tp, "linuxcnc-xyzac-trt", stamp="12 Dec (noon)")

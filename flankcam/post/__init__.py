@@ -81,6 +81,7 @@ def post_program(
     modal=False,
     program_name="FLANKCAM",
     check_limits=True,
+    stamp=None,
 ):
     """Program text for ``toolpath`` on a post — what ``flankcam plan --post`` writes.
 
@@ -115,7 +116,11 @@ def post_program(
         raise PostError(
             f"`program_name` must be letters, digits, '_' or '-' (1–24), got {program_name!r}"
         )
-    opts = WriteOptions(precision, line_numbers, header, comments, modal, program_name)
+    if stamp is not None and (not isinstance(stamp, str) or not re.fullmatch(r"[\w:.+-]{1,40}",
+                                                                              stamp)):
+        raise PostError(f"`stamp` must be a short date/time text (letters, digits, : . + -), "
+                        f"got {stamp!r}")
+    opts = WriteOptions(precision, line_numbers, header, comments, modal, program_name, stamp)
     if post.dialect.kind == "apt":
         from flankcam.post.apt import write_apt
 

@@ -46,6 +46,8 @@ def write_apt(toolpath, post, origin=(0.0, 0.0, 0.0), inches=False, options=None
         lines.insert(
             1, f"$$ origin: program zero G54 = cloud point X{o[0]:.6f} Y{o[1]:.6f} Z{o[2]:.6f} mm"
         )
+        if options is not None and options.stamp:
+            lines.insert(1, f"$$ generated {options.stamp}")
     return "\n".join(lines) + "\n"
 
 

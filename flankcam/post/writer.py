@@ -29,6 +29,8 @@ class WriteOptions:
     comments: bool = True
     modal: bool = False
     program_name: str = "FLANKCAM"
+    #: A time stamp for the header (``--stamp``); None keeps programs byte-identical run to run.
+    stamp: str | None = None
 
 
 def format_number(value, decimals, trailing_zeros=True, explicit_plus=False):
@@ -157,6 +159,8 @@ class _Writer:
         o = p.origin
         units = "inch" if p.inches else "mm"
         self.out.comment(f"flankcam {__version__} post {self.post.name}")
+        if self.opts.stamp:
+            self.out.comment(f"generated {self.opts.stamp}")
         if self.post.description:
             self.out.comment(self.post.description)
         self.out.comment(
