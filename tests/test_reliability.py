@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from clirun import immutable_folder
 
 from flankcam.cli import main
 
@@ -242,18 +243,12 @@ def test_output_folder_is_a_file(tmp_path, capsys, scan, command):
 @pytest.mark.parametrize("command", ["filter", "recognize"])
 def test_output_folder_immutable(tmp_path, capsys, scan, command):
     """A folder nobody may write in, root included: `chattr +i` (where the filesystem has it)."""
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    if subprocess.run(["chattr", "+i", str(ro)], capture_output=True).returncode != 0:
-        pytest.skip("chattr +i is not available here")
-    try:
+    with immutable_folder(tmp_path) as ro:
         out = ro / ("out.xyz" if command == "filter" else "out.json")
         args = [command, scan, "-o" if command == "filter" else "--json", out]
         assert_refused(capsys, args, 2, f"{out}: output folder {ro} is not writable", [scan],
                        [out])
         assert list(ro.iterdir()) == []
-    finally:
-        subprocess.run(["chattr", "-i", str(ro)], check=True)
 
 
 def test_output_folder_not_writable(tmp_path, capsys, scan, monkeypatch):

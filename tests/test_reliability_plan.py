@@ -10,12 +10,12 @@ checks themselves are those of tests/test_reliability.py (filter/recognize/posts
 import os
 import re
 import shutil
-import subprocess
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from clirun import immutable_folder
 from test_reliability import (
     BAD_CLOUDS,
     BAD_POSTS,
@@ -151,18 +151,12 @@ def test_plan_output_folder_not_writable(tmp_path, capsys, cone, monkeypatch, op
 @pytest.mark.parametrize("option", ["-o", "--report-dir"])
 def test_plan_output_folder_immutable(tmp_path, capsys, cone, option):
     """A folder nobody may write in, root included: `chattr +i` (where the filesystem has it)."""
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    if subprocess.run(["chattr", "+i", str(ro)], capture_output=True).returncode != 0:
-        pytest.skip("chattr +i is not available here")
-    try:
+    with immutable_folder(tmp_path) as ro:
         target = ro / "out.ngc" if option == "-o" else ro
         shown = target if option == "-o" else ro / "cone.report.json"
         refused(capsys, tmp_path, plan_args(cone, option, target), 2,
                 f"{shown}: output folder {ro} is not writable", [cone], plan_outputs(cone))
         assert list(ro.iterdir()) == []
-    finally:
-        subprocess.run(["chattr", "-i", str(ro)], check=True)
 
 
 def test_plan_output_folder_is_a_file(tmp_path, capsys, cone):
