@@ -183,6 +183,26 @@ class _Writer:
         for ev in r.get("reconfigurations", []):
             self.out.comment(f"retract-{ev['kind']}-replunge before station {ev['station']}")
 
+    def cut_operation(self, op):
+        """TCP on (when planned), the operation's full first pose, its notes, its moves.
+
+        Returns whether TCP is now active.
+        """
+        if self.plan.tcp:
+            self.template(self.d.tcp_on)
+        self.move(op.moves[0], full=True)
+        self.notes(op)
+        for m in op.moves[1:]:
+            self.move(m)
+        return bool(self.plan.tcp)
+
+    def finish(self, tcp_active):
+        """TCP off, retract, footer: the end of every program."""
+        if tcp_active:
+            self.template(self.d.tcp_off)
+        self.template(self.d.retract)
+        self.template(self.d.footer)
+
     def notes(self, op):
         for note in op.notes:
             self.out.comment(note)
@@ -260,18 +280,9 @@ class GcodeWriter(_Writer):
                 self.template(self.d.retract)
             if self.d.rotary_preposition:
                 self.preposition(first)
-            if self.plan.tcp:
-                self.template(self.d.tcp_on)
-                tcp_active = True
             self.motion = None
-            self.move(first, full=True)
-            self.notes(op)
-            for m in op.moves[1:]:
-                self.move(m)
-        if tcp_active:
-            self.template(self.d.tcp_off)
-        self.template(self.d.retract)
-        self.template(self.d.footer)
+            tcp_active = self.cut_operation(op)
+        self.finish(tcp_active)
 
 
 class HeidenhainWriter(_Writer):
@@ -310,17 +321,8 @@ class HeidenhainWriter(_Writer):
                     for n, a in zip(self.names, first.angles, strict=True)
                 ]
                 self.out.add(" ".join(words + ["R0", self.d.words["rapid_feed"]]))
-            if self.plan.tcp:
-                self.template(self.d.tcp_on)
-                tcp_active = True
-            self.move(first, full=True)
-            self.notes(op)
-            for m in op.moves[1:]:
-                self.move(m)
-        if tcp_active:
-            self.template(self.d.tcp_off)
-        self.template(self.d.retract)
-        self.template(self.d.footer)
+            tcp_active = self.cut_operation(op)
+        self.finish(tcp_active)
 
 
 def write_program(plan, options=None):
