@@ -63,10 +63,10 @@ def _family_residual(x, y, h, phi, fan, degree=None):
     # α(c), β(c) as cubic splines: a local feature of a rail (a bump) stays local.
     t = _SCAN_BASIS(cn)
     design = np.hstack([t, eta[:, None] * t])
-    # Normal equations by einsum (LAPACK's threaded lstsq thrashes on a loaded 2-core box).
-    ata = np.einsum("ik,il->kl", design, design)
+    # Normal equations (BLAS single-threaded, flankcam/__init__.py; threaded lstsq thrashes).
+    ata = design.T @ design
     ata += 1e-12 * np.trace(ata) / len(ata) * np.eye(len(ata))
-    coef = np.linalg.solve(ata, np.einsum("ik,i->k", design, h))
+    coef = np.linalg.solve(ata, design.T @ h)
     r = h - design @ coef
     return float(np.sqrt(np.mean(r**2))), c, eta
 

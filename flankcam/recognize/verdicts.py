@@ -50,7 +50,8 @@ def _free_terms(bu, bv, c):
         cc = c.reshape(bu.size, bv.size, 3)
 
         def ev(i, j):
-            return np.einsum("pi,pj,ijc->pc", nu[i], nv[j], cc)
+            return np.einsum("pjc,pj->pc", (nu[i] @ cc.reshape(len(cc), -1)).reshape(
+                len(nu[i]), *cc.shape[1:]), nv[j])
 
         return ev(0, 0), ev(1, 0), ev(0, 1), ev(2, 0), ev(1, 1)
 
@@ -195,7 +196,7 @@ def developable_test(fit, sigma, alpha, k=41):
     u = np.linspace(0.0, 1.0, k)
     d, grad, scale = developability_terms(ba, bb, fit.ca, fit.cb, u)
     g = np.hstack([(1.0 - fit.v)[:, None] * ba(fit.u), fit.v[:, None] * bb(fit.u)])
-    gtg = np.einsum("pk,pl->kl", g, g)
+    gtg = g.T @ g
     inv = np.linalg.pinv(gtg)
     m = g.shape[1]
     gr = grad.reshape(k, m, 3)
