@@ -177,6 +177,17 @@ def test_long_mantissas_correctly_rounded(tmp_path, parser_mode):
     np.testing.assert_array_equal(c.points, expect)
 
 
+def test_digit_count_boundaries(tmp_path, parser_mode):
+    # the kernel's fast scan takes up to 19 digits; 20+ (leading zeros included) are rescanned
+    toks = ["1234567890123456789", "12345678901234567890", "0000000000000000000012.5",
+            "0.0000000000000000001234", "123456789.0123456789", "9999999999999999999",
+            "-00000000000000000000", "+18446744073709551616", "1844674407370955161.5"]
+    body = "".join(f"{a} {b} {c}\n" for a, b, c in zip(toks[0::3], toks[1::3], toks[2::3],
+                                                      strict=True))
+    c = read_cloud(put(tmp_path, "digits.xyz", body))
+    np.testing.assert_array_equal(c.points, np.array([float(t) for t in toks]).reshape(-1, 3))
+
+
 def test_many_tokens_left_to_python(tmp_path, parser_mode, monkeypatch):
     # 25-digit tokens go back to float(); a tiny buffer for them forces the kernel's retry
     monkeypatch.setattr(native, "_HARD_CAP", 2)

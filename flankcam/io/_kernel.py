@@ -83,6 +83,43 @@ def exact_quotient(m, q, p10_hi, p10_lo, p10_f):
 
 
 @njit(cache=True, nogil=True)
+def _careful_digits(buf, p, stop):
+    """Mantissa of the first 19 significant digits, its power of ten, whether digits were
+    dropped, and the end offset (tokens of more than 19 digits)."""
+    m = u64(0)
+    nsig = 0
+    dropped = False
+    e10 = 0
+    while p < stop:
+        d = np.int64(buf[p]) - 48
+        if d < 0 or d > 9:
+            break
+        if nsig < 19:
+            if nsig > 0 or d > 0:
+                m = m * u64(10) + u64(d)
+                nsig += 1
+        else:
+            dropped = True
+            e10 += 1
+        p += 1
+    if p < stop and buf[p] == 46:
+        p += 1
+        while p < stop:
+            d = np.int64(buf[p]) - 48
+            if d < 0 or d > 9:
+                break
+            if nsig < 19:
+                if nsig > 0 or d > 0:
+                    m = m * u64(10) + u64(d)
+                    nsig += 1
+                e10 -= 1
+            else:
+                dropped = True
+            p += 1
+    return m, e10, dropped, p
+
+
+@njit(cache=True, nogil=True)
 def parse_rows(buf, start, stop, ncol, delim, out, max_rows, hard, p10_hi, p10_lo, p10_f):
     """Rows of ``ncol`` numbers from buf[start:stop] into out (see module docstring).
 
@@ -128,39 +165,33 @@ def parse_rows(buf, start, stop, ncol, delim, out, max_rows, hard, p10_hi, p10_l
             if p < stop and (buf[p] == 43 or buf[p] == 45):
                 neg = buf[p] == 45
                 p += 1
+            digits = p
+            # Fast scan: up to 19 digits (integer and fraction part together) fit a uint64
+            # exactly; one unsigned compare per character. Longer tokens are rescanned by
+            # the careful loop below, which keeps 19 significant digits.
             m = u64(0)
-            nsig = 0
             ndig = 0
-            dropped = False
-            e10 = 0
             while p < stop:
-                d = np.int64(buf[p]) - 48
-                if d < 0 or d > 9:
+                d = u64(buf[p]) - u64(48)
+                if d > u64(9):
                     break
-                if nsig < 19:
-                    if nsig > 0 or d > 0:
-                        m = m * u64(10) + u64(d)
-                        nsig += 1
-                else:
-                    dropped = True
-                    e10 += 1
+                m = m * u64(10) + d
                 ndig += 1
                 p += 1
+            nint = ndig
             if p < stop and buf[p] == 46:
                 p += 1
                 while p < stop:
-                    d = np.int64(buf[p]) - 48
-                    if d < 0 or d > 9:
+                    d = u64(buf[p]) - u64(48)
+                    if d > u64(9):
                         break
-                    if nsig < 19:
-                        if nsig > 0 or d > 0:
-                            m = m * u64(10) + u64(d)
-                            nsig += 1
-                        e10 -= 1
-                    else:
-                        dropped = True
+                    m = m * u64(10) + d
                     ndig += 1
                     p += 1
+            e10 = nint - ndig
+            dropped = False
+            if ndig > 19:
+                m, e10, dropped, p = _careful_digits(buf, digits, stop)
             if ndig == 0:
                 return -1, p, line, nhard
             if p < stop and (buf[p] == 101 or buf[p] == 69):
