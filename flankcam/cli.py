@@ -329,10 +329,11 @@ def _run_recognize(args):
 # --------------------------------------------------------------------------- plan / verify
 
 PLAN_EXIT_CODES = """exit codes:
-  0    planned (or verified) within the overcut tolerance
+  0    planned (or verified) within the tolerances (overcut and undercut)
   2    usage or input error (bad option, unreadable or malformed file, unwritable output)
   3    a stage could not complete (too few points after filtering, fit or positioning failure)
-  4    planned (files written) but the overcut exceeds the tolerance; the report says where
+  4    planned (files written) but the overcut or the undercut exceeds its tolerance; the
+       report says which and where
   5    the face is not a ruled surface (use --fallback 3axis)
   130  interrupted (Ctrl-C)"""
 
@@ -377,6 +378,10 @@ def _plan_point(name):
 PLAN_STRATEGIES = ("auto", "developable", "spo", "dpo", "rails", "optimized")
 PLAN_DEFAULT_POST = "linuxcnc-xyzac-trt"
 PLAN_FALLBACKS = ("3axis",)
+PLAN_DEFAULT_UNDERCUT_TOL = 0.1
+UNDERCUT_TOL_HELP = ("largest undercut (material left on the wall) allowed, mm (default 0.1: "
+                     "room for the measurement band the optimized strategy leaves; a path that "
+                     "misses the face fails; not moved by --stock, the last pass finishes)")
 
 
 def _add_plan(sub):
@@ -412,6 +417,9 @@ def _add_plan(sub):
                    "the cloud's folder)")
     p.add_argument("--overcut-tol", type=_plan_nonneg("--overcut-tol"), default=0.01,
                    metavar="T", help="largest overcut allowed, mm (default 0.01)")
+    p.add_argument("--undercut-tol", type=_plan_nonneg("--undercut-tol"),
+                   default=PLAN_DEFAULT_UNDERCUT_TOL,
+                   metavar="U", help=UNDERCUT_TOL_HELP)
     p.add_argument("--chord-tol", type=_positive_float("--chord-tol"), default=0.005,
                    metavar="T", help="interpolation (chord) tolerance, mm (default 0.005)")
     p.add_argument("--confidence", type=_positive_float("--confidence"), default=0.95,
@@ -512,7 +520,8 @@ def _run_plan(args):
     result = plan(
         args.cloud, args.tool_radius, flute_length=args.flute_length,
         tool_length=args.tool_length, strategy=args.strategy, post=args.post,
-        overcut_tol=args.overcut_tol, chord_tol=args.chord_tol, confidence=args.confidence,
+        overcut_tol=args.overcut_tol, undercut_tol=args.undercut_tol,
+        chord_tol=args.chord_tol, confidence=args.confidence,
         viewpoint=args.viewpoint, feed=args.feed, rpm=args.rpm, stepdown=args.stepdown,
         stock=args.stock, passes=args.passes, origin=args.origin, clearance=args.clearance,
         use_filter=not args.no_filter, accuracy=args.accuracy, method=args.method,
@@ -554,6 +563,9 @@ def _add_verify(sub):
                    help="gauge length, mm (matters with TCP off; default: the header's)")
     p.add_argument("--overcut-tol", type=_plan_nonneg("--overcut-tol"), default=0.01,
                    metavar="T", help="largest overcut allowed, mm (default 0.01)")
+    p.add_argument("--undercut-tol", type=_plan_nonneg("--undercut-tol"),
+                   default=PLAN_DEFAULT_UNDERCUT_TOL,
+                   metavar="U", help=UNDERCUT_TOL_HELP)
     p.add_argument("--origin", type=_plan_point("--origin"), metavar="X,Y,Z",
                    help="cloud point of program zero (default: the header's origin, else 0)")
     p.add_argument("--patch", type=int, default=0, metavar="I", help="patch index (default 0)")
@@ -565,7 +577,8 @@ def _run_verify(args):
 
     result = verify(args.program, args.post, args.surface, args.tool_radius,
                     flute_length=args.flute_length, tool_length=args.tool_length,
-                    overcut_tol=args.overcut_tol, origin=args.origin, patch_index=args.patch)
+                    overcut_tol=args.overcut_tol, undercut_tol=args.undercut_tol,
+                    origin=args.origin, patch_index=args.patch)
     if args.json:
         print(json.dumps(result.report, indent=2))
     else:

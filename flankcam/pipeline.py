@@ -39,6 +39,8 @@ DEFAULT_POST = "linuxcnc-xyzac-trt"
 COMPARE_STRATEGIES = ("spo", "dpo", "rails", "optimized")
 DEVIATION_SAMPLES = (201, 21)
 COMPARE_POINTS = 5000
+#: Default bound on the undercut (material left on the wall), mm; see docs/report.md.
+DEFAULT_UNDERCUT_TOL = 0.1
 FALLBACKS = ("3axis",)
 
 
@@ -157,12 +159,23 @@ def refuse_undetermined_side(patch, source):
     )
 
 
-def _deviation_summary(dev, tol):
+def _point(dev, idx):
+    return {"u": _r6(dev.u[idx[0]]), "v": _r6(dev.v[idx[1]]),
+            "deviation_mm": _r6(dev.deviation[idx])}
+
+
+def _deviation_summary(dev, tol, undercut_tol=DEFAULT_UNDERCUT_TOL):
+    """Headline of a deviation map: max / mean overcut and undercut, where, and the verdict.
+
+    The verdict holds both sides of the tolerance zone: overcut ≤ ``tol`` (scrap) and undercut
+    ≤ ``undercut_tol`` (material left on the wall: a path that misses the face leaves mm).
+    """
     d = dev.deviation
     over = -d[d < 0]
     under = d[d > 0]
     u_w, v_w, d_w = dev.worst()
-    i_o = np.unravel_index(np.argmin(d), d.shape)
+    over_ok = bool(dev.max_overcut <= tol + 1e-9)
+    under_ok = bool(dev.max_undercut <= undercut_tol + 1e-9)
     return {
         "max_overcut_mm": _r6(dev.max_overcut),
         "max_undercut_mm": _r6(dev.max_undercut),
@@ -170,12 +183,38 @@ def _deviation_summary(dev, tol):
         "mean_undercut_mm": _r6(under.mean()) if under.size else 0.0,
         "overcut_fraction": _r6(over.size / d.size),
         "overcut_tol_mm": tol,
-        "within_tolerance": bool(dev.max_overcut <= tol + 1e-9),
+        "undercut_tol_mm": undercut_tol,
+        "overcut_within_tolerance": over_ok,
+        "undercut_within_tolerance": under_ok,
+        "within_tolerance": over_ok and under_ok,
         "worst": {"u": _r6(u_w), "v": _r6(v_w), "deviation_mm": _r6(d_w)},
-        "deepest_overcut": {"u": _r6(dev.u[i_o[0]]), "v": _r6(dev.v[i_o[1]]),
-                            "deviation_mm": _r6(d[i_o])},
+        "deepest_overcut": _point(dev, np.unravel_index(np.argmin(d), d.shape)),
+        "thickest_undercut": _point(dev, np.unravel_index(np.argmax(d), d.shape)),
         "samples": [int(len(dev.u)), int(len(dev.v))],
     }
+
+
+def tolerance_notes(summary):
+    """One line per side of the tolerance zone that is exceeded, naming the worst (u, v)."""
+    lines = []
+    if not summary["overcut_within_tolerance"]:
+        w = summary["deepest_overcut"]
+        lines.append(f"OUT OF TOLERANCE: overcut {summary['max_overcut_mm']:.4f} mm > "
+                     f"{summary['overcut_tol_mm']} mm, deepest at u={w['u']:.3f}, "
+                     f"v={w['v']:.3f}")
+    if not summary["undercut_within_tolerance"]:
+        w = summary["thickest_undercut"]
+        lines.append(f"OUT OF TOLERANCE: undercut {summary['max_undercut_mm']:.4f} mm > "
+                     f"{summary['undercut_tol_mm']} mm (material left on the wall), thickest "
+                     f"at u={w['u']:.3f}, v={w['v']:.3f}")
+    return lines
+
+
+def _check_tol(name, value, hi=1000.0):
+    if (isinstance(value, bool) or not isinstance(value, int | float)
+            or not (0.0 <= value <= hi)):
+        raise UsageError(f"`{name}` must be a number in [0, {hi:g}] mm, got {value!r}")
+    return float(value)
 
 
 def _program_facts(plan, toolpath):
@@ -267,7 +306,8 @@ def _post_options(post_options):
 
 
 def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="auto",
-         post=DEFAULT_POST, overcut_tol=0.01, chord_tol=0.005, confidence=0.95, viewpoint=None,
+         post=DEFAULT_POST, overcut_tol=0.01, undercut_tol=DEFAULT_UNDERCUT_TOL, chord_tol=0.005,
+         confidence=0.95, viewpoint=None,
          feed=1000.0, rpm=10000.0, stepdown=None, stock=0.0, passes=1, origin=None,
          clearance=5.0, use_filter=True, accuracy=None, method="auto", sample=None, seed=0,
          compare=True, fallback=None, ball_radius=None, stepover=None, post_options=None,
@@ -293,6 +333,10 @@ def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="a
         Shipped post name or a ``.toml`` path.
     overcut_tol, chord_tol : float
         mm.
+    undercut_tol : float
+        Largest undercut (material left on the wall) of the verdict, mm; default
+        :data:`DEFAULT_UNDERCUT_TOL`. Not moved by ``stock``: the last radial pass finishes to
+        the surface.
     confidence : float
         Level of the per-rule regression intervals (paper §5).
     viewpoint : (3,) float, optional
@@ -332,6 +376,7 @@ def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="a
         raise UsageError(f"`tool_radius` must be > 0 mm, got {tool_radius!r}")
     if fallback is not None:
         _check_choice("fallback", fallback, FALLBACKS)
+    undercut_tol = _check_tol("undercut_tol", undercut_tol)
     popts = _post_options(post_options)
     post_def = load_post(post)  # a bad post name fails before the long stages
 
@@ -391,7 +436,8 @@ def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="a
     params = {
         "tool_radius_mm": float(tool_radius), "flute_length_mm": flute_length,
         "tool_length_mm": tool_length, "strategy": strategy, "post": str(post),
-        "overcut_tol_mm": overcut_tol, "chord_tol_mm": chord_tol, "confidence": confidence,
+        "overcut_tol_mm": overcut_tol, "undercut_tol_mm": undercut_tol, "chord_tol_mm": chord_tol,
+        "confidence": confidence,
         "viewpoint": None if viewpoint is None else [float(c) for c in viewpoint],
         "feed_mm_min": feed, "rpm": rpm, "stepdown_mm": stepdown, "stock_mm": stock,
         "passes": passes, "clearance_mm": clearance,
@@ -414,12 +460,35 @@ def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="a
                 "milled; use --fallback 3axis for a ball-end 3-axis finishing path")
         from flankcam.fallback import plan_3axis
 
-        return plan_3axis(raw, pts, rec, patch, tool_radius, params=params, notes=notes,
-                          post_def=post_def, post=post, popts=popts, timings=timings,
-                          evidence=evidence, progress=progress, t_start=t_all)
+        result = plan_3axis(raw, pts, rec, patch, tool_radius, params=params, notes=notes,
+                            post_def=post_def, post=post, popts=popts, timings=timings,
+                            evidence=evidence, progress=progress, t_start=t_all)
+        return _two_sided_verdict(result, params)
 
     return _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timings,
                        progress, t_all)
+
+
+def _two_sided_verdict(result, params):
+    """The verdict of a 3-axis fallback plan on both sides of the tolerance zone.
+
+    :mod:`flankcam.fallback` judges its overcut; the undercut bound (``undercut_tol``) is
+    applied here, on the same deviation map: a ball-end path leaves scallops, and their height
+    is material left on the face.
+    """
+    from flankcam.report.build import verdict_text
+
+    summary = _deviation_summary(result.deviation, params["overcut_tol_mm"],
+                                 params["undercut_tol_mm"])
+    code = EXIT_OK if summary["within_tolerance"] else EXIT_OUT_OF_TOLERANCE
+    r = result.report
+    notes = [n for n in r["notes"] if not n.startswith("OUT OF TOLERANCE")]
+    r.update({"deviation": summary, "within_tolerance": summary["within_tolerance"],
+              "undercut_tol_mm": summary["undercut_tol_mm"], "exit_code": code,
+              "verdict": verdict_text(code, summary),
+              "notes": notes + tolerance_notes(summary)})
+    result.exit_code = code
+    return result
 
 
 def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timings, progress,
@@ -464,35 +533,9 @@ def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timi
 
     t = time.perf_counter()
     comparison = []
-    band_points = None
     if params["compare"]:
-        # On a developable patch the exact offset is the answer; the optimiser (seconds on a
-        # fine cone) is left out of the table unless it was asked for.
-        names = (("developable", "spo", "dpo", "rails") if patch.developable
-                 else COMPARE_STRATEGIES)
-        if chosen not in names:
-            names = names + (chosen,)
-        from flankcam.progress import Progress
-
-        cbar = Progress("strategies", len(names), enabled=progress)
-        # The other strategies' measurement band from every k-th point (≤ COMPARE_POINTS):
-        # on a 1M-point scan the full projection costs ~1 s per strategy.
-        step = max(1, -(-len(pts) // COMPARE_POINTS))
-        sub = dict(common, points=pts.points[::step])
-        band_points = int(len(sub["points"]))
-        for k, name in enumerate(names):
-            if name == chosen:
-                rep = tp_report
-                error = None
-            else:
-                try:
-                    _tp, rep = plan_toolpath(patch, cutter, name, **sub)
-                    error = None
-                except ToolpathError as exc:
-                    rep, error = None, str(exc)
-            comparison.append(_comparison_row(name, rep, error, name == chosen))
-            cbar.update(k + 1)
-        cbar.close()
+        comparison = _compare_strategies(patch, cutter, chosen, toolpath, tp_report, common,
+                                         pts, params, progress)
     timings["compare_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -511,12 +554,15 @@ def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timi
     timings["deviation_s"] = time.perf_counter() - t
 
     tol = params["overcut_tol_mm"]
-    headline = _deviation_summary(dev, tol)
+    headline = _deviation_summary(dev, tol, params["undercut_tol_mm"])
     within = headline["within_tolerance"]
-    if not within:
-        w = headline["deepest_overcut"]
-        notes.append(f"OUT OF TOLERANCE: overcut {headline['max_overcut_mm']:.4f} mm > "
-                     f"{tol} mm, deepest at u={w['u']:.3f}, v={w['v']:.3f}")
+    notes.extend(tolerance_notes(headline))
+    band_half = (tp_report.get("intervals") or {}).get("max_prediction_half_width_mm")
+    if not headline["undercut_within_tolerance"] and chosen == "optimized" and band_half:
+        notes.append(f"the optimized strategy offsets the tool by the measurement band (up to "
+                     f"{band_half:.4f} mm, prediction interval at confidence "
+                     f"{params['confidence']}) so that no surface inside it is overcut; a "
+                     "finer scan or a lower --confidence narrows it")
     band_over = tp_report.get("max_overcut_with_band_mm")
     if band_over is not None and band_over > tol + 1e-9:
         notes.append(f"counting the measurement band (prediction interval, confidence "
@@ -526,7 +572,7 @@ def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timi
         "kind": "flank (5-axis)",
         "strategy": chosen,
         "comparison": comparison,
-        "comparison_band_points": band_points,
+        "comparison_basis": COMPARISON_BASIS if comparison else None,
         "stations": tp_clean["stations"],
         "path_points": tp_clean["path_points"],
         "passes": tp_clean["passes"],
@@ -584,15 +630,90 @@ def post_with_facts(toolpath, post_def, origin, popts, default_name):
     return text, facts
 
 
-def _comparison_row(name, rep, error, chosen):
-    if rep is None:
-        return {"strategy": name, "chosen": chosen, "error": error}
-    env = rep["envelope"]
-    return {"strategy": name, "chosen": chosen, "error": None,
-            "stations": rep["stations"],
-            "max_overcut_mm": env["max_overcut_mm"], "max_undercut_mm": env["max_undercut_mm"],
-            "max_overcut_with_band_mm": rep.get("max_overcut_with_band_mm"),
-            "within_tolerance": rep["within_tolerance"]}
+COMPARISON_BASIS = (
+    "every strategy's planned path (before posting), swept envelope on the same "
+    f"{DEVIATION_SAMPLES[0]} × {DEVIATION_SAMPLES[1]} (u, v) grid, measured against the rebuilt "
+    "surface (max_overcut_mm, max_undercut_mm, within_tolerance: the plan's verdict rule) and "
+    "against the worst surface inside the one measurement band of machining.intervals "
+    "(max_overcut_with_band_mm: deviation − band, max_undercut_with_band_mm: deviation + band), "
+    "the same band for every row; band_in_positioning says whether the strategy moved the tool "
+    "by the band when it placed the cutter (optimized does; the exact offsets do not)")
+
+
+def _table_band(tp_report):
+    """The report's per-rule prediction half-width as a function of u (None without points)."""
+    rows = (tp_report.get("intervals") or {}).get("rules") or []
+    ok = [(r["u"], r["prediction_half_width_mm"]) for r in rows
+          if r["prediction_half_width_mm"] is not None]
+    if not ok:
+        return None
+    bu, bh = np.array(ok, dtype=np.float64).T
+    return lambda u: np.interp(u, bu, bh)
+
+
+def _compare_strategies(patch, cutter, chosen, toolpath, tp_report, common, pts, params,
+                        progress):
+    """The strategy table: every strategy on one basis (see :data:`COMPARISON_BASIS`).
+
+    Each strategy's planned path is measured here by :func:`envelope_deviation` on the report's
+    grid; the analytic ones are planned without points and on a 2 × 2 grid (their band is not
+    used to place the cutter, and the table measures them itself), so the table costs one
+    envelope per row.
+    """
+    from flankcam.progress import Progress
+    from flankcam.toolpath import envelope_deviation, plan_toolpath
+
+    # On a developable patch the exact offset is the answer; the optimiser (seconds on a fine
+    # cone) is left out of the table unless it was asked for.
+    names = ("developable", "spo", "dpo", "rails") if patch.developable else COMPARE_STRATEGIES
+    if chosen not in names:
+        names = names + (chosen,)
+    band = _table_band(tp_report)
+    tol, utol = params["overcut_tol_mm"], params["undercut_tol_mm"]
+    bar = Progress("strategies", len(names), enabled=progress)
+    rows = []
+    for k, name in enumerate(names):
+        band_points = None
+        try:
+            if name == chosen:
+                tp, rep = toolpath, tp_report
+                band_points = len(pts) if name == "optimized" else None
+            elif name == "optimized":
+                # the optimiser places the cutter by the band: from every k-th point
+                # (≤ COMPARE_POINTS; on a 1M-point scan the full projection costs ~1 s)
+                step = max(1, -(-len(pts) // COMPARE_POINTS))
+                sub = pts.points[::step]
+                band_points = int(len(sub))
+                tp, rep = plan_toolpath(patch, cutter, name, **dict(common, points=sub))
+            else:
+                tp, rep = plan_toolpath(patch, cutter, name,
+                                        **dict(common, points=None, samples=(2, 2)))
+        except ToolpathError as exc:
+            rows.append({"strategy": name, "chosen": name == chosen, "error": str(exc)})
+            bar.update(k + 1)
+            continue
+        env = envelope_deviation(patch, tp, nu=DEVIATION_SAMPLES[0], nv=DEVIATION_SAMPLES[1])
+        rows.append(comparison_row(name, name == chosen, rep["stations"], env, band, tol, utol,
+                                   band_points))
+        bar.update(k + 1)
+    bar.close()
+    return rows
+
+
+def comparison_row(name, chosen, stations, env, band, tol, utol, band_points=None):
+    """One row of the strategy table from the envelope of its planned path and the band."""
+    d = env.deviation
+    row = {"strategy": name, "chosen": chosen, "error": None, "stations": int(stations),
+           "band_in_positioning": band_points is not None, "band_points": band_points,
+           "max_overcut_mm": _r6(env.max_overcut), "max_undercut_mm": _r6(env.max_undercut),
+           "within_tolerance": bool(env.max_overcut <= tol + 1e-9
+                                    and env.max_undercut <= utol + 1e-9),
+           "max_overcut_with_band_mm": None, "max_undercut_with_band_mm": None}
+    if band is not None:
+        b = band(env.u)[:, None]
+        row["max_overcut_with_band_mm"] = _r6(max(0.0, -float((d - b).min())))
+        row["max_undercut_with_band_mm"] = _r6(max(0.0, float((d + b).max())))
+    return row
 
 
 def _program_name(source):
@@ -697,7 +818,7 @@ def _tool_from_header(text):
 
 
 def verify(program, post, surface, tool_radius=None, *, flute_length=None, tool_length=None,
-           overcut_tol=0.01, origin=None, patch_index=0):
+           overcut_tol=0.01, undercut_tol=DEFAULT_UNDERCUT_TOL, origin=None, patch_index=0):
     """Re-measure a program against a surface: parse → forward kinematics → swept envelope.
 
     Parameters
@@ -712,8 +833,9 @@ def verify(program, post, surface, tool_radius=None, *, flute_length=None, tool_
         R, mm; default: from the program's flankcam header comment.
     flute_length, tool_length : float, optional
         mm; default: the header's, else a flute just long enough for the longest rule.
-    overcut_tol : float
-        Tolerance of the verdict, mm.
+    overcut_tol, undercut_tol : float
+        The verdict's bounds on the overcut and on the undercut (material left), mm; the
+        defaults are ``plan``'s.
     origin : (3,) float, optional
         Cloud point of program zero; default: the header's ``origin`` comment, else 0.
 
@@ -725,6 +847,8 @@ def verify(program, post, surface, tool_radius=None, *, flute_length=None, tool_
     from flankcam.recognize.output import read_patch
     from flankcam.toolpath import envelope_deviation
 
+    overcut_tol = _check_tol("overcut_tol", overcut_tol)
+    undercut_tol = _check_tol("undercut_tol", undercut_tol)
     path = Path(program)
     try:
         text = path.read_text(encoding="utf-8")
@@ -768,7 +892,8 @@ def verify(program, post, surface, tool_radius=None, *, flute_length=None, tool_
         raise InputError(f"{program}: fewer than two tool positions to measure")
     dev = envelope_deviation(patch, parsed.toolpath, nu=DEVIATION_SAMPLES[0],
                              nv=DEVIATION_SAMPLES[1])
-    summary = _deviation_summary(dev, overcut_tol)
+    summary = _deviation_summary(dev, overcut_tol, undercut_tol)
+    notes.extend(tolerance_notes(summary))
     report = {
         "program": str(program),
         "post": post_def.name,
@@ -777,6 +902,7 @@ def verify(program, post, surface, tool_radius=None, *, flute_length=None, tool_
         "max_overcut_mm": summary["max_overcut_mm"],
         "max_undercut_mm": summary["max_undercut_mm"],
         "overcut_tol_mm": overcut_tol,
+        "undercut_tol_mm": undercut_tol,
         "within_tolerance": summary["within_tolerance"],
         "deviation": summary,
         "tool": {"radius_mm": cutter.radius, "flute_length_mm": cutter.flute_length,
@@ -796,6 +922,16 @@ def _mm(x):
     return "–" if x is None else f"{x:.4f} mm"
 
 
+def _side_line(label, d, side):
+    """`max overcut    0.0000 mm  (tolerance 0.0100 mm: ok)`, with the worst (u, v) when
+    exceeded."""
+    key = "deepest_overcut" if side == "overcut" else "thickest_undercut"
+    ok = d[f"{side}_within_tolerance"]
+    where = "" if ok else f" at u={d[key]['u']:.3f}, v={d[key]['v']:.3f}"
+    return (f"  {label:<14} {_mm(d[f'max_{side}_mm'])}  (tolerance {_mm(d[f'{side}_tol_mm'])}: "
+            f"{'ok' if ok else 'EXCEEDED' + where})")
+
+
 def format_plan_summary(report):
     """The short terminal table of a plan (verdicts, strategy, deviation, program, files)."""
     r = report
@@ -811,9 +947,8 @@ def format_plan_summary(report):
     passes = m.get("passes") or []
     lines.append(f"  machining      {m['kind']}, strategy {m['strategy']}, "
                  f"{m.get('stations', '–')} stations, {len(passes)} pass(es)")
-    lines.append(f"  max overcut    {_mm(r['max_overcut_mm'])}  (tolerance "
-                 f"{_mm(r['overcut_tol_mm'])}: {'ok' if r['within_tolerance'] else 'EXCEEDED'})")
-    lines.append(f"  max undercut   {_mm(r['max_undercut_mm'])}")
+    lines.append(_side_line("max overcut", r["deviation"], "overcut"))
+    lines.append(_side_line("max undercut", r["deviation"], "undercut"))
     if m.get("max_overcut_with_band_mm") is not None:
         lines.append(f"  with band      {_mm(m['max_overcut_with_band_mm'])} overcut counting "
                      "the measurement band")
@@ -825,9 +960,16 @@ def format_plan_summary(report):
                  f"of feed moves, rapids {p['rapid_length_mm']:.0f} mm)")
     comp = [c for c in m.get("comparison") or [] if not c.get("error")]
     if comp:
-        lines.append("  strategies     " + ", ".join(
-            f"{c['strategy']}{'*' if c['chosen'] else ''} over {c['max_overcut_mm']:.4f}/under "
-            f"{c['max_undercut_mm']:.4f}" for c in comp))
+        lines.append("  strategies     planned paths, mm: overcut / undercut vs the rebuilt "
+                     "surface, then with the measurement band (* chosen, + placed by the band)")
+        for c in comp:
+            band = ("" if c["max_overcut_with_band_mm"] is None else
+                    f"   with band {c['max_overcut_with_band_mm']:.4f} / "
+                    f"{c['max_undercut_with_band_mm']:.4f}")
+            mark = ("*" if c["chosen"] else "") + ("+" if c["band_in_positioning"] else "")
+            lines.append(f"    {c['strategy'] + mark:<13}{c['max_overcut_mm']:.4f} / "
+                         f"{c['max_undercut_mm']:.4f}{band}"
+                         f"{'' if c['within_tolerance'] else '   OUT OF TOLERANCE'}")
     for note in r.get("notes", []):
         lines.append(f"  note           {note}")
     files = r.get("files") or {}
@@ -849,6 +991,7 @@ def plan_summary_json(report):
         "max_overcut_mm": report["max_overcut_mm"],
         "max_undercut_mm": report["max_undercut_mm"],
         "overcut_tol_mm": report["overcut_tol_mm"],
+        "undercut_tol_mm": report["undercut_tol_mm"],
         "ruled": report["recognition"]["ruled"],
         "developable": report["recognition"]["developable"],
         "machining": m["kind"],
@@ -867,8 +1010,8 @@ def format_verify_summary(report):
     lines = [f"verified {r['program']} ({r['post']}) against {r['surface']}: "
              f"{'within tolerance' if r['within_tolerance'] else 'OUT OF TOLERANCE'} "
              f"(exit {r['exit_code']})",
-             f"  max overcut    {_mm(r['max_overcut_mm'])}  (tolerance {_mm(r['overcut_tol_mm'])})",
-             f"  max undercut   {_mm(r['max_undercut_mm'])}",
+             _side_line("max overcut", d, "overcut"),
+             _side_line("max undercut", d, "undercut"),
              f"  worst          {d['worst']['deviation_mm']:+.4f} mm at u={d['worst']['u']:.4f}, "
              f"v={d['worst']['v']:.4f}",
              f"  path points    {r['path_points']}"]

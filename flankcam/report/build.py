@@ -14,8 +14,17 @@ from flankcam import __version__
 
 VERDICTS = {
     0: "planned within tolerance",
-    4: "planned, OUT OF TOLERANCE (overcut beyond the tolerance)",
+    4: "planned, OUT OF TOLERANCE",
 }
+
+
+def verdict_text(exit_code, headline):
+    """The verdict line; out of tolerance, it names the side(s): overcut, undercut or both."""
+    text = VERDICTS.get(exit_code, str(exit_code))
+    sides = [s for s in ("overcut", "undercut") if not headline.get(f"{s}_within_tolerance", True)]
+    if exit_code == 4 and sides:
+        text += f" ({' and '.join(sides)} beyond the tolerance)"
+    return text
 
 
 def _r6(x):
@@ -115,7 +124,7 @@ def build_report(*, source, raw_points, fitted_points, rec, patch, params, tool,
         "tcp": machining.get("program", {}).get("tcp"),
         "origin": [_r6(c) for c in origin],
     }
-    verdict = VERDICTS.get(exit_code, str(exit_code))
+    verdict = verdict_text(exit_code, headline)
     report = {
         "report": "flankcam overcut report",
         "flankcam_version": __version__,
@@ -129,6 +138,7 @@ def build_report(*, source, raw_points, fitted_points, rec, patch, params, tool,
         "mean_overcut_mm": headline["mean_overcut_mm"],
         "mean_undercut_mm": headline["mean_undercut_mm"],
         "overcut_tol_mm": headline["overcut_tol_mm"],
+        "undercut_tol_mm": headline["undercut_tol_mm"],
         "within_tolerance": headline["within_tolerance"],
         "deviation": headline,
         "deviation_measured_on": "the program as written, read back by the post's parser, "

@@ -36,8 +36,9 @@ def _png(fig):
 
 
 def deviation_png(dev, tol, title="Signed deviation (negative = overcut)", xlabel="u",
-                  ylabel="v (rail a → rail b)"):
-    """Heat map of ``dev.deviation`` (nu, nv) over (u, v), mm; tolerance ``tol`` marked."""
+                  ylabel="v (rail a → rail b)", undercut_tol=None):
+    """Heat map of ``dev.deviation`` (nu, nv) over (u, v), mm; tolerance ``tol`` marked, and the
+    undercut tolerance (dotted) when it lies inside the colour range."""
     from matplotlib.colors import TwoSlopeNorm
 
     d = np.asarray(dev.deviation)
@@ -52,15 +53,24 @@ def deviation_png(dev, tol, title="Signed deviation (negative = overcut)", xlabe
     bar = fig.colorbar(mesh, ax=ax, pad=0.02)
     bar.set_label("deviation, µm  (red: overcut, blue: undercut)")
     bar.ax.axhline(-tol * 1000.0, color="k", linestyle="--", linewidth=1.2)
+    title = f"{title}; dashed: overcut tolerance −{tol * 1000:g} µm"
+    if undercut_tol is not None and undercut_tol <= span:
+        if np.nanmax(d) > undercut_tol:
+            ax.contour(dev.u, dev.v, d.T, levels=[undercut_tol], colors="k", linestyles=":",
+                       linewidths=1.2)
+        bar.ax.axhline(undercut_tol * 1000.0, color="k", linestyle=":", linewidth=1.2)
+        title += f"; dotted: undercut tolerance +{undercut_tol * 1000:g} µm"
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
-    ax.set_title(f"{title}; dashed: overcut tolerance −{tol * 1000:g} µm", fontsize=10)
+    ax.set_title(title, fontsize=10)
     fig.subplots_adjust(left=0.07, right=0.99, bottom=0.14, top=0.9)  # tight_layout: 2× slower
     return _png(fig)
 
 
-def along_u_png(dev, tol, band_u=None, band_half=None, xlabel="u (along the rails)"):
-    """Max / min deviation per sample rule along u, tolerance line, prediction band."""
+def along_u_png(dev, tol, band_u=None, band_half=None, xlabel="u (along the rails)",
+                undercut_tol=None):
+    """Max / min deviation per sample rule along u, tolerance lines, prediction band (the
+    undercut tolerance drawn when the undercut reaches half of it)."""
     lo, hi = dev.per_rule()
     fig = _figure(9.0, 3.2)
     ax = fig.add_subplot(1, 1, 1)
@@ -74,6 +84,9 @@ def along_u_png(dev, tol, band_u=None, band_half=None, xlabel="u (along the rail
     ax.plot(dev.u, lo * 1000.0, color="tab:red", linewidth=1.3, label="min (overcut side)")
     ax.axhline(-tol * 1000.0, color="k", linestyle="--", linewidth=1.0,
                label=f"overcut tolerance −{tol * 1000:g} µm")
+    if undercut_tol is not None and np.nanmax(hi) >= 0.5 * undercut_tol:
+        ax.axhline(undercut_tol * 1000.0, color="k", linestyle=":", linewidth=1.0,
+                   label=f"undercut tolerance +{undercut_tol * 1000:g} µm")
     ax.axhline(0.0, color="0.4", linewidth=0.6)
     ax.set_xlabel(xlabel)
     ax.set_ylabel("deviation, µm")
@@ -127,18 +140,20 @@ def render_pictures(result):
     """{"deviation", "along_u", "view3d"} PNG bytes for a PlanResult."""
     rep = result.report
     tol = float(rep["overcut_tol_mm"])
+    utol = rep.get("undercut_tol_mm")
     dev = result.deviation
     fallback = rep["machining"].get("kind", "").startswith("3-axis")
     labels = {}
     if fallback:
         labels = {"xlabel": "x (normalised over the face)", "ylabel": "y (normalised)"}
-    out = {"deviation": deviation_png(dev, tol, **labels)}
+    out = {"deviation": deviation_png(dev, tol, undercut_tol=utol, **labels)}
     band = (rep["machining"].get("intervals") or {}).get("rules") or []
     bu = [r["u"] for r in band]
     bh = [np.nan if r["prediction_half_width_mm"] is None else r["prediction_half_width_mm"]
           for r in band]
     out["along_u"] = along_u_png(dev, tol, bu, bh,
-                                 xlabel="x (normalised)" if fallback else "u (along the rails)")
+                                 xlabel="x (normalised)" if fallback else "u (along the rails)",
+                                 undercut_tol=utol)
     tp = result.toolpath
     cut = np.array([k == "cut" for k in tp.kinds])
     if result.patch is not None and not fallback:

@@ -118,7 +118,8 @@ def _header(r, date):
     cls = "ok" if ok else "bad"
     verdict = (f"<div class='verdict {cls}'>{_e(r['verdict'])} — max overcut "
                f"{_n(r['max_overcut_mm'])} mm (tolerance {_n(r['overcut_tol_mm'])} mm), max "
-               f"undercut {_n(r['max_undercut_mm'])} mm · exit code {r['exit_code']}</div>")
+               f"undercut {_n(r['max_undercut_mm'])} mm (tolerance "
+               f"{_n(r.get('undercut_tol_mm'))} mm) · exit code {r['exit_code']}</div>")
     return (f"<h1>flankcam overcut report — {_e(r['part']['name'])}</h1>{verdict}"
             + _kv(pairs) + "<h3>All parameters</h3>"
             + _table(["parameter", "value"] * cols, rows, left=tuple(range(2 * cols))))
@@ -127,11 +128,17 @@ def _header(r, date):
 def _headline(r):
     d = r["deviation"]
     w, o = d["worst"], d["deepest_overcut"]
+    t = d.get("thickest_undercut")
+
+    def within(side):
+        return "yes" if d.get(f"{side}_within_tolerance", True) else "<span class=sig>NO</span>"
+
     rows = [
         ("max overcut", f"{_n(d['max_overcut_mm'])} mm", f"{_n(d['overcut_tol_mm'])} mm",
-         "yes" if d["within_tolerance"] else "<span class=sig>NO</span>"),
+         within("overcut")),
         ("mean overcut (overcut samples)", f"{_n(d['mean_overcut_mm'])} mm", "", ""),
-        ("max undercut", f"{_n(d['max_undercut_mm'])} mm", "", ""),
+        ("max undercut (material left)", f"{_n(d['max_undercut_mm'])} mm",
+         f"{_n(d.get('undercut_tol_mm'))} mm", within("undercut")),
         ("mean undercut (undercut samples)", f"{_n(d['mean_undercut_mm'])} mm", "", ""),
         ("overcut samples", f"{_n(100 * d['overcut_fraction'], 2)} %", "", ""),
         ("largest |deviation|", f"{_n(w['deviation_mm'])} mm at u={_n(w['u'])}, v={_n(w['v'])}",
@@ -140,6 +147,10 @@ def _headline(r):
                                    f"v={_n(o['v'])}") if o["deviation_mm"] < 0 else
          "none (nothing overcut)", "", ""),
     ]
+    if t is not None:
+        rows.append(("thickest undercut point",
+                     (f"{_n(t['deviation_mm'])} mm at u={_n(t['u'])}, v={_n(t['v'])}")
+                     if t["deviation_mm"] > 0 else "none (nothing undercut)", "", ""))
     return ("<h2>Deviation of the program</h2><p class=small>" + _e(r["deviation_measured_on"])
             + f"; {d['samples'][0]} × {d['samples'][1]} samples.</p>"
             + _table(["", "value", "tolerance", "within"], rows, left=(0, 1)))
@@ -194,18 +205,31 @@ def _machining(r):
         for c in m["comparison"]:
             name = f"<b>{_e(c['strategy'])}</b> (chosen)" if c["chosen"] else _e(c["strategy"])
             if c.get("error"):
-                rows.append([name, "–", "–", "–", "–", _e(c["error"])])
+                rows.append([name, "–", "–", "–", "–", "–", "–", _e(c["error"])])
                 continue
-            rows.append([name, str(c["stations"]), _n(c["max_overcut_mm"]),
-                         _n(c["max_undercut_mm"]), _n(c["max_overcut_with_band_mm"]),
-                         "yes" if c["within_tolerance"] else "<span class=sig>no</span>"])
-        out.append("<h3>Strategies on this patch (planned path, swept envelope)</h3>")
-        if m.get("comparison_band_points"):
-            out.append(f"<p class=small>The other strategies' measurement band from "
-                       f"{m['comparison_band_points']} of the measured points; the chosen "
-                       "one's from all of them.</p>")
-        out.append(_table(["strategy", "stations", "max overcut, mm", "max undercut, mm",
-                           "overcut with band, mm", "within tol."], rows, left=(0, 5)))
+            placed = ("yes" + (f" ({c['band_points']} points)" if c.get("band_points") else "")
+                      if c["band_in_positioning"] else "no")
+            rows.append([name, placed, str(c["stations"]), _n(c["max_overcut_mm"]),
+                         _n(c["max_undercut_mm"]),
+                         "yes" if c["within_tolerance"] else "<span class=sig>no</span>",
+                         _n(c["max_overcut_with_band_mm"]), _n(c["max_undercut_with_band_mm"])])
+        out.append("<h3>Strategies on this patch — one basis for every row</h3>")
+        out.append(
+            "<p class=small>Every strategy's planned path (before posting), its swept envelope "
+            f"on the same {r['deviation']['samples'][0]} × {r['deviation']['samples'][1]} (u, v) "
+            "grid, measured two ways, the same for every row: against the <b>rebuilt "
+            "surface</b> (overcut, undercut, and the plan's verdict: overcut ≤ "
+            f"{_n(r['overcut_tol_mm'])} mm, undercut ≤ {_n(r.get('undercut_tol_mm'))} mm), and "
+            "against the worst surface inside the <b>measurement band</b> (the prediction "
+            "half-width per rule of the interval table below, from all the fitted points: "
+            "overcut with band = deviation − band, undercut with band = deviation + band). "
+            "<i>Placed by the band</i>: whether the strategy moved the cutter by the band when "
+            "it positioned it — optimized does, so that no surface inside the band is overcut, "
+            "and pays for it with about the band as undercut; the exact offsets (developable, "
+            "spo, dpo, rails) do not, so their overcut with band is about the band.</p>")
+        out.append(_table(["strategy", "placed by the band", "stations", "overcut, mm",
+                           "undercut, mm", "within tol.", "overcut with band, mm",
+                           "undercut with band, mm"], rows, left=(0, 1, 5)))
     p = m["program"]
     ranges = "; ".join(f"{k} {_n(v['min_deg'], 3)}° … {_n(v['max_deg'], 3)}°"
                        for k, v in p["rotary_ranges"].items()) or "–"
