@@ -44,8 +44,7 @@ from flankcam.model import FilterResult
 from flankcam.progress import NullProgress, Progress
 from flankcam.recognize.neighbours import (
     Grid,
-    grid_available,
-    squared_distances,
+    nearest_points,
 )
 
 #: Fewest input points the filter accepts (the knee curve and noise statistics need them).
@@ -84,8 +83,9 @@ def neighbour_counts(points, radius, tree=None):
     -------
     (n,) int
     """
-    if grid_available(points, radius):
-        return Grid(points, radius).counts()
+    grid = Grid.build(points, radius)
+    if grid is not None:
+        return grid.counts()
     tree = _tree(points) if tree is None else tree
     return tree.query_ball_point(points, radius, return_length=True, workers=-1) - 1
 
@@ -114,8 +114,10 @@ def decimate(points, radius, tree=None, method="auto", batch=512, progress=None)
     """
     if method not in ("auto", "grid", "tree"):
         raise ValueError(f"`method` must be one of 'auto', 'grid', 'tree', got {method!r}")
-    if method == "grid" or (method == "auto" and grid_available(points, radius)):
-        kept = Grid(points, radius).decimate()
+    grid = Grid(points, radius) if method == "grid" else (
+        Grid.build(points, radius) if method == "auto" else None)
+    if grid is not None:
+        kept = grid.decimate()
         if progress is not None:
             progress.update(len(points))
         return kept
@@ -217,13 +219,11 @@ def knee_radius(points, rng, sample_size=DEFAULT_KNEE_SAMPLE):
     else:
         crops = 4
         per_crop = sample_size // crops
-        picked = []
-        for seed_point in points[rng.choice(n, size=crops, replace=False)]:
-            d2 = squared_distances(points, seed_point)
-            picked.append(np.argpartition(d2, per_crop)[:per_crop])
+        picked = nearest_points(points, points[rng.choice(n, size=crops, replace=False)],
+                                per_crop)
         sample = points[np.unique(np.concatenate(picked))]
     stree = _tree(sample)
-    d, _ = stree.query(sample, k=2, workers=-1)
+    d, _ = stree.query(sample, k=2, workers=1)  # threads cost more than they give here
     nn = d[:, 1]
     spacing = float(np.median(nn[nn > 0])) if np.any(nn > 0) else 0.0
     if not spacing > 0:
@@ -280,8 +280,9 @@ def single_noise(points, threshold):
     """
     if len(points) < 2:
         return np.zeros(len(points), dtype=bool)
-    if grid_available(points, threshold):
-        return np.isfinite(Grid(points, threshold).nearest_within())
+    grid = Grid.build(points, threshold)
+    if grid is not None:
+        return grid.has_neighbour_within()
     return nearest_distances(points) <= threshold
 
 
@@ -307,18 +308,18 @@ def chains(points, hint=None):
         return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.int64), 0.0
     if n == 1:
         return np.zeros(1, dtype=np.intp), np.ones(1, dtype=np.int64), 0.0
-    dmin = None
-    if hint is not None and grid_available(points, hint):
-        dmin = Grid(points, hint).nearest_within()  # exact where ≤ hint, inf beyond
-        lost = ~np.isfinite(dmin)
+    grid = Grid.build(points, hint) if hint is not None else None
+    if grid is not None:
+        # exact over the points with a neighbour within hint; the others by the tree
+        max_dmin, lost = grid.max_nearest_within()
         if lost.any():
             d, _ = _tree(points).query(points[lost], k=2, workers=-1)
-            dmin[lost] = d[:, 1]
+            max_dmin = max(max_dmin, float(np.max(d[:, 1])))
     else:
-        dmin = nearest_distances(points)
-    max_dmin = float(np.max(dmin))
-    if grid_available(points, max_dmin):
-        root = Grid(points, max_dmin).components()
+        max_dmin = float(np.max(nearest_distances(points)))
+    grid = Grid.build(points, max_dmin) if max_dmin > 0 else None
+    if grid is not None:
+        root = grid.components()
     else:
         pairs = _tree(points).query_pairs(max_dmin, output_type="ndarray")
         graph = coo_matrix((np.ones(len(pairs), np.int8), (pairs[:, 0], pairs[:, 1])), (n, n))

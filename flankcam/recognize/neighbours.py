@@ -21,12 +21,20 @@ _MAX_DIM = 2**20
 #: Below this many points the serial kernels win: a parallel loop's start-up and barrier cost
 #: more than the work, and much more on a loaded machine.
 PARALLEL_MIN = 100_000
+#: ... or when the counts compare this many pairs (a small cloud at a large radius).
+PARALLEL_MIN_PAIRS = 5_000_000
 
 
-def grid_available(points, radius):
-    """True when a grid of cell ``radius`` over ``points`` has addressable cell indices."""
-    extent = points.max(axis=0) - points.min(axis=0)
-    return bool(np.all(extent / radius + 3 < _MAX_DIM))
+def grid_available(points, radius, bounds=None):
+    """True when a grid of cell ``radius`` over ``points`` has addressable cell indices.
+
+    ``bounds`` = (lo, hi), the bounding box of ``points`` when the caller has it.
+    """
+    if len(points) == 0:
+        return True
+    lo, hi = _bounds(np.ascontiguousarray(points, dtype=np.float64)) if bounds is None \
+        else bounds
+    return bool(np.all((hi - lo) / radius + 3 < _MAX_DIM))
 
 
 class Grid:
@@ -35,41 +43,53 @@ class Grid:
     Attributes
     ----------
     order : (n,) int
-        Point indices sorted by cell; ``sorted_points = points[order]``.
+        Point indices sorted by cell; the kernels read ``points[order]`` as three arrays.
     start : (c + 1,) int
-        ``sorted_points[start[j]:start[j+1]]`` are the points of cell j.
-    block : (c, 27) int
-        Index of each of the 27 cells around cell j (−1 where empty).
+        Sorted positions ``start[j]:start[j+1]`` are the points of cell j.
+    runs : (c, 9, 2) int32
+        The 27 cells around cell j as 9 runs of sorted points ``runs[j, s, 0]:runs[j, s, 1]``:
+        the cells (dx, dy, −1..1) have consecutive keys, so their points are contiguous.
     cell_of : (n,) int
         Cell of each sorted point.
     """
 
-    def __init__(self, points, radius):
-        points = np.asarray(points, dtype=np.float64)
+    def __init__(self, points, radius, bounds=None):
+        points = np.ascontiguousarray(points, dtype=np.float64)
         self.radius = float(radius)
-        lo = points.min(axis=0)
-        dims = ((points.max(axis=0) - lo) * (1.0 / self.radius)).astype(np.int64) + 3
+        lo, hi = _bounds(points) if bounds is None else bounds
+        dims = ((hi - lo) * (1.0 / self.radius)).astype(np.int64) + 3
         keys = _cell_keys(points, lo, 1.0 / self.radius, dims)
         if int(np.prod(dims, dtype=np.float64)) <= 4 * len(points) + 1024:
             self.order = _counting_sort(keys, int(np.prod(dims)))
         else:
             self.order = np.argsort(keys)
-        # cache locality: the kernels scan cells as contiguous runs of sorted points
-        self.sorted_points = np.ascontiguousarray(points[self.order])
-        cells, self.start, self.cell_of = _runs(keys[self.order])
-        steps = np.array(
-            [(dx * dims[1] + dy) * dims[2] + dz
-             for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1)],
-            dtype=np.int64,
-        )
-        self.block = _block_table(cells, steps)
+        # cache locality: the kernels scan cells as contiguous runs of sorted points; the
+        # counts read the coordinates as three arrays (their inner loop vectorises)
+        gather = _gather_par if len(points) >= PARALLEL_MIN else _gather
+        xs, ys, zs, sorted_keys = gather(points, self.order, keys)
+        self._soa = (xs, ys, zs)
+        cells, self.start, self.cell_of = _runs(sorted_keys)
+        if len(points) >= 2**31:
+            raise ValueError("the grid addresses at most 2**31 - 1 points")
+        steps = np.array([dx * dims[1] + dy for dx in (-1, 0, 1) for dy in (-1, 0, 1)],
+                         dtype=np.int64) * dims[2]
+        self.runs = _run_table(cells, self.start, steps)
+
+    @classmethod
+    def build(cls, points, radius):
+        """The grid of ``points`` at ``radius``, or None when it cannot address them."""
+        points = np.ascontiguousarray(points, dtype=np.float64)
+        bounds = _bounds(points)
+        if not grid_available(points, radius, bounds):
+            return None
+        return cls(points, radius, bounds)
 
     def _sorted_counts(self):
-        kernel = _count_within_par if len(self.order) >= PARALLEL_MIN else _count_within
-        sp = self.sorted_points
-        return kernel(np.ascontiguousarray(sp[:, 0]), np.ascontiguousarray(sp[:, 1]),
-                      np.ascontiguousarray(sp[:, 2]), self.radius**2, self.start, self.block,
-                      self.cell_of)
+        parallel = len(self.order) >= PARALLEL_MIN or _pair_work(self.start, self.runs) \
+            >= PARALLEL_MIN_PAIRS
+        kernel = _count_cells_par if parallel else _count_cells
+        xs, ys, zs = self._soa
+        return kernel(xs, ys, zs, self.radius**2, self.start, self.runs)
 
     def counts(self):
         """Exact number of other points within ``radius`` of each point; (n,) int."""
@@ -81,11 +101,30 @@ class Grid:
     def nearest_within(self):
         """Distance of each point to its nearest other point, or inf beyond ``radius``."""
         kernel = _nearest_within_par if len(self.order) >= PARALLEL_MIN else _nearest_within
-        d = kernel(self.sorted_points, self.radius**2, self.start, self.block,
-                            self.cell_of)
+        d = kernel(*self._soa, self.radius**2, self.runs, self.cell_of)
         out = np.empty_like(d)
         out[self.order] = d
         return out
+
+    def has_neighbour_within(self):
+        """True for each point with another point within ``radius`` (Eq. 3.2's test)."""
+        kernel = _any_within_par if len(self.order) >= PARALLEL_MIN else _any_within
+        found = kernel(*self._soa, self.radius**2, self.runs, self.cell_of)
+        out = np.empty(len(found), dtype=np.bool_)
+        out[self.order] = found.view(np.bool_)
+        return out
+
+    def max_nearest_within(self):
+        """Largest nearest-neighbour distance over the points that have a neighbour within
+        ``radius`` (0 if none), and a mask of the points that have none.
+
+        Exact, and cheaper than every nearest distance: a point stops searching as soon as
+        it sees a neighbour no farther than the largest distance found so far.
+        """
+        best, lost = _max_nearest_within(*self._soa, self.radius**2, self.runs, self.cell_of)
+        out = np.empty(len(lost), dtype=np.bool_)
+        out[self.order] = lost.view(np.bool_)
+        return float(np.sqrt(best)), out
 
     def components(self):
         """Connected components of the graph "closer than or at ``radius``".
@@ -95,8 +134,7 @@ class Grid:
         (n,) int
             For each point, the lowest point index of its component.
         """
-        root_sorted = _components(self.sorted_points, self.radius**2, self.start, self.block,
-                                  self.cell_of)
+        root_sorted = _components(*self._soa, self.radius**2, self.runs, self.cell_of)
         # root_sorted holds the lowest *sorted* position of each component; map to indices
         lowest = np.full(len(self.order), len(self.order), dtype=np.int64)
         np.minimum.at(lowest, root_sorted, self.order)
@@ -112,8 +150,8 @@ class Grid:
         """
         sorted_counts = self._sorted_counts()
         visit = _visit_order(sorted_counts, self.order)
-        kept = _greedy(self.sorted_points, self.radius**2, self.start, self.block,
-                       self.cell_of, visit)
+        xs, ys, zs = self._soa
+        kept = _greedy(xs, ys, zs, self.radius**2, self.runs, self.cell_of, visit)
         return np.sort(self.order[kept])
 
 
@@ -127,6 +165,47 @@ def _cell_keys(points, lo, inv_cell, dims):
         iz = np.int64((points[i, 2] - lo[2]) * inv_cell) + 1
         keys[i] = (ix * dims[1] + iy) * dims[2] + iz
     return keys
+
+
+@njit(cache=True)
+def _bounds(points):
+    lo = np.empty(3)
+    hi = np.empty(3)
+    if len(points) == 0:
+        lo[:] = 0.0
+        hi[:] = 0.0
+        return lo, hi
+    for a in range(3):
+        lo[a] = points[0, a]
+        hi[a] = points[0, a]
+    for i in range(1, len(points)):
+        for a in range(3):
+            v = points[i, a]
+            if v < lo[a]:
+                lo[a] = v
+            elif v > hi[a]:
+                hi[a] = v
+    return lo, hi
+
+
+def _gather_py(points, order, keys):
+    # coordinates (as three arrays: the inner loops vectorise) and keys in cell order
+    n = len(order)
+    xs = np.empty(n)
+    ys = np.empty(n)
+    zs = np.empty(n)
+    sorted_keys = np.empty(n, dtype=np.int64)
+    for p in prange(n):
+        i = order[p]
+        xs[p] = points[i, 0]
+        ys[p] = points[i, 1]
+        zs[p] = points[i, 2]
+        sorted_keys[p] = keys[i]
+    return xs, ys, zs, sorted_keys
+
+
+_gather = njit(cache=True)(_gather_py)
+_gather_par = njit(cache=True, parallel=True)(_gather_py)
 
 
 @njit(cache=True)
@@ -163,46 +242,87 @@ def _runs(sorted_keys):
 
 
 @njit(cache=True)
-def _block_table(cells, steps):
-    # cells and the shifted targets are both sorted: one linear merge per offset
+def _run_table(cells, start, steps):
+    # For each cell and each of the 9 (dx, dy) offsets: the sorted points of the cells with
+    # keys t − 1, t, t + 1 (t = key + offset) as one run [begin, end). cells and the shifted
+    # targets are both sorted: one linear merge per offset.
     c = len(cells)
-    table = np.full((c, len(steps)), -1, dtype=np.int64)
+    table = np.empty((c, len(steps), 2), dtype=np.int32)
     for s in range(len(steps)):
         p = 0
         for j in range(c):
             target = cells[j] + steps[s]
-            while p < c and cells[p] < target:
+            while p < c and cells[p] < target - 1:
                 p += 1
-            if p < c and cells[p] == target:
-                table[j, s] = p
+            q = p
+            while q < c and cells[q] <= target + 1:
+                q += 1
+            table[j, s, 0] = start[p]
+            table[j, s, 1] = start[q]
     return table
 
 
-def _count_within_py(xs, ys, zs, r2, start, block, cell_of):
-    # coordinates as three arrays and a branch-free count: the inner loop vectorises (2x)
-    n = len(xs)
-    counts = np.zeros(n, dtype=np.int64)
-    for i in prange(n):
-        cell = cell_of[i]
-        x, y, z = xs[i], ys[i], zs[i]
-        c = 0
-        for s in range(block.shape[1]):
-            nb = block[cell, s]
-            if nb < 0:
-                continue
-            for j in range(start[nb], start[nb + 1]):
-                dx = xs[j] - x
-                dy = ys[j] - y
-                dz = zs[j] - z
-                c += (dx * dx + dy * dy + dz * dz) <= r2
-        counts[i] = c - 1
+_CELLS_PER_TASK = 64
+
+
+@njit(cache=True)
+def _pair_work(start, runs):
+    # distance evaluations of the counts: Σ over cells of its points × its candidates
+    total = 0
+    for c in range(len(start) - 1):
+        m = 0
+        for s in range(runs.shape[1]):
+            m += runs[c, s, 1] - runs[c, s, 0]
+        total += (start[c + 1] - start[c]) * m
+    return total
+
+
+def _count_cells_py(xs, ys, zs, r2, start, runs):
+    # Cell by cell: the points of the 27 cells around a cell are copied once into a small
+    # contiguous buffer, then every point of the cell counts over that buffer in one long,
+    # branch-free loop (it vectorises; the copy is shared by the ~10 points of the cell).
+    # Same arithmetic as a point-by-point scan, so the counts are identical.
+    n_cells = len(start) - 1
+    counts = np.empty(len(xs), dtype=np.int64)
+    n_tasks = (n_cells + _CELLS_PER_TASK - 1) // _CELLS_PER_TASK
+    for task in prange(n_tasks):
+        c0 = task * _CELLS_PER_TASK
+        c1 = min(n_cells, c0 + _CELLS_PER_TASK)
+        cap = 0
+        for c in range(c0, c1):
+            m = 0
+            for s in range(runs.shape[1]):
+                m += runs[c, s, 1] - runs[c, s, 0]
+            cap = max(cap, m)
+        bx = np.empty(cap)
+        by = np.empty(cap)
+        bz = np.empty(cap)
+        for c in range(c0, c1):
+            m = 0
+            for s in range(runs.shape[1]):
+                for j in range(runs[c, s, 0], runs[c, s, 1]):
+                    bx[m] = xs[j]
+                    by[m] = ys[j]
+                    bz[m] = zs[j]
+                    m += 1
+            for i in range(start[c], start[c + 1]):
+                x, y, z = xs[i], ys[i], zs[i]
+                k = 0
+                for j in range(m):
+                    dx = bx[j] - x
+                    dy = by[j] - y
+                    dz = bz[j] - z
+                    k += (dx * dx + dy * dy + dz * dz) <= r2
+                counts[i] = k - 1
     return counts
 
 
 @njit(cache=True)
-def _greedy(points, r2, start, block, cell_of, visit):
-    n = len(points)
-    dead = np.zeros(n, dtype=np.bool_)
+def _greedy(xs, ys, zs, r2, runs, cell_of, visit):
+    # Branch-free deletion: every point of the 9 runs within r of the kept centre is marked
+    # (marking a point already deleted changes nothing), so the inner loop vectorises.
+    n = len(xs)
+    dead = np.zeros(n, dtype=np.uint8)
     kept = np.empty(n, dtype=np.int64)
     m = 0
     for i in visit:
@@ -210,41 +330,31 @@ def _greedy(points, r2, start, block, cell_of, visit):
             continue
         kept[m] = i
         m += 1
-        dead[i] = True
         cell = cell_of[i]
-        x, y, z = points[i, 0], points[i, 1], points[i, 2]
-        for s in range(block.shape[1]):
-            nb = block[cell, s]
-            if nb < 0:
-                continue
-            for j in range(start[nb], start[nb + 1]):
-                if dead[j]:
-                    continue
-                dx = points[j, 0] - x
-                dy = points[j, 1] - y
-                dz = points[j, 2] - z
-                if dx * dx + dy * dy + dz * dz <= r2:
-                    dead[j] = True
+        x, y, z = xs[i], ys[i], zs[i]
+        for s in range(runs.shape[1]):
+            for j in range(runs[cell, s, 0], runs[cell, s, 1]):
+                dx = xs[j] - x
+                dy = ys[j] - y
+                dz = zs[j] - z
+                dead[j] |= dx * dx + dy * dy + dz * dz <= r2
     return kept[:m]
 
 
-def _nearest_within_py(points, r2, start, block, cell_of):
-    n = len(points)
+def _nearest_within_py(xs, ys, zs, r2, runs, cell_of):
+    n = len(xs)
     out = np.empty(n, dtype=np.float64)
     for i in prange(n):
         cell = cell_of[i]
-        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        x, y, z = xs[i], ys[i], zs[i]
         best = np.inf
-        for s in range(block.shape[1]):
-            nb = block[cell, s]
-            if nb < 0:
-                continue
-            for j in range(start[nb], start[nb + 1]):
+        for s in range(runs.shape[1]):
+            for j in range(runs[cell, s, 0], runs[cell, s, 1]):
                 if j == i:
                     continue
-                dx = points[j, 0] - x
-                dy = points[j, 1] - y
-                dz = points[j, 2] - z
+                dx = xs[j] - x
+                dy = ys[j] - y
+                dz = zs[j] - z
                 d = dx * dx + dy * dy + dz * dz
                 if d < best:
                     best = d
@@ -252,19 +362,79 @@ def _nearest_within_py(points, r2, start, block, cell_of):
     return out
 
 
+def _any_within_py(xs, ys, zs, r2, runs, cell_of):
+    n = len(xs)
+    found = np.zeros(n, dtype=np.uint8)
+    for i in prange(n):
+        cell = cell_of[i]
+        x, y, z = xs[i], ys[i], zs[i]
+        for s in range(runs.shape[1]):
+            hit = False
+            for j in range(runs[cell, s, 0], runs[cell, s, 1]):
+                dx = xs[j] - x
+                dy = ys[j] - y
+                dz = zs[j] - z
+                if j != i and dx * dx + dy * dy + dz * dz <= r2:
+                    hit = True
+                    break
+            if hit:
+                found[i] = 1
+                break
+    return found
+
+
+@njit(cache=True)
+def _max_nearest_within(xs, ys, zs, r2, runs, cell_of):
+    # running maximum m of the squared nearest distances; a point whose search meets a
+    # neighbour at d² ≤ m cannot raise it and stops there
+    n = len(xs)
+    lost = np.zeros(n, dtype=np.uint8)
+    m = 0.0
+    for i in range(n):
+        cell = cell_of[i]
+        x, y, z = xs[i], ys[i], zs[i]
+        best = np.inf
+        for s in range(runs.shape[1]):
+            for j in range(runs[cell, s, 0], runs[cell, s, 1]):
+                if j == i:
+                    continue
+                dx = xs[j] - x
+                dy = ys[j] - y
+                dz = zs[j] - z
+                d = dx * dx + dy * dy + dz * dz
+                if d < best:
+                    best = d
+                    if best <= m:
+                        break
+            if best <= m:
+                break
+        if best > r2:
+            lost[i] = 1
+        elif best > m:
+            m = best
+    return m, lost
+
+
 @njit(cache=True)
 def _visit_order(sorted_counts, order):
-    # sorted positions by decreasing count, ties by increasing original index
+    # sorted positions by decreasing count, ties by increasing original index: a stable
+    # counting sort over the original indices
     n = len(order)
-    counts = np.empty(n, dtype=np.int64)
     rank = np.empty(n, dtype=np.int64)
     for p in range(n):
-        counts[order[p]] = sorted_counts[p]
         rank[order[p]] = p
-    by_count = priority_order(counts)
+    top = sorted_counts.max() if n else 0
+    bucket = np.zeros(top + 2, dtype=np.int64)
+    for p in range(n):
+        bucket[top - sorted_counts[p] + 1] += 1
+    for k in range(1, top + 2):
+        bucket[k] += bucket[k - 1]
     visit = np.empty(n, dtype=np.int64)
-    for k in range(n):
-        visit[k] = rank[by_count[k]]
+    for i in range(n):
+        p = rank[i]
+        k = top - sorted_counts[p]
+        visit[bucket[k]] = p
+        bucket[k] += 1
     return visit
 
 
@@ -294,20 +464,17 @@ def _find(parent, i):
 
 
 @njit(cache=True)
-def _components(points, r2, start, block, cell_of):
-    n = len(points)
+def _components(xs, ys, zs, r2, runs, cell_of):
+    n = len(xs)
     parent = np.arange(n)
     for i in range(n):
         cell = cell_of[i]
-        x, y, z = points[i, 0], points[i, 1], points[i, 2]
-        for s in range(block.shape[1]):
-            nb = block[cell, s]
-            if nb < 0:
-                continue
-            for j in range(max(start[nb], i + 1), start[nb + 1]):
-                dx = points[j, 0] - x
-                dy = points[j, 1] - y
-                dz = points[j, 2] - z
+        x, y, z = xs[i], ys[i], zs[i]
+        for s in range(runs.shape[1]):
+            for j in range(max(runs[cell, s, 0], i + 1), runs[cell, s, 1]):
+                dx = xs[j] - x
+                dy = ys[j] - y
+                dz = zs[j] - z
                 if dx * dx + dy * dy + dz * dz <= r2:
                     a = _find(parent, i)
                     b = _find(parent, j)
@@ -331,7 +498,42 @@ def squared_distances(points, centre):
     return out
 
 
-_count_within = njit(cache=True)(_count_within_py)
-_count_within_par = njit(cache=True, parallel=True)(_count_within_py)
+def nearest_points(points, seed_points, k):
+    """For each seed, the ``k`` points nearest to it (ties: lower index first), sorted.
+
+    One pass computes every squared distance; a threshold taken from a regular subsample
+    keeps the selection to a few thousand candidates instead of partitioning all n.
+
+    Returns
+    -------
+    list of (k,) int arrays
+    """
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    n = len(points)
+    k = min(int(k), n)
+    out = []
+    step = max(1, n // 16384)
+    for seed in np.asarray(seed_points, dtype=np.float64).reshape(-1, 3):
+        d2 = squared_distances(points, seed)
+        cand = None
+        if step > 1:
+            sub = d2[::step]
+            q = int(np.ceil(1.5 * k / step)) + 8
+            if q < len(sub):
+                thr = np.partition(sub, q)[q]
+                cand = np.flatnonzero(d2 <= thr)
+                if len(cand) < k:
+                    cand = None
+        if cand is None:
+            cand = np.arange(n)
+        pick = np.lexsort((cand, d2[cand]))[:k]
+        out.append(np.sort(cand[pick]))
+    return out
+
+
+_count_cells = njit(cache=True)(_count_cells_py)
+_count_cells_par = njit(cache=True, parallel=True)(_count_cells_py)
+_any_within = njit(cache=True)(_any_within_py)
+_any_within_par = njit(cache=True, parallel=True)(_any_within_py)
 _nearest_within = njit(cache=True)(_nearest_within_py)
 _nearest_within_par = njit(cache=True, parallel=True)(_nearest_within_py)
