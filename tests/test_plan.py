@@ -5,6 +5,7 @@ determinism, atomic outputs, every program through LinuxCNC's rs274, verify agre
 import json
 import os
 import shutil
+from html import escape as html_escape
 from pathlib import Path
 
 import numpy as np
@@ -318,3 +319,125 @@ def test_stamp_puts_the_time_in_the_program_only(tmp_path, capsys):
                                      "--json"], capsys)
     assert code == 0
     assert json.loads(out)["max_overcut_mm"] == json.loads(plain_json)["max_overcut_mm"]
+
+
+@pytest.mark.parametrize("stem", ["twisted_wall", "drafted_cone"])
+def test_bundled_samples_are_within_both_bounds_by_default(planned, stem):
+    folder, result = planned[stem]
+    r = report_of(folder, stem)
+    assert r["undercut_tol_mm"] == pipeline.DEFAULT_UNDERCUT_TOL == 0.1
+    assert r["parameters"]["undercut_tol_mm"] == 0.1
+    d = r["deviation"]
+    assert d["overcut_within_tolerance"] and d["undercut_within_tolerance"]
+    assert r["within_tolerance"] is True and result.exit_code == 0
+    assert d["thickest_undercut"]["deviation_mm"] == r["max_undercut_mm"]
+
+
+def test_cli_default_undercut_tol_is_the_library_one():
+    from flankcam import cli
+
+    assert cli.PLAN_DEFAULT_UNDERCUT_TOL == pipeline.DEFAULT_UNDERCUT_TOL
+
+
+def test_tight_undercut_tol_makes_the_twisted_wall_out_of_tolerance(planned, tmp_path, capsys):
+    """The optimiser leaves ~0.078 mm (the measurement band) on the twisted wall: a 0.05 mm
+    undercut bound fails it — exit 4, files written, the report and summary name the undercut
+    and its (u, v); verify with the same bound agrees, with the default bound it passes."""
+    folder, _ = planned["twisted_wall"]
+    copy_sample(tmp_path, "twisted_wall.xyz")
+    argv = ["plan", "twisted_wall.xyz", "--tool-radius", "6", "--undercut-tol", "0.05",
+            "--no-compare"]
+    code, out, err = run_in(tmp_path, argv, capsys)
+    assert code == pipeline.EXIT_OUT_OF_TOLERANCE == 4, err
+    assert "undercut beyond the tolerance" in out.splitlines()[0]
+    r = report_of(tmp_path, "twisted_wall")
+    assert r["undercut_tol_mm"] == 0.05 and r["within_tolerance"] is False
+    assert 0.05 < r["max_undercut_mm"] < 0.1 and r["max_overcut_mm"] <= 0.01
+    assert r["deviation"]["overcut_within_tolerance"] is True
+    assert r["verdict"] == "planned, OUT OF TOLERANCE (undercut beyond the tolerance)"
+    w = r["deviation"]["thickest_undercut"]
+    note = f"OUT OF TOLERANCE: undercut {r['max_undercut_mm']:.4f} mm > 0.05 mm"
+    assert any(n.startswith(note) and f"u={w['u']:.3f}, v={w['v']:.3f}" in n for n in r["notes"])
+    assert any("measurement band" in n and "--confidence" in n for n in r["notes"])
+    line = next(ln for ln in out.splitlines() if ln.strip().startswith("max undercut"))
+    assert "EXCEEDED" in line and f"u={w['u']:.3f}" in line
+    html = (tmp_path / "twisted_wall.report.html").read_text()
+    assert "undercut beyond the tolerance" in html and html_escape(note) in html
+    assert (tmp_path / "twisted_wall.ngc").is_file()  # planned: the files are written
+    # same geometry as the default plan: only the verdict moved
+    assert r["max_undercut_mm"] == report_of(folder, "twisted_wall")["max_undercut_mm"]
+    verify = ["verify", "twisted_wall.ngc", "--post", pipeline.DEFAULT_POST, "--surface",
+              "twisted_wall.surface.json", "--json"]
+    code, out, _ = run_in(tmp_path, verify + ["--undercut-tol", "0.05"], capsys)
+    assert code == 4 and json.loads(out)["within_tolerance"] is False
+    code, out, _ = run_in(tmp_path, verify, capsys)
+    assert code == 0
+
+
+def test_stock_does_not_move_the_undercut_bound(tmp_path, capsys):
+    """--stock is removed in --passes radial passes, the last finishing to the surface: the
+    program's undercut is the finish pass's, so the bound stays --undercut-tol (a bound of
+    stock + tol would let a program that never reaches the wall pass)."""
+    copy_sample(tmp_path, "drafted_cone.xyz")
+    code, out, err = run_in(tmp_path, ["plan", "drafted_cone.xyz", "--tool-radius", "6",
+                                       "--stock", "0.5", "--passes", "2", "--no-compare",
+                                       "--json"], capsys)
+    assert code == 0, err
+    s = json.loads(out)
+    assert s["max_undercut_mm"] < 0.01 and s["undercut_tol_mm"] == 0.1
+    r = report_of(tmp_path, "drafted_cone")
+    assert [p["radial_offset_mm"] for p in r["machining"]["passes"]] == [0.25, 0.0]
+
+
+def test_strategy_table_is_on_one_basis(planned):
+    """Every row of the table is its planned path measured by envelope_deviation against the
+    rebuilt surface on the report's grid, and with the one band of the interval table."""
+    from flankcam.toolpath import envelope_deviation, plan_toolpath
+
+    folder, result = planned["twisted_wall"]
+    r = report_of(folder, "twisted_wall")
+    m = r["machining"]
+    rows = {c["strategy"]: c for c in m["comparison"]}
+    band_rows = [(q["u"], q["prediction_half_width_mm"]) for q in m["intervals"]["rules"]
+                 if q["prediction_half_width_mm"] is not None]
+    bu, bh = np.array(band_rows).T
+    nu, nv = r["deviation"]["samples"]
+    meta = result.toolpath.meta
+    for name in ("spo", "dpo", "rails", "optimized"):
+        if name == "optimized":
+            tp = result.toolpath
+        else:
+            tp, _ = plan_toolpath(result.patch, result.toolpath.cutter, name,
+                                  chord_tol=meta["chord_tol_mm"], safe_z=meta["safe_z_mm"],
+                                  clearance=meta["clearance_mm"], on_overcut="report")
+        env = envelope_deviation(result.patch, tp, nu=nu, nv=nv)
+        row = rows[name]
+        assert row["max_overcut_mm"] == pytest.approx(env.max_overcut, abs=1e-6), name
+        assert row["max_undercut_mm"] == pytest.approx(env.max_undercut, abs=1e-6), name
+        b = np.interp(env.u, bu, bh)[:, None]
+        assert row["max_overcut_with_band_mm"] == pytest.approx(
+            max(0.0, -(env.deviation - b).min()), abs=1e-6), name
+        assert row["max_undercut_with_band_mm"] == pytest.approx(
+            (env.deviation + b).max(), abs=1e-6), name
+        assert row["band_in_positioning"] is (name == "optimized")
+        assert row["within_tolerance"] is (env.max_overcut <= 0.01 + 1e-9
+                                           and env.max_undercut <= 0.1 + 1e-9)
+    # the chosen row's band overcut is the one plan_toolpath measured itself: the same band
+    # (the table's from the report's rows, rounded to 0.1 µm)
+    assert rows["optimized"]["max_overcut_with_band_mm"] == pytest.approx(
+        m["max_overcut_with_band_mm"], abs=2e-6)
+    # on this basis the trade-off reads: the exact offsets overcut by about the band when the
+    # band is counted; optimized, placed by the band, does not, and leaves it as undercut
+    band = m["intervals"]["max_prediction_half_width_mm"]
+    for name in ("spo", "dpo", "rails"):
+        assert rows[name]["max_overcut_with_band_mm"] > 0.5 * band > 0.01
+    assert rows["optimized"]["max_overcut_with_band_mm"] <= 0.01
+    assert rows["optimized"]["max_undercut_mm"] > 0.5 * band
+    # the HTML table shows these numbers and says what they are measured against
+    html = (folder / "twisted_wall.report.html").read_text()
+    assert "one basis for every row" in html and "placed by the band" in html
+    for c in m["comparison"]:
+        for key in ("max_overcut_mm", "max_undercut_mm", "max_overcut_with_band_mm",
+                    "max_undercut_with_band_mm"):
+            assert f"{c[key]:.4f}" in html
+    assert "comparison_band_points" not in m and "one measurement band" in m["comparison_basis"]

@@ -149,3 +149,39 @@ def test_report_renders_in_headless_chromium(wall, tmp_path):
     proc = run_chromium(exe, "--dump-dom", "--virtual-time-budget=5000", url)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert 'data-images-loaded="3/3"' in proc.stdout
+
+
+def test_html_of_an_undercut_out_of_tolerance_report_names_the_side(wall):
+    """The same plan judged with a 0.05 mm undercut bound (it leaves ~0.078 mm): the verdict,
+    the headline table and the notes name the undercut and its point."""
+    from flankcam.report.build import verdict_text
+
+    _, result, _ = wall
+    rep = json.loads(json.dumps(result.report))
+    d = pipeline._deviation_summary(result.deviation, 0.01, 0.05)
+    assert d["overcut_within_tolerance"] and not d["undercut_within_tolerance"]
+    rep.update(deviation=d, within_tolerance=False, undercut_tol_mm=0.05, exit_code=4,
+               verdict=verdict_text(4, d), notes=pipeline.tolerance_notes(d))
+    html = render_html(rep, {}, date="2026-01-02")
+    assert "class='verdict bad'" in html
+    assert "planned, OUT OF TOLERANCE (undercut beyond the tolerance)" in html
+    row = re.search(r"<tr><td class=l>max undercut \(material left\)</td>(.*?)</tr>", html)
+    assert row and "0.0500 mm" in row.group(1) and "NO" in row.group(1)
+    t = d["thickest_undercut"]
+    assert f"u={t['u']:.4f}, v={t['v']:.4f}" in html
+    assert f"u={t['u']:.3f}, v={t['v']:.3f}" in html  # the note
+    both = dict(d, overcut_within_tolerance=False)
+    assert verdict_text(4, both).endswith("(overcut and undercut beyond the tolerance)")
+
+
+def test_pictures_mark_the_undercut_tolerance_when_it_matters():
+    u, v = np.linspace(0, 1, 41), np.linspace(0, 1, 11)
+    big = DeviationMap(u, v, np.outer(np.linspace(0.0, 0.03, 41), np.ones(11)),
+                       np.zeros((41, 11, 3)))
+    small = DeviationMap(u, v, big.deviation * 0.01, big.points)
+    # undercut reaching the bound: a dotted line (and contour) that changes the picture
+    assert figures.along_u_png(big, 0.01, undercut_tol=0.02) != figures.along_u_png(big, 0.01)
+    assert (figures.deviation_png(big, 0.01, undercut_tol=0.02)
+            != figures.deviation_png(big, 0.01))
+    # far below it: left out (it would only squash the scale)
+    assert figures.along_u_png(small, 0.01, undercut_tol=0.1) == figures.along_u_png(small, 0.01)

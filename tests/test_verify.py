@@ -83,3 +83,66 @@ def test_verify_bad_inputs_are_one_line(cone, tmp_path, capsys):
         lines = err.strip().splitlines()
         assert len(lines) == 1 and word in lines[0] and "Traceback" not in err
         assert out == ""
+
+
+def test_a_program_that_misses_the_face_is_out_of_tolerance(cone, tmp_path, capsys):
+    """The wrong-dialect case of docs/reliability.md: the cone's comment-free Fanuc A/C program
+    read as LinuxCNC (its A sign is the opposite) sweeps the cutter past the face. No overcut, so
+    an overcut-only verdict passed it (exit 0); the undercut bound fails it, naming the side."""
+    folder, result, paths = cone
+    origin = result.report["post"]["origin"]
+    text, _ = pipeline.post_with_facts(result.toolpath, load_post("fanuc-30i-ac-trt"), origin,
+                                       {"comments": False}, "CONE")
+    (tmp_path / "bare.nc").write_text(text)
+    shutil.copy(paths["surface"], tmp_path / "s.json")
+    base = ["verify", "bare.nc", "--post", "linuxcnc-xyzac-trt", "--surface", "s.json",
+            "--tool-radius", "6"]
+    code, out, err = run_in(tmp_path, base + ["--json"], capsys)
+    assert code == pipeline.EXIT_OUT_OF_TOLERANCE == 4, err
+    v = json.loads(out)
+    assert v["max_overcut_mm"] <= v["overcut_tol_mm"]  # the overcut side alone would pass
+    assert v["max_undercut_mm"] > 60.0 and v["undercut_tol_mm"] == pipeline.DEFAULT_UNDERCUT_TOL
+    assert v["within_tolerance"] is False
+    assert v["deviation"]["undercut_within_tolerance"] is False
+    assert v["deviation"]["overcut_within_tolerance"] is True
+    w = v["deviation"]["thickest_undercut"]
+    assert w["deviation_mm"] == v["max_undercut_mm"]
+    assert any(n.startswith("OUT OF TOLERANCE: undercut") and f"u={w['u']:.3f}" in n
+               for n in v["notes"])
+    # the terminal summary names the side and the point
+    code, out, err = run_in(tmp_path, base, capsys)
+    assert code == 4
+    line = next(ln for ln in out.splitlines() if ln.strip().startswith("max undercut"))
+    assert "EXCEEDED" in line and f"u={w['u']:.3f}, v={w['v']:.3f}" in line
+    over = next(ln for ln in out.splitlines() if ln.strip().startswith("max overcut"))
+    assert over.endswith(": ok)")
+    # a bound above the miss lets it through: the undercut bound is what decides
+    code, out, _ = run_in(tmp_path, base + ["--json", "--undercut-tol", "100"], capsys)
+    assert code == 0 and json.loads(out)["within_tolerance"] is True
+
+
+def test_a_program_moved_off_the_face_is_out_of_tolerance(cone, capsys):
+    """The plan's own program with program zero 3 mm off (as if set up on the wrong datum):
+    the cutter stands back from the wall; verify says undercut, and where."""
+    folder, result, paths = cone
+    o = result.report["post"]["origin"]
+    n = result.report["recognition"]["tool_side"]["tool_side_normal"]
+    shifted = ",".join(f"{c + 3.0 * k:.4f}" for c, k in zip(o, n, strict=True))
+    code, out, _ = run_in(folder, ["verify", paths["program"].name, "--post",
+                                   pipeline.DEFAULT_POST, "--surface", paths["surface"].name,
+                                   f"--origin={shifted}", "--json"], capsys)
+    v = json.loads(out)
+    assert code == 4 and v["within_tolerance"] is False
+    assert 2.5 < v["max_undercut_mm"] < 3.5 and v["max_overcut_mm"] == 0.0
+    assert any("undercut" in ln and "u=" in ln for ln in v["notes"])
+
+
+def test_verify_json_carries_both_bounds(cone, capsys):
+    folder, result, paths = cone
+    code, out, _ = run_in(folder, ["verify", paths["program"].name, "--post",
+                                   pipeline.DEFAULT_POST, "--surface", paths["surface"].name,
+                                   "--undercut-tol", "0.05", "--json"], capsys)
+    v = json.loads(out)
+    assert code == 0 and v["undercut_tol_mm"] == 0.05 and v["overcut_tol_mm"] == 0.01
+    assert v["within_tolerance"] is True
+    assert v["max_undercut_mm"] == result.report["max_undercut_mm"]
