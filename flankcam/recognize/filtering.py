@@ -90,7 +90,7 @@ def neighbour_counts(points, radius, tree=None):
     return tree.query_ball_point(points, radius, return_length=True, workers=-1) - 1
 
 
-def decimate(points, radius, tree=None, method="auto", batch=512, progress=None):
+def decimate(points, radius, tree=None, method="auto", batch=512, progress=None, origin=None):
     """Greedy sphere decimation (paper §3): densest centres first, keep only the centres.
 
     Sequentially: take the undeleted point with the most neighbours within r (ties: the
@@ -106,6 +106,9 @@ def decimate(points, radius, tree=None, method="auto", batch=512, progress=None)
         it over ``cKDTree`` queries in exact batches (slower; used when the grid cannot
         address the cloud, e.g. survey coordinates with a tiny radius). Both give the same
         centres. ``auto`` picks ``grid`` when it can.
+    origin : (3,) float, optional
+        Subtracted from the points before any distance (survey coordinates keep their
+        precision) — as if ``points - origin`` were given, without that copy of the cloud.
 
     Returns
     -------
@@ -114,13 +117,15 @@ def decimate(points, radius, tree=None, method="auto", batch=512, progress=None)
     """
     if method not in ("auto", "grid", "tree"):
         raise ValueError(f"`method` must be one of 'auto', 'grid', 'tree', got {method!r}")
-    grid = Grid(points, radius) if method == "grid" else (
-        Grid.build(points, radius) if method == "auto" else None)
+    grid = Grid(points, radius, origin=origin) if method == "grid" else (
+        Grid.build(points, radius, origin=origin) if method == "auto" else None)
     if grid is not None:
         kept = grid.decimate()
         if progress is not None:
             progress.update(len(points))
         return kept
+    if origin is not None:
+        points = points - origin
     return _decimate_tree(points, radius, tree=tree, batch=batch, progress=progress)
 
 
@@ -192,7 +197,7 @@ def _delete_spheres(tree, centres, radius, counts, dead):
 # --------------------------------------------------------------------------- step 1
 
 
-def knee_radius(points, rng, sample_size=DEFAULT_KNEE_SAMPLE):
+def knee_radius(points, rng, sample_size=DEFAULT_KNEE_SAMPLE, origin=None):
     """Sphere radius at the knee of the remaining-count curve (see the module docstring).
 
     Parameters
@@ -202,6 +207,8 @@ def knee_radius(points, rng, sample_size=DEFAULT_KNEE_SAMPLE):
         Chooses the crop seeds (the only randomness of the filter).
     sample_size : int
         Points the curve is counted on (all points when n is smaller).
+    origin : (3,) float, optional
+        Subtracted from the points first (see :func:`decimate`).
 
     Returns
     -------
@@ -214,14 +221,15 @@ def knee_radius(points, rng, sample_size=DEFAULT_KNEE_SAMPLE):
         Median nearest-neighbour spacing s of the sample, mm.
     """
     n = len(points)
+    origin = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
     if n <= sample_size:
-        sample = points
+        sample = points - origin
     else:
         crops = 4
         per_crop = sample_size // crops
-        picked = nearest_points(points, points[rng.choice(n, size=crops, replace=False)],
-                                per_crop)
-        sample = points[np.unique(np.concatenate(picked))]
+        seeds = points[rng.choice(n, size=crops, replace=False)] - origin
+        picked = nearest_points(points, seeds, per_crop, origin=origin)
+        sample = points[np.unique(np.concatenate(picked))] - origin
     stree = _tree(sample)
     d, _ = stree.query(sample, k=2, workers=1)  # threads cost more than they give here
     nn = d[:, 1]
@@ -389,12 +397,11 @@ def filter_cloud(
     bar = Progress("filter", n, enabled=True) if show else NullProgress()
     # centre internally: survey-size coordinates keep their precision in the distance sums
     origin = np.median(points[:: max(1, n // 1000)], axis=0)
-    local = points - origin
 
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
     if radius is None:
-        radius, radii, remaining, used, _ = knee_radius(local, rng, knee_sample)
+        radius, radii, remaining, used, _ = knee_radius(points, rng, knee_sample, origin=origin)
         chosen = True
     else:
         radii = np.zeros(0)
@@ -404,7 +411,7 @@ def filter_cloud(
     timings["knee"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    centres = decimate(local, radius, method=method, progress=bar)
+    centres = decimate(points, radius, method=method, progress=bar, origin=origin)
     timings["decimation"] = time.perf_counter() - t0
     bar.close()
 
@@ -422,12 +429,12 @@ def filter_cloud(
         )
 
     t0 = time.perf_counter()
-    keep_single = single_noise(local[centres], k)
+    keep_single = single_noise(points[centres] - origin, k)
     after_single = centres[keep_single]
     timings["single_noise"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    labels, sizes, max_dmin = chains(local[after_single], hint=k)
+    labels, sizes, max_dmin = chains(points[after_single] - origin, hint=k)
     final = after_single[labels == 0] if len(after_single) else after_single
     timings["multi_noise"] = time.perf_counter() - t0
 

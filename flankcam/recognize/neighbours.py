@@ -32,8 +32,7 @@ def grid_available(points, radius, bounds=None):
     """
     if len(points) == 0:
         return True
-    lo, hi = _bounds(np.ascontiguousarray(points, dtype=np.float64)) if bounds is None \
-        else bounds
+    lo, hi = _bounds_of(points) if bounds is None else bounds
     return bool(np.all((hi - lo) / radius + 3 < _MAX_DIM))
 
 
@@ -53,36 +52,42 @@ class Grid:
         Cell of each sorted point.
     """
 
-    def __init__(self, points, radius, bounds=None):
+    def __init__(self, points, radius, bounds=None, origin=None):
         points = np.ascontiguousarray(points, dtype=np.float64)
+        origin = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
         self.radius = float(radius)
-        lo, hi = _bounds(points) if bounds is None else bounds
+        lo, hi = _bounds_of(points) if bounds is None else bounds
         dims = ((hi - lo) * (1.0 / self.radius)).astype(np.int64) + 3
-        keys = _cell_keys(points, lo, 1.0 / self.radius, dims)
+        big = len(points) >= PARALLEL_MIN
+        keys = (_cell_keys_par if big else _cell_keys)(points, lo, 1.0 / self.radius, dims)
         if int(np.prod(dims, dtype=np.float64)) <= 4 * len(points) + 1024:
             self.order = _counting_sort(keys, int(np.prod(dims)))
         else:
             self.order = np.argsort(keys)
         # cache locality: the kernels scan cells as contiguous runs of sorted points; the
         # counts read the coordinates as three arrays (their inner loop vectorises)
-        gather = _gather_par if len(points) >= PARALLEL_MIN else _gather
-        xs, ys, zs, sorted_keys = gather(points, self.order, keys)
+        gather = _gather_par if big else _gather
+        xs, ys, zs, sorted_keys = gather(points, self.order, keys, origin)
         self._soa = (xs, ys, zs)
         cells, self.start, self.cell_of = _runs(sorted_keys)
         if len(points) >= 2**31:
             raise ValueError("the grid addresses at most 2**31 - 1 points")
         steps = np.array([dx * dims[1] + dy for dx in (-1, 0, 1) for dy in (-1, 0, 1)],
                          dtype=np.int64) * dims[2]
-        self.runs = _run_table(cells, self.start, steps)
+        self.runs = (_run_table_par if big else _run_table)(cells, self.start, steps)
 
     @classmethod
-    def build(cls, points, radius):
-        """The grid of ``points`` at ``radius``, or None when it cannot address them."""
+    def build(cls, points, radius, origin=None):
+        """The grid of ``points`` at ``radius``, or None when it cannot address them.
+
+        ``origin`` is subtracted from the coordinates the kernels compare (as if the grid
+        were built on ``points − origin``).
+        """
         points = np.ascontiguousarray(points, dtype=np.float64)
-        bounds = _bounds(points)
-        if not grid_available(points, radius, bounds):
+        box = _bounds_of(points)
+        if not grid_available(points, radius, box):
             return None
-        return cls(points, radius, bounds)
+        return cls(points, radius, box, origin)
 
     def _sorted_counts(self):
         parallel = len(self.order) >= PARALLEL_MIN or _pair_work(self.start, self.runs) \
@@ -155,11 +160,10 @@ class Grid:
         return np.sort(self.order[kept])
 
 
-@njit(cache=True)
-def _cell_keys(points, lo, inv_cell, dims):
+def _cell_keys_py(points, lo, inv_cell, dims):
     n = len(points)
     keys = np.empty(n, dtype=np.int64)
-    for i in range(n):
+    for i in prange(n):
         ix = np.int64((points[i, 0] - lo[0]) * inv_cell) + 1
         iy = np.int64((points[i, 1] - lo[1]) * inv_cell) + 1
         iz = np.int64((points[i, 2] - lo[2]) * inv_cell) + 1
@@ -188,8 +192,31 @@ def _bounds(points):
     return lo, hi
 
 
-def _gather_py(points, order, keys):
-    # coordinates (as three arrays: the inner loops vectorise) and keys in cell order
+@njit(cache=True, parallel=True)
+def _bounds_par(points):
+    n = len(points)
+    x0 = y0 = z0 = np.inf
+    x1 = y1 = z1 = -np.inf
+    for i in prange(n):
+        x0 = min(x0, points[i, 0])
+        y0 = min(y0, points[i, 1])
+        z0 = min(z0, points[i, 2])
+        x1 = max(x1, points[i, 0])
+        y1 = max(y1, points[i, 1])
+        z1 = max(z1, points[i, 2])
+    return np.array([x0, y0, z0]), np.array([x1, y1, z1])
+
+
+def _bounds_of(points):
+    """(lo, hi): the bounding box of ``points`` (n, 3), compiled (parallel for large n)."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    if len(points) >= PARALLEL_MIN:
+        return _bounds_par(points)
+    return _bounds(points)
+
+
+def _gather_py(points, order, keys, origin):
+    # coordinates − origin (as three arrays: the inner loops vectorise) and keys, cell order
     n = len(order)
     xs = np.empty(n)
     ys = np.empty(n)
@@ -197,9 +224,9 @@ def _gather_py(points, order, keys):
     sorted_keys = np.empty(n, dtype=np.int64)
     for p in prange(n):
         i = order[p]
-        xs[p] = points[i, 0]
-        ys[p] = points[i, 1]
-        zs[p] = points[i, 2]
+        xs[p] = points[i, 0] - origin[0]
+        ys[p] = points[i, 1] - origin[1]
+        zs[p] = points[i, 2] - origin[2]
         sorted_keys[p] = keys[i]
     return xs, ys, zs, sorted_keys
 
@@ -241,14 +268,13 @@ def _runs(sorted_keys):
     return cells[: c + 1].copy(), start[: c + 2].copy(), cell_of
 
 
-@njit(cache=True)
-def _run_table(cells, start, steps):
+def _run_table_py(cells, start, steps):
     # For each cell and each of the 9 (dx, dy) offsets: the sorted points of the cells with
     # keys t − 1, t, t + 1 (t = key + offset) as one run [begin, end). cells and the shifted
     # targets are both sorted: one linear merge per offset.
     c = len(cells)
     table = np.empty((c, len(steps), 2), dtype=np.int32)
-    for s in range(len(steps)):
+    for s in prange(len(steps)):
         p = 0
         for j in range(c):
             target = cells[j] + steps[s]
@@ -486,20 +512,21 @@ def _components(xs, ys, zs, r2, runs, cell_of):
 
 
 @njit(cache=True, parallel=True)
-def squared_distances(points, centre):
-    """|p − centre|² for every point; (n,) float."""
+def squared_distances(points, centre, origin):
+    """|(p − origin) − centre|² for every point; (n,) float."""
     n = len(points)
     out = np.empty(n, dtype=np.float64)
     for i in prange(n):
-        dx = points[i, 0] - centre[0]
-        dy = points[i, 1] - centre[1]
-        dz = points[i, 2] - centre[2]
+        dx = (points[i, 0] - origin[0]) - centre[0]
+        dy = (points[i, 1] - origin[1]) - centre[1]
+        dz = (points[i, 2] - origin[2]) - centre[2]
         out[i] = dx * dx + dy * dy + dz * dz
     return out
 
 
-def nearest_points(points, seed_points, k):
-    """For each seed, the ``k`` points nearest to it (ties: lower index first), sorted.
+def nearest_points(points, seed_points, k, origin=None):
+    """For each seed, the ``k`` points of ``points − origin`` nearest to it (ties: lower
+    index first), sorted.
 
     One pass computes every squared distance; a threshold taken from a regular subsample
     keeps the selection to a few thousand candidates instead of partitioning all n.
@@ -509,12 +536,13 @@ def nearest_points(points, seed_points, k):
     list of (k,) int arrays
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
+    origin = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
     n = len(points)
     k = min(int(k), n)
     out = []
     step = max(1, n // 16384)
     for seed in np.asarray(seed_points, dtype=np.float64).reshape(-1, 3):
-        d2 = squared_distances(points, seed)
+        d2 = squared_distances(points, seed, origin)
         cand = None
         if step > 1:
             sub = d2[::step]
@@ -533,6 +561,10 @@ def nearest_points(points, seed_points, k):
 
 _count_cells = njit(cache=True)(_count_cells_py)
 _count_cells_par = njit(cache=True, parallel=True)(_count_cells_py)
+_cell_keys = njit(cache=True)(_cell_keys_py)
+_cell_keys_par = njit(cache=True, parallel=True)(_cell_keys_py)
+_run_table = njit(cache=True)(_run_table_py)
+_run_table_par = njit(cache=True, parallel=True)(_run_table_py)
 _any_within = njit(cache=True)(_any_within_py)
 _any_within_par = njit(cache=True, parallel=True)(_any_within_py)
 _nearest_within = njit(cache=True)(_nearest_within_py)
