@@ -106,10 +106,47 @@ def gap_score(q):
     return float(gb.sum() / rng), float(0.5 * typical)
 
 
+def gap_scores(q_points, dirs, chunk=128):
+    """:func:`gap_score` (the score only) of the projections on many directions at once.
+
+    Parameters
+    ----------
+    q_points : (n, 3) float
+    dirs : (k, 3) float
+
+    Returns
+    -------
+    (k,) float
+    """
+    out = np.zeros(len(dirs))
+    if len(q_points) < 4:
+        return out
+    for lo in range(0, len(dirs), chunk):
+        q = np.sort(dirs[lo:lo + chunk] @ q_points.T, axis=1)
+        g = np.diff(q, axis=1)
+        rng = q[:, -1] - q[:, 0]
+        med = _row_medians(g)
+        tau = np.where(med > 0, 8.0 * med, 1e-9 * rng)
+        big = g > tau[:, None]
+        total = np.where(big, g, 0.0).sum(axis=1)
+        ok = (rng > 0) & (big.sum(axis=1) >= 3)
+        out[lo:lo + chunk] = np.where(ok, total / np.where(rng > 0, rng, 1.0), 0.0)
+    return out
+
+
+def _row_medians(g):
+    """``np.median(g, axis=1)`` by one partition (np.median's axis path is several × slower)."""
+    k = g.shape[1]
+    h = k // 2
+    if k % 2:
+        return np.partition(g, h, axis=1)[:, h]
+    part = np.partition(g, (h - 1, h), axis=1)
+    return 0.5 * (part[:, h - 1] + part[:, h])
+
+
 def _circle_scores(q_points, e1, e2, angles):
     dirs = np.cos(angles)[:, None] * e1 + np.sin(angles)[:, None] * e2
-    scores = np.array([gap_score(q_points @ d)[0] for d in dirs])
-    return dirs, scores
+    return dirs, gap_scores(q_points, dirs)
 
 
 def _local_search(q_points, w0, half_deg, step_deg):
@@ -121,7 +158,7 @@ def _local_search(q_points, w0, half_deg, step_deg):
     a, b = np.meshgrid(offs, offs, indexing="ij")
     dirs = w0 + a.reshape(-1, 1) * t1 + b.reshape(-1, 1) * t2
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-    scores = np.array([gap_score(q_points @ d)[0] for d in dirs])
+    scores = gap_scores(q_points, dirs)
     i = int(np.argmax(scores))
     return float(scores[i]), dirs[i]
 

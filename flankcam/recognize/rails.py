@@ -42,17 +42,76 @@ def bezier_basis(degree, u, der=0):
 
 
 def _bernstein(n, u):
-    """Bernstein basis by the de Casteljau recurrence (same values as ``model.bernstein``)."""
+    """Bernstein basis C(n, i)·uⁱ·(1 − u)ⁿ⁻ⁱ, (m, n + 1); powers by running products (O(n)
+    vector operations; same values as ``model.bernstein`` to rounding)."""
     m = len(u)
-    out = np.zeros((m, n + 1))
-    out[:, 0] = 1.0
+    pu = np.empty((n + 1, m))
+    pw = np.empty((n + 1, m))
+    pu[0] = 1.0
+    pw[0] = 1.0
     w = 1.0 - u
     for k in range(1, n + 1):
-        out[:, k] = u * out[:, k - 1]
-        for i in range(k - 1, 0, -1):
-            out[:, i] = w * out[:, i] + u * out[:, i - 1]
-        out[:, 0] *= w
+        np.multiply(pu[k - 1], u, out=pu[k])
+        np.multiply(pw[k - 1], w, out=pw[k])
+    pu *= pw[::-1]
+    pu *= _binomials(n)[:, None]
+    return pu.T
+
+
+def _binomials(n):
+    out = np.ones(n + 1)
+    for i in range(1, n + 1):
+        out[i] = out[i - 1] * (n - i + 1) / i
     return out
+
+
+def bspline_basis(knots, degree, u, der=0):
+    """B-spline basis (or its ``der``-th derivative) at ``u``; (m, len(knots) − degree − 1).
+
+    Cox–de Boor on each point's knot span (The NURBS Book, A2.2), vectorised over the points;
+    a parameter outside the knot range takes the polynomial of the end span (extrapolation,
+    as ``scipy.interpolate.BSpline(..., extrapolate=True)``). Derivatives by the difference
+    relation N′_{i,p} = p/(t_{i+p} − t_i)·N_{i,p−1} − p/(t_{i+p+1} − t_{i+1})·N_{i+1,p−1}.
+    """
+    t = np.asarray(knots, dtype=np.float64)
+    u = np.asarray(u, dtype=np.float64).ravel()
+    p = int(degree)
+    size = len(t) - p - 1
+    if der > p:
+        return np.zeros((len(u), size))
+    m = len(u)
+    span = np.clip(np.searchsorted(t, u, side="right") - 1, p, size - 1)
+    q = p - der
+    # Local basis of degree q on the span, N_{span−q .. span, q}, one row per function.
+    local = np.empty((q + 1, m))
+    local[0] = 1.0
+    left = [None] + [u - t[span + 1 - j] for j in range(1, q + 1)]
+    right = [None] + [t[span + j] - u for j in range(1, q + 1)]
+    for j in range(1, q + 1):
+        saved = np.zeros(m)
+        for r in range(j):
+            den = right[r + 1] + left[j - r]
+            temp = local[r] / np.where(den != 0.0, den, 1.0)
+            local[r] = saved + right[r + 1] * temp
+            saved = left[j - r] * temp
+        local[j] = saved
+    n_q = len(t) - q - 1
+    full = np.zeros((m, n_q))
+    first = np.arange(m) * n_q + span - q
+    flat = full.reshape(-1)
+    for r in range(q + 1):
+        flat[first + r] = local[r]
+    # Raise back to degree p through the derivative relation, one degree at a time.
+    for k in range(q + 1, p + 1):
+        n_k = len(t) - k - 1
+        trans = np.zeros((n_k + 1, n_k))
+        i = np.arange(n_k)
+        d0 = t[i + k] - t[i]
+        d1 = t[i + k + 1] - t[i + 1]
+        trans[i, i] = np.where(d0 > 0, k / np.where(d0 > 0, d0, 1.0), 0.0)
+        trans[i + 1, i] = -np.where(d1 > 0, k / np.where(d1 > 0, d1, 1.0), 0.0)
+        full = full @ trans
+    return full
 
 
 def clamped_uniform_knots(degree, spans):
@@ -105,10 +164,7 @@ class RailBasis:
         u = np.asarray(u, dtype=np.float64).ravel()
         if self.kind == "bezier":
             return bezier_basis(self.degree, u, der)
-        from scipy.interpolate import BSpline
-
-        spline = BSpline(np.asarray(self.knots), np.eye(self.size), self.degree, extrapolate=True)
-        return spline(u, nu=der) if der else spline(u)
+        return bspline_basis(np.asarray(self.knots), self.degree, u, der)
 
     def rail(self, control_points):
         """The :class:`~flankcam.model.Rail` with these control points (size, 3)."""

@@ -68,27 +68,49 @@ def project_with(points, terms, u, v, steps=4, u_limits=(-0.25, 1.25)):
     u = np.array(u, dtype=np.float64)
     v = np.array(v, dtype=np.float64)
     for _ in range(steps):
-        s, su, sv, suu, suv = terms(u, v)
-        r = s - points
-        g1 = np.einsum("ij,ij->i", su, r)
-        g2 = np.einsum("ij,ij->i", sv, r)
-        h11 = np.einsum("ij,ij->i", su, su) + np.einsum("ij,ij->i", suu, r)
-        h12 = np.einsum("ij,ij->i", su, sv) + np.einsum("ij,ij->i", suv, r)
-        h22 = np.einsum("ij,ij->i", sv, sv)
-        det = h11 * h22 - h12**2
-        bad = (det <= 1e-12 * (h11 * h22 + 1e-300)) | (h11 <= 0)
-        if np.any(bad):  # Gauss–Newton where the full Hessian is not positive definite
-            h11 = np.where(bad, np.einsum("ij,ij->i", su, su), h11)
-            h12 = np.where(bad, np.einsum("ij,ij->i", su, sv), h12)
-            det = h11 * h22 - h12**2
-        det = np.where(np.abs(det) > 1e-300, det, 1e-300)
-        du = -(h22 * g1 - h12 * g2) / det
-        dv = -(h11 * g2 - h12 * g1) / det
-        # Keep a step from jumping across the patch (a far foot point is a wrong one).
-        du = np.clip(du, -0.25, 0.25)
-        u = np.clip(u + du, *u_limits)
-        v = v + dv
+        u, v = newton_step(points, *terms(u, v), u, v, u_limits)
     return u, v
+
+
+def newton_step(points, s, su, sv, suu, suv, u, v, u_limits=(-0.25, 1.25)):
+    """One Newton step of the foot points (u, v) on |S(u, v) − p|², given the terms at (u, v)."""
+    r = s - points
+    g1 = np.einsum("ij,ij->i", su, r)
+    g2 = np.einsum("ij,ij->i", sv, r)
+    h11 = np.einsum("ij,ij->i", su, su) + np.einsum("ij,ij->i", suu, r)
+    h12 = np.einsum("ij,ij->i", su, sv) + np.einsum("ij,ij->i", suv, r)
+    h22 = np.einsum("ij,ij->i", sv, sv)
+    det = h11 * h22 - h12**2
+    bad = (det <= 1e-12 * (h11 * h22 + 1e-300)) | (h11 <= 0)
+    if np.any(bad):  # Gauss–Newton where the full Hessian is not positive definite
+        h11 = np.where(bad, np.einsum("ij,ij->i", su, su), h11)
+        h12 = np.where(bad, np.einsum("ij,ij->i", su, sv), h12)
+        det = h11 * h22 - h12**2
+    det = np.where(np.abs(det) > 1e-300, det, 1e-300)
+    du = -(h22 * g1 - h12 * g2) / det
+    dv = -(h11 * g2 - h12 * g1) / det
+    # Keep a step from jumping across the patch (a far foot point is a wrong one).
+    du = np.clip(du, -0.25, 0.25)
+    return np.clip(u + du, *u_limits), v + dv
+
+
+class _RailMatrices:
+    """Basis matrices (value, first and second derivative) of both rails at one set of u, so
+    one evaluation serves the distances, the design matrix and the next Newton step."""
+
+    def __init__(self, basis_a, basis_b, u):
+        self.a = [basis_a(u, k) for k in (0, 1, 2)]
+        self.b = self.a if basis_b == basis_a else [basis_b(u, k) for k in (0, 1, 2)]
+
+    def terms(self, ca, cb, v):
+        a, b = self.a[0] @ ca, self.b[0] @ cb
+        da, db = self.a[1] @ ca, self.b[1] @ cb
+        dda, ddb = self.a[2] @ ca, self.b[2] @ cb
+        vv = v[:, None]
+        return a + vv * (b - a), da + vv * (db - da), b - a, dda + vv * (ddb - dda), db - da
+
+    def design(self, v):
+        return np.hstack([(1.0 - v)[:, None] * self.a[0], v[:, None] * self.b[0]])
 
 
 def _design(basis_a, basis_b, u, v):
@@ -109,30 +131,41 @@ def solve_control_points(points, g, normals=None, mu=1e-5, weights=None, previou
     """
     n_pts, m = g.shape
     w = np.ones(n_pts) if weights is None else weights
-    # BLAS products (single-threaded: flankcam/__init__.py), 5× faster than einsum here.
-    gw = g * w[:, None]
-    gtg = gw.T @ g
-    gtp = gw.T @ points
     if normals is None:
+        # BLAS products (single-threaded: flankcam/__init__.py), 5× faster than einsum here.
+        gw = g * w[:, None]
+        gtg = gw.T @ g
         reg = 1e-12 * np.trace(gtg) / m * np.eye(m)
-        return np.linalg.solve(gtg + reg, gtp)
-    a = mu * np.kron(gtg, np.eye(3))
-    rhs = mu * gtp.reshape(-1)
+        return np.linalg.solve(gtg + reg, gw.T @ points)
+    # With C stacked row-wise (control point k, coordinate j ↦ 3k + j), every term is
+    # Σ_i g_ik g_il W_i[j, j′] for a 3 × 3 weight W_i per point:
+    #   W_i = w_i [(1 − μ) n nᵀ + μ I + (μ_rule − μ) t tᵀ]   (t: rule direction ⟂ n)
+    # so the 3m × 3m matrix is built from six m × m products gᵀ diag(W_jj′) g (BLAS), and
+    # the right-hand side from gᵀ (W_i p_i).
+    a = np.empty((m, 3, m, 3))
+    rhs = np.zeros((m, 3))
     for lo in range(0, n_pts, _CHUNK):
         sl = slice(lo, lo + _CHUNK)
-        jn = (g[sl, :, None] * normals[sl, None, :]).reshape(-1, 3 * m)
-        d = np.einsum("ij,ij->i", normals[sl], points[sl])
-        jw = jn * ((1.0 - mu) * w[sl])[:, None]
-        a += jw.T @ jn
-        rhs += jw.T @ d
+        gs, ns, ps, ws = g[sl], normals[sl], points[sl], w[sl]
+        wn = (1.0 - mu) * ws
+        wgt = wn[:, None, None] * ns[:, :, None] * ns[:, None, :]
+        wgt[:, [0, 1, 2], [0, 1, 2]] += (mu * ws)[:, None]
         if rule_dirs is not None:
-            t = rule_dirs[sl] - np.einsum("ij,ij->i", rule_dirs[sl], normals[sl])[:, None] \
-                * normals[sl]
+            t = rule_dirs[sl] - np.einsum("ij,ij->i", rule_dirs[sl], ns)[:, None] * ns
             t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-300)
-            jt = (g[sl, :, None] * t[:, None, :]).reshape(-1, 3 * m)
-            jtw = jt * ((mu_rule - mu) * w[sl])[:, None]
-            a += jtw.T @ jt
-            rhs += jtw.T @ np.einsum("ij,ij->i", t, points[sl])
+            wgt += ((mu_rule - mu) * ws)[:, None, None] * t[:, :, None] * t[:, None, :]
+        for j in range(3):
+            for jj in range(j, 3):
+                blk = (gs * wgt[:, j, jj][:, None]).T @ gs
+                if lo == 0:
+                    a[:, j, :, jj] = blk
+                else:
+                    a[:, j, :, jj] += blk
+                if jj != j:
+                    a[:, jj, :, j] = a[:, j, :, jj]
+        rhs += gs.T @ np.einsum("ijk,ik->ij", wgt, ps)
+    a = a.reshape(3 * m, 3 * m)
+    rhs = rhs.reshape(-1)
     lam = max(damping, 1e-12) * np.trace(a) / (3 * m)
     a += lam * np.eye(3 * m)
     if previous is not None:
@@ -221,6 +254,13 @@ def _distances(points, basis_a, basis_b, ca, cb, u, v, with_rule=False):
     return d, n
 
 
+def _distances_from(points, terms):
+    s, su, sv = terms[:3]
+    n = unit_normals(su, sv)
+    d = np.einsum("ij,ij->i", points - s, n)
+    return d, n, sv / np.maximum(np.linalg.norm(sv, axis=1, keepdims=True), 1e-300)
+
+
 def _huber_weights(d, scale, k=2.5):
     if not scale > 0:
         return np.ones_like(d)
@@ -260,7 +300,8 @@ def fit_ruled(points, u, v, basis_a, basis_b, iterations=40, tol=1e-7, mu=1e-5, 
         c = solve_control_points(points, _design(basis_a, basis_b, u, v))
         ca, cb = c[:ka], c[ka:]
     u, v = project_points(points, basis_a, basis_b, ca, cb, u, v)
-    d, n, t = _distances(points, basis_a, basis_b, ca, cb, u, v, with_rule=True)
+    mats = _RailMatrices(basis_a, basis_b, u)
+    d, n, t = _distances_from(points, mats.terms(ca, cb, v))
     history = [float(np.sqrt(np.mean(d**2)))]
     best = (history[0], ca, cb, u, v, d)
     converged = False
@@ -270,11 +311,15 @@ def fit_ruled(points, u, v, basis_a, basis_b, iterations=40, tol=1e-7, mu=1e-5, 
         if robust:
             scale = 1.4826 * np.median(np.abs(d - np.median(d)))
             weights = _huber_weights(d, scale)
-        c = solve_control_points(points, _design(basis_a, basis_b, u, v), n, mu, weights,
+        c = solve_control_points(points, mats.design(v), n, mu, weights,
                                  previous=np.vstack([ca, cb]), rule_dirs=t)
         ca, cb = c[:ka], c[ka:]
-        u, v = project_points(points, basis_a, basis_b, ca, cb, u, v, steps=2)
-        d, n, t = _distances(points, basis_a, basis_b, ca, cb, u, v, with_rule=True)
+        # Two foot-point steps (the first on the matrices already at u).
+        u, v = newton_step(points, *mats.terms(ca, cb, v), u, v)
+        mats = _RailMatrices(basis_a, basis_b, u)
+        u, v = newton_step(points, *mats.terms(ca, cb, v), u, v)
+        mats = _RailMatrices(basis_a, basis_b, u)
+        d, n, t = _distances_from(points, mats.terms(ca, cb, v))
         rms = float(np.sqrt(np.mean(d**2)))
         prev = history[-1]
         history.append(rms)

@@ -71,6 +71,37 @@ def _family_residual(x, y, h, phi, fan, degree=None):
     return float(np.sqrt(np.mean(r**2))), c, eta
 
 
+def _family_residuals(x, y, h, phis, fans, chunk=24):
+    """RMS of :func:`_family_residual` for many (φ, fan) pairs at once; (k,) float."""
+    phis = np.asarray(phis, dtype=np.float64).ravel()
+    fans = np.asarray(fans, dtype=np.float64).ravel()
+    out = np.full(len(phis), np.inf)
+    m = _SCAN_BASIS.size
+    for lo in range(0, len(phis), chunk):
+        ph, fa = phis[lo:lo + chunk, None], fans[lo:lo + chunk, None]
+        xi = x * np.cos(ph) + y * np.sin(ph)
+        eta = -x * np.sin(ph) + y * np.cos(ph)
+        den = 1.0 + fa * eta
+        ok = den.min(axis=1) >= 0.25
+        if not ok.any():
+            continue
+        xi, eta, den = xi[ok], eta[ok], den[ok]
+        c = xi / den
+        cmin = c.min(axis=1, keepdims=True)
+        cn = (c - cmin) / np.maximum(c.max(axis=1, keepdims=True) - cmin, 1e-12)
+        t = _SCAN_BASIS(cn.ravel()).reshape(len(c), -1, m)
+        design = np.concatenate([t, eta[:, :, None] * t], axis=2)
+        dt = design.transpose(0, 2, 1)
+        ata = dt @ design
+        tr = np.trace(ata, axis1=1, axis2=2)
+        ata += (1e-12 * tr / (2 * m))[:, None, None] * np.eye(2 * m)
+        coef = np.linalg.solve(ata, (dt @ h)[:, :, None])
+        r = h - (design @ coef)[:, :, 0]
+        idx = np.arange(lo, min(lo + chunk, len(phis)))[ok]
+        out[idx] = np.sqrt(np.mean(r**2, axis=1))
+    return out
+
+
 def rule_family_candidates(points, rng, sample=2500, degree=None, n_phi=36, fans=None):
     """Candidate rule families of the face, best first.
 
@@ -98,10 +129,10 @@ def rule_family_candidates(points, rng, sample=2500, degree=None, n_phi=36, fans
     if fans is None:
         fans = np.linspace(-1.2, 1.2, 13)
     phis = np.linspace(0.0, np.pi, n_phi, endpoint=False)
-    grid = np.full((len(phis), len(fans)), np.inf)
-    for i, phi in enumerate(phis):
-        for j, fan in enumerate(fans):
-            grid[i, j] = _family_residual(xs, ys, hs, phi, fan, degree)[0]
+    pp, ff = np.meshgrid(phis, fans, indexing="ij")
+    # Coarse grid on a third of the sample (it only has to pick the cell: the refinement
+    # below scans ± one coarse step around it on the whole sample).
+    grid = _family_residuals(xs[::3], ys[::3], hs[::3], pp, ff).reshape(pp.shape)
     # Local minima in φ (periodic) — at most two families (a doubly ruled face has two).
     best_per_phi = grid.min(axis=1)
     order = np.argsort(best_per_phi)
@@ -119,13 +150,16 @@ def rule_family_candidates(points, rng, sample=2500, degree=None, n_phi=36, fans
         i = int(np.argmin(np.abs(phis - phi0)))
         j = int(np.argmin(grid[i]))
         best = (grid[i, j], phi0, fans[j])
-        # Refine (φ, fan) on a finer local grid.
-        for step_phi, step_fan in ((dphi / 4, dfan / 4), (dphi / 16, dfan / 16)):
-            for p in best[1] + step_phi * np.arange(-4, 5):
-                for f in best[2] + step_fan * np.arange(-4, 5):
-                    r = _family_residual(xs, ys, hs, p, f, degree)[0]
-                    if r < best[0]:
-                        best = (r, p, f)
+        # Refine (φ, fan) on finer local grids (each holds the current best at its centre):
+        # ± one coarse step by quarters on the third, then ± one quarter by sixteenths on the
+        # whole sample.
+        for step_phi, step_fan, thin in ((dphi / 4, dfan / 4, 3), (dphi / 16, dfan / 16, 1)):
+            pp, ff = np.meshgrid(best[1] + step_phi * np.arange(-4, 5),
+                                 best[2] + step_fan * np.arange(-4, 5), indexing="ij")
+            pp, ff = pp.ravel(), ff.ravel()
+            res = _family_residuals(xs[::thin], ys[::thin], hs[::thin], pp, ff)
+            k = int(np.argmin(res))
+            best = (float(res[k]), float(pp[k]), float(ff[k]))
         rms, phi, fan = best
         if not np.isfinite(rms):
             continue
