@@ -12,7 +12,7 @@ both with numpy/scipy. Prints times (best of ``--repeat``) and the quality figur
 - floating clusters removed (all of their points),
 - surface coverage: % of noise-free surface samples within 1 mm of a kept point.
 
-Run: python benchmarks/bench_filter.py [--points 1000000] [--repeat 3]
+Run: python benchmarks/bench_filter.py [--points 1000000] [--repeat 5]
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ def best_time(fn, repeat):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=1_000_000)
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args(argv)
 
     rng = np.random.default_rng(1)
@@ -85,8 +85,14 @@ def main(argv=None):
           f"{(cluster >= 0).sum()} points in {cluster.max() + 1} floating clusters)")
 
     cloud = Cloud(points)
-    t_ref, ref = best_time(lambda: reference(points), args.repeat)
-    t_fc, res = best_time(lambda: filter_cloud(cloud), args.repeat)
+    filter_cloud(cloud)  # warm-up: loads (on a first run compiles) the kernels
+    # interleaved rounds: both pipelines see the same machine state (a shared, noisy box)
+    t_ref = t_fc = np.inf
+    for _ in range(args.repeat):
+        dt, ref = best_time(lambda: reference(points), 1)
+        t_ref = min(t_ref, dt)
+        dt, res = best_time(lambda: filter_cloud(cloud), 1)
+        t_fc = min(t_fc, dt)
     again = filter_cloud(cloud)
     kept = res.kept_index
 
