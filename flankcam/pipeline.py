@@ -671,7 +671,7 @@ def _compare_strategies(patch, cutter, chosen, toolpath, tp_report, common, pts,
     band = _table_band(tp_report)
     tol, utol = params["overcut_tol_mm"], params["undercut_tol_mm"]
     bar = Progress("strategies", len(names), enabled=progress)
-    rows = []
+    rows, measured = [], []
     for k, name in enumerate(names):
         band_points = None
         try:
@@ -692,12 +692,22 @@ def _compare_strategies(patch, cutter, chosen, toolpath, tp_report, common, pts,
             rows.append({"strategy": name, "chosen": name == chosen, "error": str(exc)})
             bar.update(k + 1)
             continue
-        env = envelope_deviation(patch, tp, nu=DEVIATION_SAMPLES[0], nv=DEVIATION_SAMPLES[1])
+        # the same path twice (spo is the exact offset on a developable patch) is measured once
+        env = next((e for t, e in measured if _same_path(t, tp)), None)
+        if env is None:
+            env = envelope_deviation(patch, tp, nu=DEVIATION_SAMPLES[0],
+                                     nv=DEVIATION_SAMPLES[1])
+            measured.append((tp, env))
         rows.append(comparison_row(name, name == chosen, rep["stations"], env, band, tol, utol,
                                    band_points))
         bar.update(k + 1)
     bar.close()
     return rows
+
+
+def _same_path(a, b):
+    return (len(a) == len(b) and list(a.kinds) == list(b.kinds)
+            and np.array_equal(a.tips, b.tips) and np.array_equal(a.axes, b.axes))
 
 
 def comparison_row(name, chosen, stations, env, band, tol, utol, band_points=None):
