@@ -4,8 +4,15 @@ The paper's greedy decimation (§3) is sequential — each kept sphere changes w
 left — so it cannot be written as a few bulk numpy calls. These kernels run it on a uniform
 grid of cell size r (a sphere of radius r around a point lies in the 3 × 3 × 3 block of cells
 around the point's cell), in time linear in the number of points times the points per block.
-Measured on a 1M-point scan: ~10× faster than the same algorithm over ``cKDTree`` ball
+Measured on a 1M-point scan: ~20× faster than the same algorithm over ``cKDTree`` ball
 queries (benchmarks/bench_filter.py).
+
+Layout, for speed: the points are stored in cell order as three coordinate arrays; the 27
+cells around a cell are 9 contiguous runs of that order (cells (dx, dy, −1..1) have
+consecutive keys), so every kernel scans 9 runs with no per-cell indirection. The counts copy
+each cell's candidates once into a small buffer that all points of the cell scan in one
+vectorised loop. Every kernel does the same floating-point operations as a point-by-point
+scan, so results do not depend on the layout (the tests compare them with ``cKDTree``).
 
 :func:`grid_available` tells whether the grid can address the cloud at radius r (the cell
 indices must fit in 63 bits); :mod:`flankcam.recognize.filtering` falls back to ``cKDTree``
