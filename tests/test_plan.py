@@ -267,6 +267,10 @@ def test_out_of_tolerance_other_post_report_dir_and_cl(tmp_path, capsys):
     (["plan", "twisted_wall.xyz", "--tool-radius", "6", "--report-dir", "nowhere"],
      ["nowhere"]),
     (["plan", "twisted_wall.xyz", "--tool-radius", "6", "--cl", "x.txt"], [".apt"]),
+    (["plan", "twisted_wall.xyz", "--tool-radius", "6", "--undercut-tol", "-1"],
+     ["--undercut-tol", ">= 0"]),
+    (["verify", "p.ngc", "--post", "linuxcnc-xyzac-trt", "--surface", "s.json",
+      "--undercut-tol", "abc"], ["--undercut-tol", "'abc'"]),
     (["verify", "nope.ngc", "--post", "linuxcnc-xyzac-trt", "--surface", "s.json"],
      ["nope.ngc"]),
 ])
