@@ -65,9 +65,28 @@ class FamilyFit:
                         self.iterations, self.converged, [self.rms])
 
 
-def _terms(kind, basis, ca, extra):
+class _BasisAt:
+    """Basis matrices (value, first, second derivative) at the last u asked for: the foot-point
+    steps, the distances and the next design matrix share one evaluation."""
+
+    def __init__(self, basis):
+        self.basis = basis
+        self.u = None
+        self.mats = None
+
+    def __call__(self, u):
+        if self.u is None or self.u.shape != u.shape or not np.array_equal(self.u, u):
+            self.u = u.copy()
+            self.mats = [self.basis(u, k) for k in (0, 1, 2)]
+        return self.mats
+
+
+def _terms(kind, basis, ca, extra, cache=None):
+    cache = _BasisAt(basis) if cache is None else cache
+
     def terms(u, w):
-        a, da, dda = basis(u) @ ca, basis(u, 1) @ ca, basis(u, 2) @ ca
+        m0, m1, m2 = cache(u)
+        a, da, dda = m0 @ ca, m1 @ ca, m2 @ ca
         ww = w[:, None]
         if kind == "cone":
             return extra + ww * (a - extra), ww * da, a - extra, ww * dda, da
@@ -76,17 +95,23 @@ def _terms(kind, basis, ca, extra):
     return terms
 
 
-def _design(kind, basis, u, w):
-    b = basis(u)
+def _design(kind, basis, u, w, cache=None):
+    b = basis(u) if cache is None else cache(u)[0]
     if kind == "cone":
         return np.hstack([w[:, None] * b, (1.0 - w)[:, None]])
     return np.hstack([b, w[:, None]])
 
 
-def fit_family(kind, points, u, w, basis, ca, extra, iterations=25, tol=1e-6, mu=1e-5):
-    """Fit a general cone or cylinder from a start (rail ``ca`` and apex/direction ``extra``)."""
+def fit_family(kind, points, u, w, basis, ca, extra, iterations=25, tol=1e-6, mu=1e-5,
+               give_up_rms=np.inf):
+    """Fit a general cone or cylinder from a start (rail ``ca`` and apex/direction ``extra``).
+
+    ``give_up_rms``: stop after three iterations still above this RMS (mm) — a family that far
+    from the points cannot pass the F-test, more iterations only polish a rejected model.
+    """
     k = basis.size
-    terms = _terms(kind, basis, ca, extra)
+    cache = _BasisAt(basis)
+    terms = _terms(kind, basis, ca, extra, cache)
     u, w = project_with(points, terms, u, w, steps=6)
     s, su, sv, _, _ = terms(u, w)
     n = unit_normals(su, sv)
@@ -95,10 +120,10 @@ def fit_family(kind, points, u, w, basis, ca, extra, iterations=25, tol=1e-6, mu
     converged = False
     it = 0
     for it in range(1, iterations + 1):  # noqa: B007 (reported after the loop)
-        c = solve_control_points(points, _design(kind, basis, u, w), n, mu,
+        c = solve_control_points(points, _design(kind, basis, u, w, cache), n, mu,
                                  previous=np.vstack([ca, extra]))
         ca, extra = c[:k], c[k]
-        terms = _terms(kind, basis, ca, extra)
+        terms = _terms(kind, basis, ca, extra, cache)
         u, w = project_with(points, terms, u, w)
         s, su, sv, _, _ = terms(u, w)
         n = unit_normals(su, sv)
@@ -106,6 +131,8 @@ def fit_family(kind, points, u, w, basis, ca, extra, iterations=25, tol=1e-6, mu
         rms = float(np.sqrt(np.mean(d**2)))
         if abs(prev - rms) <= tol * max(prev, 1e-12):
             converged = True
+            break
+        if it >= 3 and rms > give_up_rms:
             break
         prev = rms
     return FamilyFit(kind, basis, ca, extra, u, w, d, it, converged)
@@ -166,8 +193,13 @@ def family_basis(fit):
     return b
 
 
-def fit_developable_families(points, fit, iterations=25):
-    """Cone and cylinder fits started from a ruled fit; list of FamilyFit (may be empty)."""
+def fit_developable_families(points, fit, iterations=25, tol=1e-5):
+    """Cone and cylinder fits started from a ruled fit; list of FamilyFit (may be empty).
+
+    Each fit stops at a relative RMS change of ``tol`` (1e-5 moves the family F statistic by
+    about 1e-5 · n / df₁, far below any critical value), or after three iterations still 20 ×
+    the ruled fit's RMS (no such family passes the test).
+    """
     from flankcam.recognize.ruled import elevate
 
     basis = family_basis(fit)
@@ -176,9 +208,10 @@ def fit_developable_families(points, fit, iterations=25):
     start = start_cone(fit, points)
     if start is not None:
         out.append(fit_family("cone", points, start[0], start[1], basis, ca, start[3],
-                              iterations))
+                              iterations, tol=tol, give_up_rms=20.0 * fit.rms))
     u, t, _, d = start_cylinder(fit, points)
-    out.append(fit_family("cylinder", points, u, t, basis, ca, d, iterations))
+    out.append(fit_family("cylinder", points, u, t, basis, ca, d, iterations, tol=tol,
+                          give_up_rms=20.0 * fit.rms))
     return out
 
 

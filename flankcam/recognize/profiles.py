@@ -217,7 +217,7 @@ def detect_profiles(points, rng, sample=6000, min_profiles=4, min_score=0.6):
     # direction and around the best of the circle, coarse then fine.
     q_small = qp[: min(len(qp), 2000)]
     for seed_dir in (e1, dirs[int(np.argmax(scores))]):
-        _, w1 = _local_search(q_small, seed_dir, 7.2, 0.6)
+        _, w1 = _local_search(q_small[::2], seed_dir, 7.2, 0.6)  # coarse: 1000 points do
         _, w2 = _local_search(q_small, w1, 0.5, 0.05)
         candidates.append(w2)
     scored = [(gap_score(qp @ w)[0], w) for w in candidates]

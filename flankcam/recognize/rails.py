@@ -80,21 +80,8 @@ def bspline_basis(knots, degree, u, der=0):
     if der > p:
         return np.zeros((len(u), size))
     m = len(u)
-    span = np.clip(np.searchsorted(t, u, side="right") - 1, p, size - 1)
     q = p - der
-    # Local basis of degree q on the span, N_{span−q .. span, q}, one row per function.
-    local = np.empty((q + 1, m))
-    local[0] = 1.0
-    left = [None] + [u - t[span + 1 - j] for j in range(1, q + 1)]
-    right = [None] + [t[span + j] - u for j in range(1, q + 1)]
-    for j in range(1, q + 1):
-        saved = np.zeros(m)
-        for r in range(j):
-            den = right[r + 1] + left[j - r]
-            temp = local[r] / np.where(den != 0.0, den, 1.0)
-            local[r] = saved + right[r + 1] * temp
-            saved = left[j - r] * temp
-        local[j] = saved
+    span, local = bspline_local(t, p, u, q)
     n_q = len(t) - q - 1
     full = np.zeros((m, n_q))
     first = np.arange(m) * n_q + span - q
@@ -112,6 +99,33 @@ def bspline_basis(knots, degree, u, der=0):
         trans[i + 1, i] = -np.where(d1 > 0, k / np.where(d1 > 0, d1, 1.0), 0.0)
         full = full @ trans
     return full
+
+
+def bspline_local(knots, degree, u, q=None):
+    """Knot span of each u and the q + 1 non-zero basis functions of degree q (default: the
+    degree) there: N_{span−q .. span, q}(u), one row per function; (m,) int, (q + 1, m) float.
+
+    The span is clipped to the valid range of ``degree`` (extrapolation by the end pieces).
+    """
+    t = np.asarray(knots, dtype=np.float64)
+    u = np.asarray(u, dtype=np.float64).ravel()
+    p = int(degree)
+    q = p if q is None else int(q)
+    m = len(u)
+    span = np.clip(np.searchsorted(t, u, side="right") - 1, p, len(t) - p - 2)
+    local = np.empty((q + 1, m))
+    local[0] = 1.0
+    left = [None] + [u - t[span + 1 - j] for j in range(1, q + 1)]
+    right = [None] + [t[span + j] - u for j in range(1, q + 1)]
+    for j in range(1, q + 1):
+        saved = np.zeros(m)
+        for r in range(j):
+            den = right[r + 1] + left[j - r]
+            temp = local[r] / np.where(den != 0.0, den, 1.0)
+            local[r] = saved + right[r + 1] * temp
+            saved = left[j - r] * temp
+        local[j] = saved
+    return span, local
 
 
 def clamped_uniform_knots(degree, spans):

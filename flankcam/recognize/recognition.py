@@ -145,6 +145,7 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
         candidates.append({"label": "rules along the profiles", "u": scan.across,
                            "v": scan.along})
     used = "profiles" if scan is not None else "unorganised"
+    t_fam = time.perf_counter()
     if scan is None or method == "auto":
         # In auto mode the straight-support scan competes with the profile starts: a profile
         # stack says how the cloud was made, not which way the rules run.
@@ -155,6 +156,7 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
     if not candidates:
         raise RecognitionError("no starting rule family found (degenerate cloud)")
     t1 = time.perf_counter()
+    timings["rule_families"] = t1 - t_fam
     # Starts are compared with rails flexible enough for a local feature (cubic splines, 6
     # spans), so the comparison is about the rules, not about the rails.
     quick_basis = RailBasis.bspline(3, 6)

@@ -328,7 +328,9 @@ def fit_ruled(points, u, v, basis_a, basis_b, iterations=40, tol=1e-7, mu=1e-5, 
             worse = 0
         else:
             worse += 1
-            if worse >= 3 or not np.isfinite(rms):  # diverging: keep the best state
+            # Diverging (three steps without gain, or a jump to twice the best): keep the
+            # best state.
+            if worse >= 3 or not rms <= 2.0 * best[0]:
                 break
         if abs(prev - rms) <= tol * max(prev, 1e-12):
             converged = True
@@ -367,7 +369,7 @@ def f_test(rss_small, p_small, rss_big, p_big, n):
 
 
 def select_rail_bases(points, u, v, max_degree=10, max_spans=32, alpha=0.01, iterations=12,
-                      spline_rms_limit=np.inf):
+                      spline_rms_limit=np.inf, tol=1e-5):
     """Choose the rail bases by statistics, not by hand (the paper's spurious high-order terms).
 
     Bézier degrees n = 1, 2, …: the lowest n that fits as well as n + 2 (extra-sum-of-squares
@@ -386,6 +388,9 @@ def select_rail_bases(points, u, v, max_degree=10, max_spans=32, alpha=0.01, ite
     spline_rms_limit : float
         No spline search when the highest Bézier misses by more than this RMS (mm): no rail
         resolution makes such a face ruled, it only costs time.
+    tol : float
+        Relative RMS change that ends each candidate's fit. 1e-5 moves an F statistic by
+        about 1e-5 · n / df₁ (≈ 0.004 for 2500 points), far below any critical value.
 
     Returns
     -------
@@ -401,7 +406,7 @@ def select_rail_bases(points, u, v, max_degree=10, max_spans=32, alpha=0.01, ite
     def fit(ba, bb):
         key = (ba, bb)
         if key not in cache:
-            cache[key] = fit_ruled(points, u, v, ba, bb, iterations=iterations)
+            cache[key] = fit_ruled(points, u, v, ba, bb, iterations=iterations, tol=tol)
         return cache[key]
 
     def compare(small, big):
