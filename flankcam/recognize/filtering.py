@@ -35,8 +35,6 @@ import itertools
 import time
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from flankcam.errors import FilterError, TooFewPointsError
@@ -329,6 +327,9 @@ def chains(points, hint=None):
     if grid is not None:
         root = grid.components()
     else:
+        from scipy.sparse import coo_matrix  # the fallback only (csgraph costs 40 ms to load)
+        from scipy.sparse.csgraph import connected_components
+
         pairs = _tree(points).query_pairs(max_dmin, output_type="ndarray")
         graph = coo_matrix((np.ones(len(pairs), np.int8), (pairs[:, 0], pairs[:, 1])), (n, n))
         _, raw = connected_components(graph, directed=False)
