@@ -150,6 +150,35 @@ def test_grid_components_match_a_scipy_graph():
         assert len(np.unique(lab[root == r])) == 1
 
 
+def test_grid_kernels_agree_with_the_tree_fallbacks(monkeypatch):
+    # a surface with noise points, holes and a second chain: every step both ways
+    rng = np.random.default_rng(12)
+    surface = plane_grid(25, 25, 0.5, jitter=0.02, rng=rng)
+    surface = surface[rng.random(len(surface)) > 0.1]
+    island = plane_grid(4, 4, 0.5, z=3.0)
+    stray = rng.uniform(-5, 17, (30, 3))
+    pts = np.vstack([surface, island, stray])
+    lone = np.vstack([pts, [[60.0, 60.0, 60.0]]])  # a point with no neighbour within the hint
+
+    def steps():
+        return (F.neighbour_counts(pts, 0.7), F.decimate(pts, 0.7), F.single_noise(pts, 0.8),
+                F.chains(pts, hint=0.8), F.chains(lone, hint=0.8), F.chains(pts),
+                F.chains(surface, hint=0.8))
+
+    grid = steps()
+    monkeypatch.setattr(F.Grid, "build", classmethod(lambda cls, *a, **k: None))
+    tree = steps()
+    for g, t in zip(grid[:3], tree[:3], strict=True):
+        np.testing.assert_array_equal(g, t)
+    for g, t in zip(grid[3:], tree[3:], strict=True):
+        np.testing.assert_array_equal(g[0], t[0])  # labels
+        np.testing.assert_array_equal(g[1], t[1])  # sizes
+        assert g[2] == t[2]  # Max d_min, exactly
+    assert grid[4][2] > 50.0  # the lone point's distance set Max d_min
+    d, _ = cKDTree(surface).query(surface, k=2)
+    assert grid[6][2] == d[:, 1].max()  # the largest gap of the surface itself
+
+
 # --------------------------------------------------------------------------- whole filter
 
 
