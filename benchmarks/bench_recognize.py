@@ -11,7 +11,9 @@ Part 1 — every ground-truth face of ``flankcam.recognize.synthetic`` sampled t
 verdicts (truth in brackets), rebuilt-vs-true surface RMS and max in units of σ (targets
 ≤ 0.5 and ≤ 3 + 1 µm/σ), worst rule-direction error (rad, target ≤ 1e-3), the residual RMS
 of the ruled fit and of the free bicubic model (in σ), the F-test p-value, time.
-Part 2 — the rule directions of the non-developable faces against σ (a statistical limit).
+Part 2 — the rule directions of the non-developable faces against σ and the number of points,
+next to their Cramér–Rao bound (the error is statistical: it sits at the bound and falls as
+σ/√n; at σ = 10 µm and 20 000 points no unbiased fit reaches 1e-3 on the worst rule).
 Part 3 — a 1M-point unorganised scan of a twisted wall: filter (paper §3) + recognition.
 """
 
@@ -20,6 +22,9 @@ from __future__ import annotations
 import argparse
 import time
 
+# isort: off
+import flankcam  # noqa: F401  (first: one BLAS thread, flankcam/__init__.py, before numpy loads)
+# isort: on
 import numpy as np
 
 from flankcam.recognize import synthetic as S
@@ -83,15 +88,22 @@ def main():
             print(row(face, mode, sigma, n, rng), flush=True)
 
     print("\nPart 2: worst rule-direction error (rad) of the non-developable faces, unorganised "
-          f"+ rotation, {n} points")
-    print(f"{'face':17s} " + " ".join(f"σ={s:<8g}" for s in (0.01, 0.005, 0.002)))
+          "+ rotation, against σ and the number of points; bound = Cramér–Rao bound of that\n"
+          "error for any unbiased fit with rails of degree ≥ 3 (median and 90th percentile of "
+          "the worst of 21 rules, synthetic.rule_direction_bound)")
+    sizes = [(0.01, n), (0.005, n), (0.002, n)]
+    if not args.quick:
+        sizes.append((0.01, 10 * n))
+    print(f"{'face':17s} {'σ mm':>6s} {'points':>7s} {'measured':>9s} {'bound median':>13s} "
+          f"{'bound p90':>10s}")
     for face in (S.twisted_wall(), S.blade()):
-        cells = []
-        for s in (0.01, 0.005, 0.002):
-            moved, cloud = sample(face, "unorganised+rot", s, n, rng)
+        ref = S.rule_direction_bound(face, 1, 1.0)  # scales as σ/√n
+        for s, m in sizes:
+            moved, cloud = sample(face, "unorganised+rot", s, m, rng)
             p = recognize(cloud, require_tool_side=False, seed=1).patches[0]
-            cells.append(f"{S.rule_direction_error(moved, p):10.1e}")
-        print(f"{face.name:17s} " + " ".join(cells), flush=True)
+            k = s / np.sqrt(m)
+            print(f"{face.name:17s} {s:6g} {m:7d} {S.rule_direction_error(moved, p):9.1e} "
+                  f"{ref['median_max'] * k:13.1e} {ref['p90_max'] * k:10.1e}", flush=True)
 
     if not args.quick:
         part3()

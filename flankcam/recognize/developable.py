@@ -77,7 +77,7 @@ class _BasisAt:
     def __call__(self, u):
         if self.u is None or self.u.shape != u.shape or not np.array_equal(self.u, u):
             self.u = u.copy()
-            self.mats = [self.basis(u, k) for k in (0, 1, 2)]
+            self.mats = self.basis.derivatives(u, 2)
         return self.mats
 
 

@@ -212,13 +212,15 @@ def detect_profiles(points, rng, sample=6000, min_profiles=4, min_score=0.6):
     candidates = [np.eye(3)[i] for i in range(3)]
     e1, e2 = _candidate_plane(centred, rng, min(sample, 3000))
     angles = np.radians(np.arange(0.0, 180.0, 1.0))
-    dirs, scores = _circle_scores(qp, e1, e2, angles)
+    # Direction searches on 2000 points (1000 for the local grids): a comb of profiles shows
+    # at any of these sizes; the candidates are then compared on the whole sample.
+    q_small = qp[: min(len(qp), 2000)]
+    dirs, scores = _circle_scores(q_small, e1, e2, angles)
     # The neighbour steps only roughly span the profile plane: search around the weakest
     # direction and around the best of the circle, coarse then fine.
-    q_small = qp[: min(len(qp), 2000)]
     for seed_dir in (e1, dirs[int(np.argmax(scores))]):
-        _, w1 = _local_search(q_small[::2], seed_dir, 7.2, 0.6)  # coarse: 1000 points do
-        _, w2 = _local_search(q_small, w1, 0.5, 0.05)
+        _, w1 = _local_search(q_small[::2], seed_dir, 7.2, 0.6)
+        _, w2 = _local_search(q_small[::2], w1, 0.5, 0.05)
         candidates.append(w2)
     scored = [(gap_score(qp @ w)[0], w) for w in candidates]
     score, w = max(scored, key=lambda t: t[0])

@@ -79,9 +79,27 @@ def bspline_basis(knots, degree, u, der=0):
     size = len(t) - p - 1
     if der > p:
         return np.zeros((len(u), size))
-    m = len(u)
     q = p - der
     span, local = bspline_local(t, p, u, q)
+    return _bspline_full(t, p, q, span, local)
+
+
+def bspline_derivatives(knots, degree, u, up_to=2):
+    """[basis, first derivative, …] up to ``up_to`` at ``u``: one span search and one
+    Cox–de Boor triangle for all of them."""
+    t = np.asarray(knots, dtype=np.float64)
+    u = np.asarray(u, dtype=np.float64).ravel()
+    p = int(degree)
+    qs = [p - k for k in range(up_to + 1) if p - k >= 0]
+    span, locs = bspline_local(t, p, u, p, lower=tuple(q for q in qs if q < p))
+    out = [_bspline_full(t, p, q, span, locs[q]) for q in qs]
+    out += [np.zeros((len(u), len(t) - p - 1))] * (up_to + 1 - len(qs))
+    return out
+
+
+def _bspline_full(t, p, q, span, local):
+    """Dense (m, size) matrix of the (p − q)-th derivative from the local degree-q functions."""
+    m = len(span)
     n_q = len(t) - q - 1
     full = np.zeros((m, n_q))
     first = np.arange(m) * n_q + span - q
@@ -101,11 +119,13 @@ def bspline_basis(knots, degree, u, der=0):
     return full
 
 
-def bspline_local(knots, degree, u, q=None):
+def bspline_local(knots, degree, u, q=None, lower=()):
     """Knot span of each u and the q + 1 non-zero basis functions of degree q (default: the
     degree) there: N_{span−q .. span, q}(u), one row per function; (m,) int, (q + 1, m) float.
 
     The span is clipped to the valid range of ``degree`` (extrapolation by the end pieces).
+    With ``lower`` (degrees below q), returns a dict {degree: local array} instead of the
+    single array: the lower degrees are the earlier rows of the same Cox–de Boor triangle.
     """
     t = np.asarray(knots, dtype=np.float64)
     u = np.asarray(u, dtype=np.float64).ravel()
@@ -117,6 +137,7 @@ def bspline_local(knots, degree, u, q=None):
     local[0] = 1.0
     left = [None] + [u - t[span + 1 - j] for j in range(1, q + 1)]
     right = [None] + [t[span + j] - u for j in range(1, q + 1)]
+    snaps = {0: local[:1].copy()} if 0 in lower else {}
     for j in range(1, q + 1):
         saved = np.zeros(m)
         for r in range(j):
@@ -125,6 +146,11 @@ def bspline_local(knots, degree, u, q=None):
             local[r] = saved + right[r + 1] * temp
             saved = left[j - r] * temp
         local[j] = saved
+        if j in lower:
+            snaps[j] = local[: j + 1].copy()
+    if lower:
+        snaps[q] = local
+        return span, snaps
     return span, local
 
 
@@ -179,6 +205,13 @@ class RailBasis:
         if self.kind == "bezier":
             return bezier_basis(self.degree, u, der)
         return bspline_basis(np.asarray(self.knots), self.degree, u, der)
+
+    def derivatives(self, u, up_to=2):
+        """[basis(u), basis(u, 1), …, basis(u, up_to)], sharing the work between orders."""
+        u = np.asarray(u, dtype=np.float64).ravel()
+        if self.kind == "bezier":
+            return [bezier_basis(self.degree, u, k) for k in range(up_to + 1)]
+        return bspline_derivatives(np.asarray(self.knots), self.degree, u, up_to)
 
     def rail(self, control_points):
         """The :class:`~flankcam.model.Rail` with these control points (size, 3)."""

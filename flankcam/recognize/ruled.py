@@ -28,9 +28,9 @@ _CHUNK = 40000
 
 def surface_terms(basis_a, basis_b, ca, cb, u, v, second=False):
     """S, S_u, S_v (and S_uu, S_uv when ``second``) at parameters (u, v); each (m, 3)."""
-    ders = (0, 1, 2) if second else (0, 1)
-    ma = [basis_a(u, k) for k in ders]
-    mb = ma if basis_b == basis_a else [basis_b(u, k) for k in ders]
+    up_to = 2 if second else 1
+    ma = basis_a.derivatives(u, up_to)
+    mb = ma if basis_b == basis_a else basis_b.derivatives(u, up_to)
     a, b = ma[0] @ ca, mb[0] @ cb
     da, db = ma[1] @ ca, mb[1] @ cb
     vv = v[:, None]
@@ -99,8 +99,8 @@ class _RailMatrices:
     one evaluation serves the distances, the design matrix and the next Newton step."""
 
     def __init__(self, basis_a, basis_b, u):
-        self.a = [basis_a(u, k) for k in (0, 1, 2)]
-        self.b = self.a if basis_b == basis_a else [basis_b(u, k) for k in (0, 1, 2)]
+        self.a = basis_a.derivatives(u, 2)
+        self.b = self.a if basis_b == basis_a else basis_b.derivatives(u, 2)
 
     def terms(self, ca, cb, v):
         a, b = self.a[0] @ ca, self.b[0] @ cb

@@ -303,3 +303,79 @@ def _rails_as_bezier(face, degree=15):
         cp = np.linalg.solve(basis, rail(t))
         out.append(Rail("bezier", cp, degree))
     return tuple(out)
+
+
+def rule_direction_bound(face, n_points, sigma, degree=3, n_rules=21, draws=4000, seed=0):
+    """Cramér–Rao bound of the rule directions of a ruled face sampled at random (unorganised).
+
+    The points carry information only across the surface (a move along it is absorbed by the
+    foot-point parameters), so the Fisher information of the two rails' control points C is
+    Σᵢ (gᵢ ⊗ nᵢ)(gᵢ ⊗ nᵢ)ᵀ / σ² over ``n_points`` uniform samples, with gᵢ the row of the
+    ruled design matrix and nᵢ the unit normal at the foot point. The rails are Bézier curves
+    of ``degree`` fitted to the noise-free face (degree 3 reproduces the cubic blade exactly
+    and the twisted wall within 0.003 σ of σ = 10 µm). The error of the rule at u — measured
+    as :func:`rule_direction_error` does, against the true rule through the rule's midpoint —
+    is linear in δC to first order and free of the parametrisation's gauge (rails sliding
+    along the rules, affine changes of u); its covariance follows from F⁻¹, and the worst of
+    ``n_rules`` rules at u = 0.02 … 0.98 is drawn from that Gaussian ``draws`` times.
+
+    Any unbiased estimator with rails in that basis has at least this spread; the bound scales
+    as σ / √n_points.
+
+    Returns
+    -------
+    dict
+        ``std`` (n_rules,) RMS angle error per rule (rad); ``std_worst`` its maximum;
+        ``median_max`` / ``p90_max`` the median / 90th percentile of the worst rule's angle.
+    """
+    from flankcam.recognize.rails import RailBasis
+    from flankcam.recognize.ruled import _design, fit_ruled, surface_terms, unit_normals
+
+    rng = np.random.default_rng(seed)
+    m_rep = 8000
+    u, v = rng.random(m_rep), rng.random(m_rep)
+    pts = face.point(u, v)
+    basis = RailBasis.bezier(degree)
+    fit = fit_ruled(pts, u, v, basis, basis, iterations=40, tol=0.0)
+    ca, cb = fit.ca, fit.cb
+    _, su, sv = surface_terms(basis, basis, ca, cb, fit.u, fit.v)
+    nrm = unit_normals(su, sv)
+    g = _design(basis, basis, fit.u, fit.v)
+    k = basis.size
+    m = 2 * k
+    jac = (g[:, :, None] * nrm[:, None, :]).reshape(m_rep, 3 * m)
+    info = (n_points / m_rep) * (jac.T @ jac) / sigma**2
+    top = np.linalg.eigvalsh(info)[-1]
+    cov = np.linalg.inv(info + 1e-13 * top * np.eye(3 * m))  # gauge directions: no effect
+    us = np.linspace(0.02, 0.98, n_rules)
+    u0, u1 = float(fit.u.min()), float(fit.u.max())
+    rows = []
+    for uu in u0 + (u1 - u0) * us:
+        b0 = basis(np.array([uu]))[0]
+        b1 = basis(np.array([uu]), 1)[0]
+        a, b = b0 @ ca, b0 @ cb
+        e = b - a
+        length = np.linalg.norm(e)
+        d = e / length
+        perp = np.eye(3) - np.outer(d, d)
+        de = b1 @ cb - b1 @ ca
+        dd = (de - d * (d @ de)) / length  # d′(u)
+        s_u = 0.5 * (b1 @ ca + b1 @ cb)
+        gram = np.array([[s_u @ s_u, s_u @ e], [e @ s_u, e @ e]])
+        da = np.zeros((3, 3 * m))
+        db = np.zeros((3, 3 * m))
+        for j in range(k):
+            da[:, 3 * j:3 * j + 3] = b0[j] * np.eye(3)
+            db[:, 3 * (k + j):3 * (k + j) + 3] = b0[j] * np.eye(3)
+        dmid = 0.5 * (da + db)
+        # The true rule compared is the one through the moved midpoint: its u moves by δu.
+        duv = np.linalg.solve(gram, np.vstack([s_u @ dmid, e @ dmid]))
+        rows.append(perp @ ((db - da) / length - np.outer(dd, duv[0])))
+    err = np.vstack(rows)  # (3 n_rules, 3m)
+    cov_e = err @ cov @ err.T
+    w, vecs = np.linalg.eigh(cov_e)
+    sample = (vecs * np.sqrt(np.clip(w, 0.0, None))) @ rng.normal(size=(len(w), draws))
+    worst = np.linalg.norm(sample.reshape(n_rules, 3, draws), axis=1).max(axis=0)
+    std = np.sqrt(np.trace(cov_e.reshape(n_rules, 3, n_rules, 3), axis1=1, axis2=3).diagonal())
+    return {"std": std, "std_worst": float(std.max()), "median_max": float(np.median(worst)),
+            "p90_max": float(np.quantile(worst, 0.9))}

@@ -151,11 +151,12 @@ def rule_family_candidates(points, rng, sample=2500, degree=None, n_phi=36, fans
         j = int(np.argmin(grid[i]))
         best = (grid[i, j], phi0, fans[j])
         # Refine (φ, fan) on finer local grids (each holds the current best at its centre):
-        # ± one coarse step by quarters on the third, then ± one quarter by sixteenths on the
-        # whole sample.
-        for step_phi, step_fan, thin in ((dphi / 4, dfan / 4, 3), (dphi / 16, dfan / 16, 1)):
-            pp, ff = np.meshgrid(best[1] + step_phi * np.arange(-4, 5),
-                                 best[2] + step_fan * np.arange(-4, 5), indexing="ij")
+        # ± one coarse step by quarters on the third, then ± half a quarter by sixteenths on
+        # the whole sample.
+        for step_phi, step_fan, thin, half in ((dphi / 4, dfan / 4, 3, 4),
+                                               (dphi / 16, dfan / 16, 1, 2)):
+            pp, ff = np.meshgrid(best[1] + step_phi * np.arange(-half, half + 1),
+                                 best[2] + step_fan * np.arange(-half, half + 1), indexing="ij")
             pp, ff = pp.ravel(), ff.ravel()
             res = _family_residuals(xs[::thin], ys[::thin], hs[::thin], pp, ff)
             k = int(np.argmin(res))
