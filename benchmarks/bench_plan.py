@@ -83,12 +83,20 @@ def bench_file(path, repeat, cli_extra=(), lib_extra=None):
           f"{report['recognition']['developable']}; strategy {report['machining']['strategy']}, "
           f"{report['machining']['stations']} stations")
     print(f"  max overcut {report['max_overcut_mm']:.6f} mm, max undercut "
-          f"{report['max_undercut_mm']:.6f} mm (tolerance {report['overcut_tol_mm']} mm)")
+          f"{report['max_undercut_mm']:.6f} mm (tolerances: overcut {report['overcut_tol_mm']} "
+          f"mm, undercut {report['undercut_tol_mm']} mm)")
+    comp = [c for c in report["machining"]["comparison"] if not c.get("error")]
+    print("  strategy table (planned paths; overcut / undercut vs the rebuilt surface, then with "
+          "the band): " + ", ".join(
+              f"{c['strategy']}{'*' if c['chosen'] else ''} {c['max_overcut_mm']:.4f}/"
+              f"{c['max_undercut_mm']:.4f} ({c['max_overcut_with_band_mm']:.4f}/"
+              f"{c['max_undercut_with_band_mm']:.4f})" for c in comp))
     print(f"  stage times (in-process run): {fmt_times(times)}")
     print(f"  verify ({dt:.2f} s): max overcut {ver['max_overcut_mm']:.6f} mm, max undercut "
           f"{ver['max_undercut_mm']:.6f} mm; |Δ| = "
           f"{abs(ver['max_overcut_mm'] - report['max_overcut_mm']) * 1000:.4f} / "
-          f"{abs(ver['max_undercut_mm'] - report['max_undercut_mm']) * 1000:.4f} µm")
+          f"{abs(ver['max_undercut_mm'] - report['max_undercut_mm']) * 1000:.4f} µm; exit "
+          f"{vproc.returncode} (plan {proc.returncode})")
     cli(["plan", path.name, "--tool-radius", "6", "-q", *cli_extra], folder)
     same = (first_json == (folder / f"{path.stem}.report.json").read_bytes()
             and first_prog == (folder / f"{path.stem}.ngc").read_bytes())

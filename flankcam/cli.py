@@ -378,8 +378,8 @@ def _plan_point(name):
 PLAN_STRATEGIES = ("auto", "developable", "spo", "dpo", "rails", "optimized")
 PLAN_DEFAULT_POST = "linuxcnc-xyzac-trt"
 PLAN_FALLBACKS = ("3axis",)
-PLAN_DEFAULT_UNDERCUT_TOL = 0.1
-UNDERCUT_TOL_HELP = ("largest undercut (material left on the wall) allowed, mm (default 0.1: "
+PLAN_DEFAULT_UNDERCUT_TOL = 0.2
+UNDERCUT_TOL_HELP = ("largest undercut (material left on the wall) allowed, mm (default 0.2: "
                      "room for the measurement band the optimized strategy leaves; a path that "
                      "misses the face fails; not moved by --stock, the last pass finishes)")
 

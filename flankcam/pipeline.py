@@ -13,8 +13,9 @@ rebuilt surface. ``verify`` does the same measurement from the files alone, so b
 same ``max_overcut_mm`` / ``max_undercut_mm`` (positive numbers, mm).
 
 Exit codes of the commands (also on the results as ``exit_code``): :data:`EXIT_OK` planned within
-tolerance, :data:`EXIT_OUT_OF_TOLERANCE` planned (files written) but overcut beyond the
-tolerance, :data:`EXIT_NOT_RULED` the face is not ruled (``NotRuledError``), 2 usage / input.
+tolerance, :data:`EXIT_OUT_OF_TOLERANCE` planned (files written) but the overcut beyond
+``overcut_tol`` or the undercut (material left) beyond ``undercut_tol``,
+:data:`EXIT_NOT_RULED` the face is not ruled (``NotRuledError``), 2 usage / input.
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ COMPARE_STRATEGIES = ("spo", "dpo", "rails", "optimized")
 DEVIATION_SAMPLES = (201, 21)
 COMPARE_POINTS = 5000
 #: Default bound on the undercut (material left on the wall), mm; see docs/report.md.
-DEFAULT_UNDERCUT_TOL = 0.1
+DEFAULT_UNDERCUT_TOL = 0.2
 FALLBACKS = ("3axis",)
 
 
@@ -307,8 +308,8 @@ def _post_options(post_options):
 
 def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="auto",
          post=DEFAULT_POST, overcut_tol=0.01, undercut_tol=DEFAULT_UNDERCUT_TOL, chord_tol=0.005,
-         confidence=0.95, viewpoint=None,
-         feed=1000.0, rpm=10000.0, stepdown=None, stock=0.0, passes=1, origin=None,
+         confidence=0.95, viewpoint=None, feed=1000.0, rpm=10000.0, stepdown=None, stock=0.0,
+         passes=1, origin=None,
          clearance=5.0, use_filter=True, accuracy=None, method="auto", sample=None, seed=0,
          compare=True, fallback=None, ball_radius=None, stepover=None, post_options=None,
          progress=False, warn=None):

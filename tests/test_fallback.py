@@ -50,7 +50,7 @@ def test_not_ruled_face_is_refused_with_its_own_exit_code(dome_dir, capsys):
 
 
 def test_fallback_3axis_plans_a_ball_end_path(dome_dir, capsys):
-    # the verdict counts the undercut too (default --undercut-tol 0.1): this path leaves
+    # the verdict counts the undercut too (default --undercut-tol 0.2): this path leaves
     # scallops up to 0.16 mm (below) and ~0.36 mm on the face's rim, where the ball centre stays
     # over the face; without a larger bound it is planned out of tolerance (exit 4)
     argv = ["plan", "dome.xyz", "--tool-radius", "3", "--fallback", "3axis", "--stepover", "2",

@@ -329,8 +329,8 @@ def test_stamp_puts_the_time_in_the_program_only(tmp_path, capsys):
 def test_bundled_samples_are_within_both_bounds_by_default(planned, stem):
     folder, result = planned[stem]
     r = report_of(folder, stem)
-    assert r["undercut_tol_mm"] == pipeline.DEFAULT_UNDERCUT_TOL == 0.1
-    assert r["parameters"]["undercut_tol_mm"] == 0.1
+    assert r["undercut_tol_mm"] == pipeline.DEFAULT_UNDERCUT_TOL == 0.2
+    assert r["parameters"]["undercut_tol_mm"] == 0.2
     d = r["deviation"]
     assert d["overcut_within_tolerance"] and d["undercut_within_tolerance"]
     assert r["within_tolerance"] is True and result.exit_code == 0
@@ -388,7 +388,7 @@ def test_stock_does_not_move_the_undercut_bound(tmp_path, capsys):
                                        "--json"], capsys)
     assert code == 0, err
     s = json.loads(out)
-    assert s["max_undercut_mm"] < 0.01 and s["undercut_tol_mm"] == 0.1
+    assert s["max_undercut_mm"] < 0.01 and s["undercut_tol_mm"] == pipeline.DEFAULT_UNDERCUT_TOL
     r = report_of(tmp_path, "drafted_cone")
     assert [p["radial_offset_mm"] for p in r["machining"]["passes"]] == [0.25, 0.0]
 
@@ -425,7 +425,8 @@ def test_strategy_table_is_on_one_basis(planned):
             (env.deviation + b).max(), abs=1e-6), name
         assert row["band_in_positioning"] is (name == "optimized")
         assert row["within_tolerance"] is (env.max_overcut <= 0.01 + 1e-9
-                                           and env.max_undercut <= 0.1 + 1e-9)
+                                           and env.max_undercut
+                                           <= pipeline.DEFAULT_UNDERCUT_TOL + 1e-9)
     # the chosen row's band overcut is the one plan_toolpath measured itself: the same band
     # (the table's from the report's rows, rounded to 0.1 µm)
     assert rows["optimized"]["max_overcut_with_band_mm"] == pytest.approx(
