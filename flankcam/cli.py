@@ -564,8 +564,9 @@ def _add_verify(sub):
     p.add_argument("--overcut-tol", type=_plan_nonneg("--overcut-tol"), default=0.01,
                    metavar="T", help="largest overcut allowed, mm (default 0.01)")
     p.add_argument("--undercut-tol", type=_plan_nonneg("--undercut-tol"),
-                   default=PLAN_DEFAULT_UNDERCUT_TOL,
-                   metavar="U", help=UNDERCUT_TOL_HELP)
+                   default=PLAN_DEFAULT_UNDERCUT_TOL, metavar="U",
+                   help="largest undercut (material left on the wall) allowed, mm (default 0.2, "
+                   "as plan)")
     p.add_argument("--origin", type=_plan_point("--origin"), metavar="X,Y,Z",
                    help="cloud point of program zero (default: the header's origin, else 0)")
     p.add_argument("--patch", type=int, default=0, metavar="I", help="patch index (default 0)")
