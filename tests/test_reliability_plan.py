@@ -107,10 +107,14 @@ def test_plan_tool_radius_larger_than_the_part(tmp_path, capsys, cone):
 
 
 def test_plan_flute_shorter_than_the_rule_without_stepdown(tmp_path, capsys, cone):
-    refused(capsys, tmp_path, plan_args(cone, "--flute-length", "5"), 3,
-            "the rule needs 30.485 mm of flute (rule length 30.485 mm, tip_offset 0.0 mm) but "
-            "the cutter has 5.0 mm: give `stepdown` in (0, 5.0] mm or a longer cutter", [cone],
-            plan_outputs(cone))
+    line = refused(capsys, tmp_path, plan_args(cone, "--flute-length", "5"), 3,
+                   "mm, tip_offset 0.0 mm) but the cutter has 5.0 mm: give `stepdown` in "
+                   "(0, 5.0] mm or a longer cutter", [cone], plan_outputs(cone))
+    # the longest rebuilt rule (its last micrometres move with the fit), named twice
+    got = re.search(r"the rule needs (\d+\.\d{3}) mm of flute \(rule length (\d+\.\d{3}) mm",
+                    line)
+    assert got and got[1] == got[2], line
+    assert 30.1 < float(got[1]) < 30.6, line
 
 
 # --------------------------------------------------------------------------- plan: the post
