@@ -21,6 +21,8 @@ otherwise.
 
 from __future__ import annotations
 
+import types
+
 import numpy as np
 from numba import njit, prange
 
@@ -30,6 +32,24 @@ _MAX_DIM = 2**20
 PARALLEL_MIN = 100_000
 #: ... or when the counts compare this many pairs (a small cloud at a large radius).
 PARALLEL_MIN_PAIRS = 5_000_000
+
+
+def _compiled(fn):
+    """(serial, parallel) compiled variants of the kernel source ``fn``.
+
+    Each variant compiles a copy of ``fn`` under its own name: numba's on-disk cache is keyed
+    by the function's name and line, not by the ``parallel`` flag, so two variants of one
+    function would share one cache entry and load each other's machine code (the parallel
+    variant then runs serially, or the serial one starts threads).
+    """
+    out = []
+    for suffix, parallel in (("_serial", False), ("_parallel", True)):
+        twin = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + suffix,
+                                  fn.__defaults__, fn.__closure__)
+        twin.__qualname__ = fn.__qualname__ + suffix
+        twin.__doc__ = fn.__doc__
+        out.append(njit(cache=True, parallel=parallel)(twin))
+    return tuple(out)
 
 
 def grid_available(points, radius, bounds=None):
@@ -238,8 +258,7 @@ def _gather_py(points, order, keys, origin):
     return xs, ys, zs, sorted_keys
 
 
-_gather = njit(cache=True)(_gather_py)
-_gather_par = njit(cache=True, parallel=True)(_gather_py)
+_gather, _gather_par = _compiled(_gather_py)
 
 
 @njit(cache=True)
@@ -566,13 +585,8 @@ def nearest_points(points, seed_points, k, origin=None):
     return out
 
 
-_count_cells = njit(cache=True)(_count_cells_py)
-_count_cells_par = njit(cache=True, parallel=True)(_count_cells_py)
-_cell_keys = njit(cache=True)(_cell_keys_py)
-_cell_keys_par = njit(cache=True, parallel=True)(_cell_keys_py)
-_run_table = njit(cache=True)(_run_table_py)
-_run_table_par = njit(cache=True, parallel=True)(_run_table_py)
-_any_within = njit(cache=True)(_any_within_py)
-_any_within_par = njit(cache=True, parallel=True)(_any_within_py)
-_nearest_within = njit(cache=True)(_nearest_within_py)
-_nearest_within_par = njit(cache=True, parallel=True)(_nearest_within_py)
+_count_cells, _count_cells_par = _compiled(_count_cells_py)
+_cell_keys, _cell_keys_par = _compiled(_cell_keys_py)
+_run_table, _run_table_par = _compiled(_run_table_py)
+_any_within, _any_within_par = _compiled(_any_within_py)
+_nearest_within, _nearest_within_par = _compiled(_nearest_within_py)
