@@ -550,12 +550,38 @@ def squared_distances(points, centre, origin):
     return out
 
 
+@njit(cache=True)
+def _collect_near(points, seeds, origin, thr, cap):
+    # one pass: for every seed the points with d² ≤ thr[seed] (index and d²), up to cap each
+    n_seeds = len(seeds)
+    idx = np.empty((n_seeds, cap), dtype=np.int64)
+    d2s = np.empty((n_seeds, cap))
+    count = np.zeros(n_seeds, dtype=np.int64)
+    for i in range(len(points)):
+        x = points[i, 0] - origin[0]
+        y = points[i, 1] - origin[1]
+        z = points[i, 2] - origin[2]
+        for s in range(n_seeds):
+            dx = x - seeds[s, 0]
+            dy = y - seeds[s, 1]
+            dz = z - seeds[s, 2]
+            d = dx * dx + dy * dy + dz * dz
+            if d <= thr[s]:
+                c = count[s]
+                if c < cap:
+                    idx[s, c] = i
+                    d2s[s, c] = d
+                count[s] = c + 1
+    return idx, d2s, count
+
+
 def nearest_points(points, seed_points, k, origin=None):
     """For each seed, the ``k`` points of ``points − origin`` nearest to it (ties: lower
     index first), sorted.
 
-    One pass computes every squared distance; a threshold taken from a regular subsample
-    keeps the selection to a few thousand candidates instead of partitioning all n.
+    A threshold per seed from the distances of a regular subsample, then one pass over the
+    cloud collects the few thousand candidates within it for all seeds at once (instead of
+    partitioning all n distances per seed).
 
     Returns
     -------
@@ -563,24 +589,25 @@ def nearest_points(points, seed_points, k, origin=None):
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
     origin = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
+    seeds = np.ascontiguousarray(np.asarray(seed_points, dtype=np.float64).reshape(-1, 3))
     n = len(points)
     k = min(int(k), n)
-    out = []
     step = max(1, n // 16384)
-    for seed in np.asarray(seed_points, dtype=np.float64).reshape(-1, 3):
-        d2 = squared_distances(points, seed, origin)
-        cand = None
-        if step > 1:
-            sub = d2[::step]
-            q = int(np.ceil(1.5 * k / step)) + 8
-            if q < len(sub):
-                thr = np.partition(sub, q)[q]
-                cand = np.flatnonzero(d2 <= thr)
-                if len(cand) < k:
-                    cand = None
-        if cand is None:
-            cand = np.arange(n)
-        pick = np.lexsort((cand, d2[cand]))[:k]
+    q = int(np.ceil(1.5 * k / step)) + 8
+    found = None
+    if step > 1 and q < len(points[::step]):
+        sub = np.ascontiguousarray(points[::step])
+        thr = np.array([np.partition(squared_distances(sub, seed, origin), q)[q]
+                        for seed in seeds])
+        cap = 4 * q * step
+        found = _collect_near(points, seeds, origin, thr, cap)
+    out = []
+    for s, seed in enumerate(seeds):
+        if found is not None and k <= found[2][s] <= len(found[0][s]):
+            cand, d2 = found[0][s, :found[2][s]], found[1][s, :found[2][s]]
+        else:  # the threshold missed (an odd subsample): all n
+            cand, d2 = np.arange(n), squared_distances(points, seed, origin)
+        pick = np.lexsort((cand, d2))[:k]
         out.append(np.sort(cand[pick]))
     return out
 
