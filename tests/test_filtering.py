@@ -7,7 +7,7 @@ from scipy.spatial import cKDTree
 from flankcam.errors import FilterError, TooFewPointsError
 from flankcam.model import Cloud
 from flankcam.recognize import filtering as F
-from flankcam.recognize.neighbours import Grid, priority_order
+from flankcam.recognize.neighbours import Grid, nearest_points, priority_order
 
 
 def plane_grid(nx, ny, h, z=0.0, jitter=0.0, rng=None):
@@ -177,6 +177,21 @@ def test_grid_kernels_agree_with_the_tree_fallbacks(monkeypatch):
     assert grid[4][2] > 50.0  # the lone point's distance set Max d_min
     d, _ = cKDTree(surface).query(surface, k=2)
     assert grid[6][2] == d[:, 1].max()  # the largest gap of the surface itself
+
+
+@pytest.mark.parametrize("n", [3000, 60000])
+def test_knee_crops_are_the_nearest_points_of_each_seed(n):
+    # the candidates-by-threshold path (n > 16384) and the direct one give the brute force
+    rng = np.random.default_rng(n)
+    pts = rng.uniform(-50, 50, (n, 3))
+    pts[n // 2:n // 2 + 40] = pts[7]  # ties at one distance: lower index first
+    origin = np.array([3.0, -2.0, 1.0])
+    seeds = np.vstack([pts[[7, 100, n - 1]] - origin, [[500.0, 0.0, 0.0]]])  # one far off
+    got = nearest_points(pts, seeds, 500, origin=origin)
+    for seed, g in zip(seeds, got, strict=True):
+        d2 = (((pts - origin) - seed) ** 2).sum(axis=1)
+        want = np.sort(np.lexsort((np.arange(n), d2))[:500])
+        np.testing.assert_array_equal(g, want)
 
 
 # --------------------------------------------------------------------------- whole filter
