@@ -73,13 +73,30 @@ def test_developable_rule_directions(name, mode):
 @pytest.mark.parametrize("name", ["twisted wall", "cubic-rail blade"])
 def test_twisted_rule_directions_at_low_noise(name):
     # On a non-developable face a rule's direction is pinned only through the twist of the
-    # surface, so its error grows like σ/√n: 1e-3 rad needs σ = 2 µm at 6000 points.
-    face, _, rec = run(name, "unorganised", sigma=0.002, n=6000)
+    # surface, so its error goes like σ/√n (synthetic.rule_direction_bound): the worst of 21
+    # rules is within 1e-3 rad at σ = 2 µm and 20 000 points (bound: median 2.6e-4 rad for
+    # the twisted wall with cubic rails; the degrees chosen at this noise are higher).
+    face, _, rec = run(name, "unorganised", sigma=0.002, n=20000)
     patch = rec.patches[0]
     assert patch.ruled and not patch.developable
     assert S.rule_direction_error(face, patch) <= 1e-3
     dev = patch.statistics["developable_test"]
     assert dev["det_p_value"] < 1e-6 and dev["twist_deg_max"] > 1.0
+
+
+@pytest.mark.parametrize("name", ["twisted wall", "cubic-rail blade"])
+def test_twisted_rule_directions_at_their_bound(name):
+    # At σ = 10 µm the rule directions of a non-developable face are as good as statistics
+    # allows: within the 90th percentile of the Cramér–Rao bound of the worst of 21 rules (any
+    # unbiased fit with rails of degree ≥ 3), not above it as a biased fit would be.
+    face, _, rec = run(name, "unorganised", sigma=SIGMA, n=6000)
+    bound = S.rule_direction_bound(FACES[name], 6000, SIGMA)
+    assert bound["median_max"] > 1e-3  # 1e-3 rad is below what these points can tell
+    assert S.rule_direction_error(face, rec.patches[0]) <= bound["p90_max"]
+    # The bound is σ/√n: 20 000 points at 10 µm still put the twisted wall's worst rule at
+    # ~1.3e-3 rad (median).
+    if name == "twisted wall":
+        assert S.rule_direction_bound(FACES[name], 20000, SIGMA)["median_max"] > 1e-3
 
 
 @pytest.mark.parametrize("name,mode", [("sphere cap", "unorganised"),

@@ -40,6 +40,7 @@ from flankcam.recognize.ruled import (
     elevate,
     fit_ruled,
     normalise_parameters,
+    polish,
     reparametrise_u,
     select_rail_bases,
     surface_terms,
@@ -215,6 +216,7 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
     meta["off_surface_points_removed"] = n_out
     full = normalise_parameters(full, points, iterations=3, robust=True)
     full, confirm = confirm_degrees(points, full, iterations=4)
+    full = polish(full, points)
     table = table + [dict(c, scope="all points") for c in confirm]
     timings["fit"] = time.perf_counter() - t3
 

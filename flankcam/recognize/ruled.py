@@ -269,7 +269,7 @@ def _huber_weights(d, scale, k=2.5):
 
 
 def fit_ruled(points, u, v, basis_a, basis_b, iterations=40, tol=1e-7, mu=1e-5, robust=False,
-              ca=None, cb=None):
+              ca=None, cb=None, mu_rule=0.0002, damping=1e-7):
     """Fit rails a, b (in the given bases) to ``points`` from initial parameters (u, v).
 
     Parameters
@@ -286,6 +286,11 @@ def fit_ruled(points, u, v, basis_a, basis_b, iterations=40, tol=1e-7, mu=1e-5, 
         Huber weights (k = 2.5 × MAD scale) against points left by the filter.
     ca, cb : (k, 3) float, optional
         Warm start (skips the first point-distance solve).
+    mu_rule, damping : float
+        Weight of the tangential residual along the rules and the Levenberg–Marquardt
+        damping of :func:`solve_control_points`. Both steady a fit from a rough start; both
+        also slow the one mode that turns the rules (points sliding along the rules while the
+        rails re-pair), so :func:`polish` ends a fit with μ_rule = 0 and less damping.
 
     Returns
     -------
@@ -312,7 +317,8 @@ def fit_ruled(points, u, v, basis_a, basis_b, iterations=40, tol=1e-7, mu=1e-5, 
             scale = 1.4826 * np.median(np.abs(d - np.median(d)))
             weights = _huber_weights(d, scale)
         c = solve_control_points(points, mats.design(v), n, mu, weights,
-                                 previous=np.vstack([ca, cb]), rule_dirs=t)
+                                 previous=np.vstack([ca, cb]), rule_dirs=t, mu_rule=mu_rule,
+                                 damping=damping)
         ca, cb = c[:ka], c[ka:]
         # Two foot-point steps (the first on the matrices already at u).
         u, v = newton_step(points, *mats.terms(ca, cb, v), u, v)
@@ -337,6 +343,28 @@ def fit_ruled(points, u, v, basis_a, basis_b, iterations=40, tol=1e-7, mu=1e-5, 
             break
     _, ca, cb, u, v, d = best
     return RuledFit(basis_a, basis_b, ca, cb, u, v, d, it, converged, history)
+
+
+def polish(fit, points, iterations=8, tol=1e-7, robust=True):
+    """End a converged fit at the least-squares optimum of the orthogonal distances.
+
+    :func:`fit_ruled`'s regularisers hold the directions the distances leave free, but the
+    penalty on sliding along the rules (μ_rule) and the damping also hold the one weakly
+    determined *physical* mode of a non-developable face: turning the rules in the tangent
+    plane, which moves the surface only through the twist (≈ θ·κ·t², t along the rule). From
+    a start whose u is not an affine image of the true one, a fit therefore stops a few σ²
+    of residual short of the optimum, with its rules turned by up to ~3e-4 rad (20 000
+    points, blade) — a bias that does not fall with σ. Here the rules may slide freely
+    (μ_rule = 0; the tangential term across the rules and a 100× smaller damping still hold
+    the gauge), so the fit reaches the optimum from any start within a few iterations.
+
+    Returns
+    -------
+    RuledFit (the best state: never worse than ``fit``)
+    """
+    out = fit_ruled(points, fit.u, fit.v, fit.basis_a, fit.basis_b, iterations=iterations,
+                    tol=tol, robust=robust, ca=fit.ca, cb=fit.cb, mu_rule=0.0, damping=1e-9)
+    return out if out.rss <= fit.rss else fit
 
 
 def normalise_parameters(fit, points, iterations=6, robust=False):
