@@ -161,29 +161,13 @@ def _motion_taus(toolpath, include, step):
 # --------------------------------------------------------------------------- distances
 
 
-def pose_distance(points, tips, axes, profile):
-    """Signed distance of each point to the cutter at each pose; (m, p) float, mm."""
-    w = points[:, None, :] - tips[None, :, :]
-    h = np.einsum("mpk,pk->mp", w, axes)
-    rho2 = np.einsum("mpk,mpk->mp", w, w) - h * h
-    rho = np.sqrt(np.maximum(rho2, 0.0))
-    return profile.signed_distance(rho, h)
-
-
-def _paired_distance(points, tips, axes, profile):
-    w = points - tips
-    h = np.einsum("mk,mk->m", w, axes)
-    rho = np.sqrt(np.maximum(np.einsum("mk,mk->m", w, w) - h * h, 0.0))
-    return profile.signed_distance(rho, h)
-
-
-def swept_distance(points, toolpath, kinds=None, interpolation="slerp", step=None, refine=True,
-                   chunk_elements=3_000_000):
+def swept_distance(points, toolpath, kinds=None, interpolation="slerp", step=None, refine=True):
     """Signed distance of points to the union of the cutter over the interpolated motion.
 
     The motion is sampled coarsely (no flute point moves more than ``step`` between samples,
     default R/2), the best sample is found for every point, then a golden-section search on the
-    continuous path parameter around it finds the closest approach. Outside the cutter this is
+    continuous path parameter around it finds the closest approach (both compiled:
+    :mod:`flankcam.toolpath._swept`). Outside the cutter this is
     the exact distance to the union; inside it is the deepest penetration into any one position.
 
     Parameters
@@ -213,18 +197,15 @@ def swept_distance(points, toolpath, kinds=None, interpolation="slerp", step=Non
     step = 0.5 * profile.radius if step is None else float(step)
     if not step > 0:
         raise UsageError(f"`step` must be > 0 mm, got {step}")
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    points = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
     tau, seg = _motion_taus(toolpath, include, step)
     ptips, paxes = interpolate_motion(toolpath.tips, toolpath.axes, tau, interpolation)
 
-    m, p = len(points), len(tau)
-    best = np.empty(m)
-    arg = np.empty(m, dtype=np.int64)
-    rows = max(1, chunk_elements // max(p, 1))
-    for s in range(0, m, rows):
-        d = pose_distance(points[s : s + rows], ptips, paxes, profile)
-        arg[s : s + rows] = np.argmin(d, axis=1)
-        best[s : s + rows] = d[np.arange(len(d)), arg[s : s + rows]]
+    from flankcam.toolpath import _swept  # compiled kernels (numba), loaded on first use
+
+    p = len(tau)
+    best, arg = _swept.coarse(points, np.ascontiguousarray(ptips), np.ascontiguousarray(paxes),
+                              profile.radius, profile.length)
     if not refine or p < 2:
         return best
 
@@ -240,29 +221,10 @@ def swept_distance(points, toolpath, kinds=None, interpolation="slerp", step=Non
 
     lo = np.where(usable(lo, mid), lo, mid)
     hi = np.where(usable(mid, hi), hi, mid)
-
-    def f(t):
-        tp, ax = interpolate_motion(toolpath.tips, toolpath.axes, t, interpolation)
-        return _paired_distance(points, tp, ax, profile)
-
-    a, b = lo.copy(), hi.copy()
-    c = b - _GOLDEN * (b - a)
-    d = a + _GOLDEN * (b - a)
-    fc, fd = f(c), f(d)
-    for _ in range(60):
-        left = fc < fd  # the minimum is bracketed by [a, d]
-        a, b = np.where(left, a, c), np.where(left, d, b)
-        # The interior point that survives: c when the bracket shrank to the left, else d.
-        kept, f_keep = np.where(left, c, d), np.where(left, fc, fd)
-        fresh = np.where(left, b - _GOLDEN * (b - a), a + _GOLDEN * (b - a))
-        f_fresh = f(fresh)
-        c = np.where(left, fresh, kept)
-        d = np.where(left, kept, fresh)
-        fc = np.where(left, f_fresh, f_keep)
-        fd = np.where(left, f_keep, f_fresh)
-        if np.max(b - a) < 1e-9:
-            break
-    return np.minimum(best, np.minimum(fc, fd))
+    near = _swept.golden(points, lo, hi, np.ascontiguousarray(toolpath.tips, dtype=np.float64),
+                         np.ascontiguousarray(toolpath.axes, dtype=np.float64),
+                         interpolation == "slerp", profile.radius, profile.length, _GOLDEN)
+    return np.minimum(best, near)
 
 
 def _check_patch(patch):
