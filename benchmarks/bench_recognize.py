@@ -88,22 +88,33 @@ def main():
             print(row(face, mode, sigma, n, rng), flush=True)
 
     print("\nPart 2: worst rule-direction error (rad) of the non-developable faces, unorganised "
-          "+ rotation, against σ and the number of points; bound = Cramér–Rao bound of that\n"
-          "error for any unbiased fit with rails of degree ≥ 3 (median and 90th percentile of "
-          "the worst of 21 rules, synthetic.rule_direction_bound)")
+          "+ rotation, against σ and the number of points, next to its Cramér–Rao bound\n"
+          "(synthetic.rule_direction_bound: median and 90th percentile of the worst of 21 rules "
+          "for any unbiased fit) with cubic rails and with the degree the fit chose")
     sizes = [(0.01, n), (0.005, n), (0.002, n)]
     if not args.quick:
         sizes.append((0.01, 10 * n))
-    print(f"{'face':17s} {'σ mm':>6s} {'points':>7s} {'measured':>9s} {'bound median':>13s} "
-          f"{'bound p90':>10s}")
+    print(f"{'face':17s} {'σ mm':>6s} {'points':>7s} {'measured':>9s} {'cubic: median':>14s} "
+          f"{'p90':>8s} {'rails':>6s} {'median':>8s} {'p90':>8s}")
+    bounds = {}
     for face in (S.twisted_wall(), S.blade()):
-        ref = S.rule_direction_bound(face, 1, 1.0)  # scales as σ/√n
         for s, m in sizes:
             moved, cloud = sample(face, "unorganised+rot", s, m, rng)
             p = recognize(cloud, require_tool_side=False, seed=1).patches[0]
-            k = s / np.sqrt(m)
+            fitted = p.statistics["rails"]["fitted"]
+            deg = max(int(fitted[k].split()[-1]) for k in "ab") if all(
+                fitted[k].startswith("bezier") for k in "ab") else None
+            cells = []
+            for d in (3, deg):
+                if d is None:
+                    cells.append(f"{'-':>8s} {'-':>8s}")
+                    continue
+                if (face.name, d) not in bounds:  # the bound scales as σ/√n
+                    bounds[face.name, d] = S.rule_direction_bound(face, 1, 1.0, degree=d)
+                b, k = bounds[face.name, d], s / np.sqrt(m)
+                cells.append(f"{b['median_max'] * k:8.1e} {b['p90_max'] * k:8.1e}")
             print(f"{face.name:17s} {s:6g} {m:7d} {S.rule_direction_error(moved, p):9.1e} "
-                  f"{ref['median_max'] * k:13.1e} {ref['p90_max'] * k:10.1e}", flush=True)
+                  f"{cells[0]:>23s} {deg if deg else '-':>6} {cells[1]}", flush=True)
 
     if not args.quick:
         part3()

@@ -216,7 +216,6 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
     meta["off_surface_points_removed"] = n_out
     full = normalise_parameters(full, points, iterations=3, robust=True)
     full, confirm = confirm_degrees(points, full, iterations=4)
-    full = polish(full, points)
     table = table + [dict(c, scope="all points") for c in confirm]
     timings["fit"] = time.perf_counter() - t3
 
@@ -280,6 +279,10 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
                 fam_ev["scope"] = "all points"
                 families.append(fam_ev)
     t6 = time.perf_counter()
+    if family_used is None and ruled_ev["ruled"]:
+        # The rules of a non-developable face: at the least-squares optimum, independent of
+        # the start (a cone's or cylinder's come from its family fit instead).
+        final = polish(final, points)
     trimmed = trim_to_points(final, points, tol=max(0.1 * sigma, 1e-4))
     if trimmed.rms <= 1.05 * final.rms + 1e-9:  # a poor (not ruled) fit may not trim well
         final = trimmed
@@ -308,6 +311,7 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
         "developable_test": dict(dev_ev, families=families, family=family_used,
                                  verdict=developable),
         "rails": {"a": final.basis_a.label(), "b": final.basis_b.label(),
+                  "fitted": {"a": full.basis_a.label(), "b": full.basis_b.label()},
                   "selection": table},
         "fit": {"rms": final.rms, "max": float(np.max(np.abs(final.distances))),
                 "iterations": int(full.iterations), "converged": bool(full.converged)},
