@@ -99,6 +99,39 @@ def test_twisted_rule_directions_at_their_bound(name):
         assert S.rule_direction_bound(FACES[name], 20000, SIGMA)["median_max"] > 1e-3
 
 
+@pytest.mark.parametrize("seed", [0, 3])
+def test_polish_ends_at_the_optimum_whatever_the_start(seed):
+    # From a start whose u is not an affine image of the true one, the regularised fit stops
+    # a few σ² of residual short of the least-squares optimum with its rules turned (a bias
+    # that does not fall with σ); polish reaches the optimum, i.e. the rules of a fit started
+    # from the true parameters.
+    from flankcam.model import RuledPatch
+    from flankcam.recognize import ruled as RU
+    from flankcam.recognize.rails import RailBasis
+
+    face, basis, n, sigma = S.blade(), RailBasis.bezier(3), 6000, 0.002
+    rng = np.random.default_rng(seed)
+    u, v = rng.random(n), rng.random(n)
+    pts = face.point(u, v) + rng.normal(scale=sigma, size=(n, 3))
+
+    def patch(fit):
+        fit = RU.reparametrise_u(fit)
+        return RuledPatch((basis.rail(fit.ca), basis.rail(fit.cb)), 1.0)
+
+    start = RU.fit_ruled(pts, u + 0.03 * np.sin(np.pi * u), v, basis, basis, iterations=40,
+                         tol=1e-6)
+    polished = RU.polish(start, pts)
+    best = RU.fit_ruled(pts, u, v, basis, basis, iterations=30, tol=0.0)
+    best = RU.polish(best, pts, iterations=30, tol=0.0)
+    optimum = S._ruled_face("optimum", False, *patch(best).rails)
+    assert (start.rss - best.rss) / sigma**2 > 2.0  # the stall is real
+    assert (polished.rss - best.rss) / sigma**2 < 1.0
+    off_start = S.rule_direction_error(optimum, patch(start))
+    off_polished = S.rule_direction_error(optimum, patch(polished))
+    assert off_start > 1e-4
+    assert off_polished < 5e-5 and off_polished < 0.25 * off_start
+
+
 @pytest.mark.parametrize("name,mode", [("sphere cap", "unorganised"),
                                        ("torus patch", "unorganised"),
                                        ("free-form", "unorganised"),
