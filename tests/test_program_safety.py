@@ -280,8 +280,9 @@ def rotary_violation(plan, kin):
 
 def written_rate_violation(text, parsed, plan):
     """The rate cap as the program states it: block time from the F word written (rounded to
-    the post's feed decimals) instead of the planned one. Allowed excess: the rounding of that
-    F, half a unit of its last decimal (Fanuc/Heidenhain write whole mm/min)."""
+    the post's feed decimals) instead of the planned one. No excess allowed: where rounding to
+    nearest would shorten a block past the cap (half a unit of the last decimal — Fanuc and
+    Heidenhain write whole mm/min), the post rounds that F down."""
     post, d = plan.post, plan.post.dialect
     rates = np.array([post.rotaries[n].max_rate for n in post.chain])
     scale = 1.0 / INCH if plan.inches else 1.0
@@ -296,7 +297,7 @@ def written_rate_violation(text, parsed, plan):
         f = [v for w, v in words(lines[parsed.lines[k] - 1]) if w == "F"]
         dec = d.inverse_time_decimals if m1.inverse_time else d.feed_decimals
         F = f[-1]
-        slack = 0.5 * 10.0**-dec / F + 1e-9
+        slack = 1e-9 if F > 10.0**-dec else np.inf  # one unit is the slowest F there is
         if m1.inverse_time:
             T = 1.0 / F
         else:

@@ -617,12 +617,30 @@ def _assign_feeds(plan):
                 if F > post.inverse_time_max:
                     F = post.inverse_time_max
                     report["inverse_time_clamped_blocks"] += 1
-                m.f_word = F
+                m.f_word = _written_f(F, post.dialect.inverse_time_decimals, T_rot,
+                                      lambda f: 1.0 / f)
             else:
                 if T <= 0:
                     m.f_word = m.feed * scale
                 elif L_prog > 1e-9:
-                    m.f_word = L_prog / T
+                    m.f_word = _written_f(L_prog / T, post.dialect.feed_decimals, T_rot,
+                                          lambda f, L=L_prog: L / f)
                 else:  # pure rotation in units-per-minute mode: F is the rotary rate, deg/min
-                    m.f_word = float(np.max(dtheta)) / T
+                    turn = float(np.max(dtheta))
+                    m.f_word = _written_f(turn / T, post.dialect.feed_decimals, T_rot,
+                                          lambda f, a=turn: a / f)
             prev = m
+
+
+def _written_f(f, decimals, t_min, block_time):
+    """F as it will be written with ``decimals``, never making the block shorter than the
+    rotary rate allows (``t_min``, min; ``block_time(F)`` the block's time at that F).
+
+    Rounding to nearest can speed a block up by half a unit of the last decimal — 3 % at F16
+    in a whole-number dialect, past the rotary's max_rate when the block was rate-capped — so
+    such a block is rounded down instead (never below one unit: F0 is no feed).
+    """
+    unit = 10.0**-decimals
+    if t_min <= 0 or block_time(float(f"{f:.{decimals}f}") or unit) >= t_min:
+        return f
+    return max(math.floor(f / unit + 1e-9) * unit, unit)
