@@ -9,7 +9,8 @@ Part 1 — every ground-truth face of ``flankcam.recognize.synthetic`` sampled t
 (unorganised + random rotation/translation; axis-aligned scan profiles z = c; angled profiles
 + random rotation/translation), Gaussian noise σ per axis. Columns: points, method used,
 verdicts (truth in brackets), rebuilt-vs-true surface RMS and max in units of σ (targets
-≤ 0.5 and ≤ 3 + 1 µm/σ), worst rule-direction error (rad, target ≤ 1e-3), the residual RMS
+≤ 0.5 and ≤ 3 + 1 µm/σ), worst rule-direction error (rad, target ≤ 1e-3) and, for the
+non-developable faces, its Cramér–Rao bound for that cloud's sampling, the residual RMS
 of the ruled fit and of the free bicubic model (in σ), the F-test p-value, time.
 Part 2 — the rule directions of the non-developable faces against σ and the number of points,
 next to their Cramér–Rao bound (the error is statistical: it sits at the bound and falls as
@@ -54,9 +55,14 @@ def row(face, mode, sigma, n, rng):
         rms, worst = S.surface_error(moved, p)
         rd = S.rule_direction_error(moved, p)
         ok = ok and rms <= 0.5 * sigma and worst <= 3.0 * sigma + 1e-3
-        err = f"{rms / sigma:7.3f} {worst / sigma:7.3f} {rd:9.1e}"
+        bound = f"{'-':>8s}"
+        if not face.developable:  # Cramér–Rao bound of the rule error for this very sampling
+            uv = S.true_parameters(moved, cloud.points)
+            b = S.rule_direction_bound(moved, len(cloud), sigma, params=uv)
+            bound = f"{b['median_max']:8.1e}"
+        err = f"{rms / sigma:7.3f} {worst / sigma:7.3f} {rd:9.1e} {bound}"
     else:  # no true rules: the rebuilt patch is only the best ruled approximation
-        err = f"{'-':>7s} {'-':>7s} {'-':>9s}"
+        err = f"{'-':>7s} {'-':>7s} {'-':>9s} {'-':>8s}"
     return (f"{face.name:17s} {mode:16s} {len(cloud):6d} {rec.method:11s} "
             f"{_yn(p.ruled)}({_yn(face.ruled)})  {_yn(p.developable)}({_yn(face.developable)})  "
             f"{err} {rt['ruled_rms'] / sigma:8.2f} {rt['free_rms'] / sigma:8.2f} "
@@ -78,11 +84,12 @@ def main():
     sigma = 0.01
     n = 6000 if args.quick else 20000
     print(f"Part 1: σ = {sigma} mm, ~{n} points per cloud (profiles: 60 planes)")
-    print("true-surface RMS/max in σ, worst rule direction (rad); fit = ruled-fit RMS/σ, free = "
-          "free bicubic RMS/σ, p = ruled F-test")
+    print("true-surface RMS/max in σ, worst rule direction (rad) and, for a non-developable "
+          "face, its Cramér–Rao bound for this sampling\n(median of the worst of 21 rules, cubic "
+          "rails; Part 2); fit = ruled-fit RMS/σ, free = free bicubic RMS/σ, p = ruled F-test")
     print(f"{'face':17s} {'sampling':16s} {'points':>6s} {'method':11s} ruled  devel.  "
-          f"{'RMS/σ':>7s} {'max/σ':>7s} {'rule dir':>9s} {'fit':>8s} {'free':>8s} {'p':>8s} "
-          f"{'time s':>6s}")
+          f"{'RMS/σ':>7s} {'max/σ':>7s} {'rule dir':>9s} {'bound':>8s} {'fit':>8s} {'free':>8s} "
+          f"{'p':>8s} {'time s':>6s}")
     for face in S.ruled_cases() + S.non_ruled_cases():
         for mode in ("unorganised+rot", "axis", "angled+rot"):
             print(row(face, mode, sigma, n, rng), flush=True)

@@ -305,7 +305,17 @@ def _rails_as_bezier(face, degree=15):
     return tuple(out)
 
 
-def rule_direction_bound(face, n_points, sigma, degree=3, n_rules=21, draws=4000, seed=0):
+def true_parameters(face, points):
+    """(u, v) of the foot points of ``points`` on a ruled ``face`` (its own parametrisation)."""
+    from flankcam.recognize.ruled import project_points
+
+    truth_patch = RuledPatch(_rails_as_bezier(face), 1.0)
+    u0, v0, ca, cb, ba, bb = _closest_start(truth_patch, points, n=200)
+    return project_points(points, ba, bb, ca, cb, u0, v0, steps=8)
+
+
+def rule_direction_bound(face, n_points, sigma, degree=3, n_rules=21, draws=4000, seed=0,
+                         params=None):
     """Cramér–Rao bound of the rule directions of a ruled face sampled at random (unorganised).
 
     The points carry information only across the surface (a move along it is absorbed by the
@@ -322,6 +332,10 @@ def rule_direction_bound(face, n_points, sigma, degree=3, n_rules=21, draws=4000
     Any unbiased estimator with rails in that basis has at least this spread; the bound scales
     as σ / √n_points.
 
+    ``params`` (u, v): the sampled parameters of the face (e.g. :func:`true_parameters` of a
+    scan's points) instead of uniform random ones — for profile scans; ``n_points`` points
+    distributed like them.
+
     Returns
     -------
     dict
@@ -333,7 +347,14 @@ def rule_direction_bound(face, n_points, sigma, degree=3, n_rules=21, draws=4000
 
     rng = np.random.default_rng(seed)
     m_rep = 8000
-    u, v = rng.random(m_rep), rng.random(m_rep)
+    if params is None:
+        u, v = rng.random(m_rep), rng.random(m_rep)
+    else:
+        u, v = (np.asarray(x, dtype=np.float64) for x in params)
+        if len(u) > m_rep:
+            keep = np.sort(rng.choice(len(u), size=m_rep, replace=False))
+            u, v = u[keep], v[keep]
+        m_rep = len(u)
     pts = face.point(u, v)
     basis = RailBasis.bezier(degree)
     fit = fit_ruled(pts, u, v, basis, basis, iterations=40, tol=0.0)
