@@ -4,6 +4,7 @@
     python benchmarks/bench_recognize.py            # full table + 1M-point timing
     python benchmarks/bench_recognize.py --quick    # fewer points, no 1M run
     python benchmarks/bench_recognize.py --only-1m  # the 1M-point timing alone
+    python benchmarks/bench_recognize.py --only-part1 --points 200000   # scan density
 
 Part 1 — every ground-truth face of ``flankcam.recognize.synthetic`` sampled three ways
 (unorganised + random rotation/translation; axis-aligned scan profiles z = c; angled profiles
@@ -11,7 +12,9 @@ Part 1 — every ground-truth face of ``flankcam.recognize.synthetic`` sampled t
 verdicts (truth in brackets), rebuilt-vs-true surface RMS and max in units of σ (targets
 ≤ 0.5 and ≤ 3 + 1 µm/σ), worst rule-direction error (rad, target ≤ 1e-3) and, for the
 non-developable faces, its Cramér–Rao bound for that cloud's sampling, the residual RMS
-of the ruled fit and of the free bicubic model (in σ), the F-test p-value, time.
+of the ruled fit and of the free bicubic model (in σ), the F-test p-value, time, and the
+row's verdict: ok, MISS (verdict or surface), MISS(dir) (a rule beyond 1e-3) or MISS(bound)
+(beyond 1e-3 where the Cramér–Rao bound itself is above it).
 Part 2 — the rule directions of the non-developable faces against σ and the number of points,
 next to their Cramér–Rao bound (the error is statistical: it sits at the bound and falls as
 σ/√n; at σ = 10 µm and 20 000 points no unbiased fit reaches 1e-3 on the worst rule).
@@ -45,6 +48,7 @@ def sample(face, mode, sigma, n, rng):
 
 def row(face, mode, sigma, n, rng):
     moved, cloud = sample(face, mode, sigma, n, rng)
+    verdict_dir = "MISS"
     t = time.perf_counter()
     rec = recognize(cloud, require_tool_side=False, seed=1)
     dt = time.perf_counter() - t
@@ -56,17 +60,28 @@ def row(face, mode, sigma, n, rng):
         rd = S.rule_direction_error(moved, p)
         ok = ok and rms <= 0.5 * sigma and worst <= 3.0 * sigma + 1e-3
         bound = f"{'-':>8s}"
+        limit = None
         if not face.developable:  # Cramér–Rao bound of the rule error for this very sampling
             uv = S.true_parameters(moved, cloud.points)
             b = S.rule_direction_bound(moved, len(cloud), sigma, params=uv)
             bound = f"{b['median_max']:8.1e}"
+            limit = b["median_max"]
+        if rd > DIRECTION_TARGET:
+            # beyond the target: a plain miss, unless no unbiased fit reaches it here either
+            verdict_dir = "MISS(bound)" if limit is not None and limit > DIRECTION_TARGET \
+                else "MISS(dir)"
+            ok = False
         err = f"{rms / sigma:7.3f} {worst / sigma:7.3f} {rd:9.1e} {bound}"
     else:  # no true rules: the rebuilt patch is only the best ruled approximation
         err = f"{'-':>7s} {'-':>7s} {'-':>9s} {'-':>8s}"
     return (f"{face.name:17s} {mode:16s} {len(cloud):6d} {rec.method:11s} "
             f"{_yn(p.ruled)}({_yn(face.ruled)})  {_yn(p.developable)}({_yn(face.developable)})  "
             f"{err} {rt['ruled_rms'] / sigma:8.2f} {rt['free_rms'] / sigma:8.2f} "
-            f"{rt['p_value']:8.2g} {dt:6.2f}  {'ok' if ok else 'MISS'}")
+            f"{rt['p_value']:8.2g} {dt:6.2f}  {'ok' if ok else verdict_dir}")
+
+
+#: Issue 3: every rebuilt rule within 1e-3 rad of the true one.
+DIRECTION_TARGET = 1e-3
 
 
 def _yn(b):
@@ -77,12 +92,15 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--only-1m", action="store_true", help="run part 3 only")
+    ap.add_argument("--points", type=int, help="points per cloud in part 1 (default 20000)")
+    ap.add_argument("--sigma", type=float, default=0.01, help="noise σ of part 1, mm")
+    ap.add_argument("--only-part1", action="store_true", help="run part 1 only")
     args = ap.parse_args()
     if args.only_1m:
         return part3()
     rng = np.random.default_rng(2026)
-    sigma = 0.01
-    n = 6000 if args.quick else 20000
+    sigma = args.sigma
+    n = args.points or (6000 if args.quick else 20000)
     print(f"Part 1: σ = {sigma} mm, ~{n} points per cloud (profiles: 60 planes)")
     print("true-surface RMS/max in σ, worst rule direction (rad) and, for a non-developable "
           "face, its Cramér–Rao bound for this sampling\n(median of the worst of 21 rules, cubic "
@@ -94,6 +112,8 @@ def main():
         for mode in ("unorganised+rot", "axis", "angled+rot"):
             print(row(face, mode, sigma, n, rng), flush=True)
 
+    if args.only_part1:
+        return 0
     print("\nPart 2: worst rule-direction error (rad) of the non-developable faces, unorganised "
           "+ rotation, against σ and the number of points, next to its Cramér–Rao bound\n"
           "(synthetic.rule_direction_bound: median and 90th percentile of the worst of 21 rules "
