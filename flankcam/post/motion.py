@@ -641,6 +641,8 @@ def _written_f(f, decimals, t_min, block_time):
     such a block is rounded down instead (never below one unit: F0 is no feed).
     """
     unit = 10.0**-decimals
-    if t_min <= 0 or block_time(float(f"{f:.{decimals}f}") or unit) >= t_min:
+    if float(f"{f:.{decimals}f}") == 0.0:
+        return unit  # F0 would be no feed at all: the slowest F the dialect can write
+    if t_min <= 0 or block_time(float(f"{f:.{decimals}f}")) >= t_min:
         return f
     return max(math.floor(f / unit + 1e-9) * unit, unit)
