@@ -446,3 +446,33 @@ def test_strategy_table_is_on_one_basis(planned):
                     "max_undercut_with_band_mm"):
             assert f"{c[key]:.4f}" in html
     assert "comparison_band_points" not in m and "one measurement band" in m["comparison_basis"]
+
+
+def test_two_passes_on_the_twisted_wall_stay_within_the_machine(tmp_path, capsys):
+    """Each operation starts on an IK branch whose stations keep every joint within the
+    limits. Before, the shortest rotary move won alone: the branch C + 180°, −A (the same tool
+    axis, the table tilted the other way) put joint Z at 122.8 mm on the final rapid, past the
+    xyzac-trt's 120, and plan refused the job."""
+    from flankcam.model import Cutter
+    from flankcam.post import load_post
+    from flankcam.post.kinematics import Kinematics
+    from flankcam.post.parser import parse_program
+
+    copy_sample(tmp_path, "twisted_wall.xyz")
+    code, _out, err = run_in(tmp_path, ["plan", "twisted_wall.xyz", "--tool-radius", "6",
+                                        "--stock", "0.3", "--passes", "2", "--no-compare",
+                                        "-q"], capsys)
+    assert code == 0, err
+    r = report_of(tmp_path, "twisted_wall")
+    assert len(r["machining"]["passes"]) == 2
+    post = load_post(pipeline.DEFAULT_POST)
+    origin = np.array(r["post"]["origin"])
+    tool = r["tool"]
+    cutter = Cutter(tool["radius_mm"], tool["flute_length_mm"], tool["gauge_length_mm"])
+    parsed = parse_program((tmp_path / "twisted_wall.ngc").read_text(), post, origin=origin,
+                           cutter=cutter)
+    joints = Kinematics(post).joints(parsed.toolpath.tips - origin,
+                                     np.radians(parsed.angles_deg), cutter.gauge_length)
+    for j, name in enumerate("XYZ"):
+        lim = post.linears[name]
+        assert lim.min <= joints[:, j].min() and joints[:, j].max() <= lim.max, name

@@ -355,6 +355,10 @@ def plan_toolpath(
             except PostError:
                 continue
             key = (
+                # a start whose stations put a linear joint outside its limits comes last (the
+                # other IK branch tilts the table the other way: the same tool axis with the
+                # part's far end higher, e.g. joint Z over its limit at the safe height)
+                _joint_excess(kin, post, tips[idx], np.array(angles), gauge) > 1e-6,
                 len(events),
                 _pref_penalty(post, kin.names, c),
                 _travel(c, prev),
@@ -536,6 +540,16 @@ def _linearise(kin, op, tol, gauge, max_depth=12):
         out.extend(pieces)
     op.moves[:] = out
     return added
+
+
+def _joint_excess(kin, post, tips, angles, gauge):
+    """How far (mm) the joints at these stations go past the linear axis limits (0 within)."""
+    joints = kin.joints(tips, angles, gauge)
+    worst = 0.0
+    for j, name in enumerate("XYZ"):
+        lim = post.linears[name]
+        worst = max(worst, lim.min - float(joints[:, j].min()), float(joints[:, j].max()) - lim.max)
+    return worst
 
 
 def _check_joint_limits(kin, post, op, tcp, gauge):
