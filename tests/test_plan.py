@@ -448,31 +448,43 @@ def test_strategy_table_is_on_one_basis(planned):
     assert "comparison_band_points" not in m and "one measurement band" in m["comparison_basis"]
 
 
-def test_two_passes_on_the_twisted_wall_stay_within_the_machine(tmp_path, capsys):
-    """Each operation starts on an IK branch whose stations keep every joint within the
-    limits. Before, the shortest rotary move won alone: the branch C + 180°, −A (the same tool
-    axis, the table tilted the other way) put joint Z at 122.8 mm on the final rapid, past the
-    xyzac-trt's 120, and plan refused the job."""
+@pytest.mark.parametrize("post_name", ["linuxcnc-xyzac-trt", "fanuc-30i-ac-trt",
+                                       "fanuc-30i-vector", "sinumerik-840d-traori",
+                                       "heidenhain-tnc640-tcpm"])
+def test_two_passes_on_the_twisted_wall_stay_within_the_machine(tmp_path, capsys, post_name):
+    """Between passes the rotaries may change branch (the tool is clear of the part), and an
+    operation starts on a branch whose stations keep every joint within the limits. Before:
+    on LinuxCNC the shorter branch (C + 180°, −A: the same tool axis, the table tilted the
+    other way) put joint Z at 122.8 mm on the final rapid, past 120; on the TNC 640 (B ≥ −5°)
+    the second pass was refused as a flip. Both refused the job."""
     from flankcam.model import Cutter
     from flankcam.post import load_post
     from flankcam.post.kinematics import Kinematics
     from flankcam.post.parser import parse_program
 
     copy_sample(tmp_path, "twisted_wall.xyz")
+    post = load_post(post_name)
+    program = tmp_path / f"twisted_wall{post.dialect.extension}"
     code, _out, err = run_in(tmp_path, ["plan", "twisted_wall.xyz", "--tool-radius", "6",
                                         "--stock", "0.3", "--passes", "2", "--no-compare",
-                                        "-q"], capsys)
+                                        "--post", post_name, "-o", program.name, "-q"], capsys)
     assert code == 0, err
     r = report_of(tmp_path, "twisted_wall")
     assert len(r["machining"]["passes"]) == 2
-    post = load_post(pipeline.DEFAULT_POST)
     origin = np.array(r["post"]["origin"])
     tool = r["tool"]
     cutter = Cutter(tool["radius_mm"], tool["flute_length_mm"], tool["gauge_length_mm"])
-    parsed = parse_program((tmp_path / "twisted_wall.ngc").read_text(), post, origin=origin,
-                           cutter=cutter)
+    parsed = parse_program(program.read_text(), post, origin=origin, cutter=cutter)
+    if np.isnan(parsed.angles_deg).all():
+        # a tool-vector program (G43.4 I J K / TRAORI A3 B3 C3) writes no angles: its joints
+        # were checked by the post when it wrote the program (exit 0 above)
+        return
     joints = Kinematics(post).joints(parsed.toolpath.tips - origin,
                                      np.radians(parsed.angles_deg), cutter.gauge_length)
     for j, name in enumerate("XYZ"):
         lim = post.linears[name]
         assert lim.min <= joints[:, j].min() and joints[:, j].max() <= lim.max, name
+    for j, name in enumerate(post.chain):
+        ax = post.rotaries[name]
+        assert np.all(parsed.angles_deg[:, j] >= ax.min - 1e-6), name
+        assert np.all(parsed.angles_deg[:, j] <= ax.max + 1e-6), name

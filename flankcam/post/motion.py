@@ -149,11 +149,12 @@ def _pref_penalty(post, names, angles):
 
 
 class _AngleChooser:
-    def __init__(self, post, kin, axes):
+    def __init__(self, post, kin, axes, rapid=None):
         self.post = post
         self.kin = kin
         self.names = kin.names
         self.axes = axes
+        self.rapid = np.zeros(len(axes), bool) if rapid is None else np.asarray(rapid, bool)
         sol, reachable = kin.inverse(axes)
         bad = np.flatnonzero(~reachable)
         if len(bad):
@@ -223,6 +224,12 @@ class _AngleChooser:
                 angles.append(best)
                 continue
             feas = self.all_feasible(i, prev)
+            if self.rapid[i] and feas:
+                # a rapid between passes: the tool is clear of the part, so the rotaries may
+                # take the other branch here; it is no flip of a cut (no back-off, no event)
+                angles.append(min(feas, key=lambda c, p=prev: (
+                    _pref_penalty(self.post, self.names, c), _travel(c, p))))
+                continue
             if not self.allow_flip:
                 # keep the branch: only other 2π representatives (a rewind) are acceptable
                 feas = [c for c in feas if _same_branch(c, best)]
@@ -318,7 +325,7 @@ def plan_toolpath(
     for i in range(n):
         if kinds[i] != "rapid" and not (feeds[i] > 0 and math.isfinite(feeds[i])):
             raise PostError(f"station {i} ({kinds[i]}): feed must be > 0 mm/min, got {feeds[i]}")
-    chooser = _AngleChooser(post, kin, axes)
+    chooser = _AngleChooser(post, kin, axes, [k == "rapid" for k in kinds])
     prev = (
         np.array([math.radians(post.rotaries[nm].home) for nm in kin.names])
         if previous_angles is None
