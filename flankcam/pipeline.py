@@ -160,6 +160,27 @@ def refuse_undetermined_side(patch, source):
     )
 
 
+def _check_3axis_side(cloud, viewpoint, source):
+    """The 3-axis fallback cuts from +Z: refuse a face whose tool side is not up.
+
+    Scanner normals (pointing out of the material) must point up on the whole (median
+    n_z > 0); a ``--viewpoint`` must lie above the face. Without either, the side is +Z, which
+    is what a 3-axis ball-end finish means.
+    """
+    if cloud.normals is not None and len(cloud.normals):
+        nz = float(np.median(cloud.normals[:, 2]))
+        if not nz > 0:
+            raise ToolpathError(
+                f"{source}: the scan's normals point down (median n_z = {nz:+.2f}): the "
+                "material is above this face, and the 3-axis fallback cuts from +Z")
+    if viewpoint is not None:
+        top = float(cloud.points[:, 2].max())
+        if not float(viewpoint[2]) > top:
+            raise UsageError(
+                f"--viewpoint {','.join(f'{c:g}' for c in viewpoint)} is not above the face "
+                f"(its top is z = {top:.3f} mm): the 3-axis fallback cuts from +Z")
+
+
 def _point(dev, idx):
     return {"u": _r6(dev.u[idx[0]]), "v": _r6(dev.v[idx[1]]),
             "deviation_mm": _r6(dev.deviation[idx])}
@@ -425,9 +446,10 @@ def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="a
     notes = list(warnings)
     patch = rec.patches[0]
     # A face that is not ruled is refused as such (exit 5) whatever its side: the side of a
-    # ruled fit to it may be undecidable, and no --viewpoint would make it millable.
-    if (patch.statistics.get("tool_side", {}).get("source") == "undetermined"
-            and (patch.ruled or fallback == "3axis")):
+    # ruled fit to it may be undecidable, and no --viewpoint would make it millable. The
+    # 3-axis fallback machines from +Z: its side is checked on the cloud (_check_3axis_side),
+    # not on the ruled fit of a face that is not ruled.
+    if patch.statistics.get("tool_side", {}).get("source") == "undetermined" and patch.ruled:
         refuse_undetermined_side(patch, source)
     meta = dict(rec.meta)
     if filter_info is not None:
@@ -461,6 +483,7 @@ def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="a
                 "milled; use --fallback 3axis for a ball-end 3-axis finishing path")
         from flankcam.fallback import plan_3axis
 
+        _check_3axis_side(pts, viewpoint, source)
         result = plan_3axis(raw, pts, rec, patch, tool_radius, params=params, notes=notes,
                             post_def=post_def, post=post, popts=popts, timings=timings,
                             evidence=evidence, progress=progress, t_start=t_all)

@@ -123,3 +123,37 @@ def test_missing_opencamlib_is_a_clear_error(monkeypatch):
     monkeypatch.setitem(sys.modules, "ocl", None)
     with pytest.raises(MissingDependencyError, match="opencamlib"):
         fallback._ocl()
+
+
+def test_fallback_side_comes_from_the_cloud_not_from_a_ruled_fit(tmp_path, capsys):
+    """A round cap (a sphere sampled over a disc): the ruled fit to it, which the flank path
+    would use for its tool side, has normals on both sides of horizontal. The 3-axis fallback
+    cuts from +Z, so it asks the cloud: no normals and no viewpoint → up; a viewpoint below the
+    face or normals pointing down are refused in one line each."""
+    rng = np.random.default_rng(4)
+    r_xy = 18.0 * np.sqrt(rng.uniform(0, 1, 6000))
+    phi = rng.uniform(0, 2 * np.pi, 6000)
+    x, y = r_xy * np.cos(phi), r_xy * np.sin(phi)
+    z = np.sqrt(25.0 ** 2 - x ** 2 - y ** 2) + rng.normal(0, 0.01, 6000)
+    pts = np.c_[x, y, z]
+    write_xyz(tmp_path / "cap.xyz", pts, ["sphere R 25 mm over a disc of radius 18 mm"])
+    argv = ["plan", "cap.xyz", "--tool-radius", "3", "--fallback", "3axis", "--json"]
+    code, out, err = run_in(tmp_path, argv, capsys)
+    assert code in (pipeline.EXIT_OK, pipeline.EXIT_OUT_OF_TOLERANCE), err
+    assert json.loads(out)["max_overcut_mm"] <= 0.01
+    assert (tmp_path / "cap.ngc").exists()
+
+    below = tmp_path / "below"
+    below.mkdir()
+    write_xyz(below / "cap.xyz", pts, ["the same cap"])
+    code, out, err = run_in(below, argv[:-1] + ["--viewpoint", "0,0,-50"], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert "is not above the face" in err and not (below / "cap.ngc").exists()
+
+    down = tmp_path / "down"
+    down.mkdir()
+    normals = -pts / np.linalg.norm(pts, axis=1, keepdims=True)  # into the sphere: material up
+    np.savetxt(down / "cap.xyz", np.c_[pts, normals], fmt="%.6f")
+    code, out, err = run_in(down, argv[:-1], capsys)
+    assert code == 3 and len(err.strip().splitlines()) == 1
+    assert "normals point down" in err and not (down / "cap.ngc").exists()

@@ -146,6 +146,26 @@ def test_not_ruled_faces(name, mode):
     assert len(patch.rails) == 2  # the best ruled fit is still there for the report
 
 
+def test_round_sphere_cap_is_not_ruled_not_an_error():
+    """A cap sampled over a disc, filtered first as the commands do: the coarse rule-family
+    scan runs on a third of the points, and every refined fan folded over on the rim of the
+    whole cloud, so no start was left and recognition raised 'no starting rule family found'.
+    The parallel lines at the best φ are the start now, and the answer is 'not ruled'."""
+    from flankcam.model import Cloud
+    from flankcam.recognize.filtering import filter_cloud
+
+    rng = np.random.default_rng(4)
+    r_xy = 18.0 * np.sqrt(rng.uniform(0, 1, 6000))
+    phi = rng.uniform(0, 2 * np.pi, 6000)
+    x, y = r_xy * np.cos(phi), r_xy * np.sin(phi)
+    z = np.sqrt(25.0**2 - x**2 - y**2) + rng.normal(0, 0.01, 6000)
+    cloud = filter_cloud(Cloud(np.round(np.c_[x, y, z], 6))).cloud  # as written with %.6f
+    patch = recognize(cloud, require_tool_side=False).patches[0]
+    assert patch.ruled is False and patch.developable is False
+    st = patch.statistics["ruled_test"]
+    assert st["p_value"] < 1e-6 and st["ruled_rms"] > 5.0 * st["free_rms"]
+
+
 def test_profiles_found_in_any_orientation():
     from flankcam.recognize.profiles import detect_profiles
 

@@ -162,12 +162,16 @@ def rule_family_candidates(points, rng, sample=2500, degree=None, n_phi=36, fans
             k = int(np.argmin(res))
             best = (float(res[k]), float(pp[k]), float(ff[k]))
         rms, phi, fan = best
-        if not np.isfinite(rms):
-            continue
-        _, c, eta = _family_residual(x, y, h, phi, fan, degree)
+        full, c, eta = _family_residual(x, y, h, phi, fan, degree)
         if c is None:  # the fan folds over outside the sample: parallel lines instead
             fan = 0.0
-            _, c, eta = _family_residual(x, y, h, phi, fan, degree)
+            full, c, eta = _family_residual(x, y, h, phi, fan, degree)
+        if c is None:
+            continue
+        if not np.isfinite(rms):
+            # every refined fan folded over on the whole sample (a round face: the coarse
+            # third missed its rim) — the parallel lines at this φ are the start
+            rms = full
         u = (c - c.min()) / max(np.ptp(c), 1e-12)
         v = (eta - eta.min()) / max(np.ptp(eta), 1e-12)
         d2 = np.array([-np.sin(phi), np.cos(phi)])
