@@ -488,3 +488,15 @@ def test_two_passes_on_the_twisted_wall_stay_within_the_machine(tmp_path, capsys
         ax = post.rotaries[name]
         assert np.all(parsed.angles_deg[:, j] >= ax.min - 1e-6), name
         assert np.all(parsed.angles_deg[:, j] <= ax.max + 1e-6), name
+
+
+def test_a_safe_height_over_the_z_travel_is_refused_with_the_remedy(tmp_path, capsys):
+    """The twisted wall with a long tool: the rapids at the safe height need more Z travel
+    than the xyzac-trt has. One line, the joint and its limit, and what lowers the rapids."""
+    copy_sample(tmp_path, "twisted_wall.xyz")
+    code, _out, err = run_in(tmp_path, ["plan", "twisted_wall.xyz", "--tool-radius", "6",
+                                        "--tool-length", "90", "--no-compare"], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert "joint Z would reach" in err and "outside the machine limits [-120, 120]" in err
+    assert "a smaller clearance or a shorter tool (gauge length) lowers them" in err
+    assert not (tmp_path / "twisted_wall.ngc").exists()

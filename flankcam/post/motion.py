@@ -595,10 +595,14 @@ def _check_joint_limits(kin, post, op, tcp, gauge):
                     and not (np.isclose(val, joints[-1, j]) or np.isclose(val, joints[0, j]))
                     else ""
                 )
+                hint = ""
+                if m.rapid and name == "Z" and val > lim.max:
+                    hint = ("; the rapids run at the safe height: a smaller clearance or a "
+                            "shorter tool (gauge length) lowers them")
                 raise PostError(
                     f"{post.name}: {_where(m)}: joint {name} would reach {val:.3f} mm{mid}, "
                     f"outside the machine limits [{lim.min:g}, {lim.max:g}] "
-                    f"(axes.{name} in {post.path})"
+                    f"(axes.{name} in {post.path}){hint}"
                 )
 
 
