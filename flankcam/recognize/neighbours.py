@@ -130,14 +130,6 @@ class Grid:
         counts[self.order] = sorted_counts
         return counts
 
-    def nearest_within(self):
-        """Distance of each point to its nearest other point, or inf beyond ``radius``."""
-        kernel = _nearest_within_par if len(self.order) >= PARALLEL_MIN else _nearest_within
-        d = kernel(*self._soa, self.radius**2, self.runs, self.cell_of)
-        out = np.empty_like(d)
-        out[self.order] = d
-        return out
-
     def has_neighbour_within(self):
         """True for each point with another point within ``radius`` (Eq. 3.2's test)."""
         kernel = _any_within_par if len(self.order) >= PARALLEL_MIN else _any_within
@@ -393,27 +385,6 @@ def _greedy(xs, ys, zs, r2, runs, cell_of, visit):
     return kept[:m]
 
 
-def _nearest_within_py(xs, ys, zs, r2, runs, cell_of):
-    n = len(xs)
-    out = np.empty(n, dtype=np.float64)
-    for i in prange(n):
-        cell = cell_of[i]
-        x, y, z = xs[i], ys[i], zs[i]
-        best = np.inf
-        for s in range(runs.shape[1]):
-            for j in range(runs[cell, s, 0], runs[cell, s, 1]):
-                if j == i:
-                    continue
-                dx = xs[j] - x
-                dy = ys[j] - y
-                dz = zs[j] - z
-                d = dx * dx + dy * dy + dz * dz
-                if d < best:
-                    best = d
-        out[i] = np.sqrt(best) if best <= r2 else np.inf
-    return out
-
-
 def _any_within_py(xs, ys, zs, r2, runs, cell_of):
     n = len(xs)
     found = np.zeros(n, dtype=np.uint8)
@@ -493,18 +464,7 @@ def _visit_order(sorted_counts, order):
 @njit(cache=True)
 def priority_order(counts):
     """Indices by decreasing count, ties by increasing index (a stable counting sort)."""
-    top = counts.max() if len(counts) else 0
-    bucket = np.zeros(top + 2, dtype=np.int64)
-    for c in counts:
-        bucket[top - c + 1] += 1
-    for k in range(1, top + 2):
-        bucket[k] += bucket[k - 1]
-    out = np.empty(len(counts), dtype=np.int64)
-    for i in range(len(counts)):
-        k = top - counts[i]
-        out[bucket[k]] = i
-        bucket[k] += 1
-    return out
+    return _visit_order(counts, np.arange(len(counts)))
 
 
 @njit(cache=True)
@@ -616,4 +576,3 @@ _count_cells, _count_cells_par = _compiled(_count_cells_py)
 _cell_keys, _cell_keys_par = _compiled(_cell_keys_py)
 _run_table, _run_table_par = _compiled(_run_table_py)
 _any_within, _any_within_par = _compiled(_any_within_py)
-_nearest_within, _nearest_within_par = _compiled(_nearest_within_py)
