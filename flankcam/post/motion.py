@@ -549,14 +549,17 @@ def _linearise(kin, op, tol, gauge, max_depth=12):
     return added
 
 
-def _joint_excess(kin, post, tips, angles, gauge):
-    """How far (mm) the joints at these stations go past the linear axis limits (0 within)."""
-    joints = kin.joints(tips, angles, gauge)
-    worst = 0.0
+def _overruns(post, joints):
+    """Per linear axis X, Y, Z: (column, name, limits, lowest, highest, mm past the limits)."""
     for j, name in enumerate("XYZ"):
         lim = post.linears[name]
-        worst = max(worst, lim.min - float(joints[:, j].min()), float(joints[:, j].max()) - lim.max)
-    return worst
+        lo, hi = float(joints[:, j].min()), float(joints[:, j].max())
+        yield j, name, lim, lo, hi, max(0.0, lim.min - lo, hi - lim.max)
+
+
+def _joint_excess(kin, post, tips, angles, gauge):
+    """How far (mm) the joints at these stations go past the linear axis limits (0 within)."""
+    return max(o[-1] for o in _overruns(post, kin.joints(tips, angles, gauge)))
 
 
 def _check_joint_limits(kin, post, op, tcp, gauge):
@@ -584,10 +587,8 @@ def _check_joint_limits(kin, post, op, tcp, gauge):
         else:
             joints = (prev.xyz[None] + ss[:, None] * (m.xyz - prev.xyz)[None]) + kin.work_offset
             joints = joints + gauge * np.array([0.0, 0.0, 1.0])  # tool length (G43)
-        for j, name in enumerate("XYZ"):
-            lim = post.linears[name]
-            lo, hi = joints[:, j].min(), joints[:, j].max()
-            if lo < lim.min - 1e-6 or hi > lim.max + 1e-6:
+        for j, name, lim, lo, hi, excess in _overruns(post, joints):
+            if excess > 1e-6:
                 val = lo if lo < lim.min - 1e-6 else hi
                 mid = (
                     " mid-move"
@@ -666,8 +667,9 @@ def _written_f(f, decimals, t_min, block_time):
     such a block is rounded down instead (never below one unit: F0 is no feed).
     """
     unit = 10.0**-decimals
-    if float(f"{f:.{decimals}f}") == 0.0:
+    nearest = float(f"{f:.{decimals}f}")  # what the writer's rounding gives
+    if nearest == 0.0:
         return unit  # F0 would be no feed at all: the slowest F the dialect can write
-    if t_min <= 0 or block_time(float(f"{f:.{decimals}f}")) >= t_min:
+    if t_min <= 0 or block_time(nearest) >= t_min:
         return f
     return max(math.floor(f / unit + 1e-9) * unit, unit)
