@@ -90,32 +90,26 @@ def _careful_digits(buf, p, stop):
     nsig = 0
     dropped = False
     e10 = 0
+    frac = False  # past the decimal point
     while p < stop:
         d = np.int64(buf[p]) - 48
         if d < 0 or d > 9:
-            break
+            if buf[p] != 46 or frac:
+                break
+            frac = True
+            p += 1
+            continue
         if nsig < 19:
             if nsig > 0 or d > 0:
                 m = m * u64(10) + u64(d)
                 nsig += 1
+            if frac:
+                e10 -= 1
         else:
             dropped = True
-            e10 += 1
+            if not frac:
+                e10 += 1
         p += 1
-    if p < stop and buf[p] == 46:
-        p += 1
-        while p < stop:
-            d = np.int64(buf[p]) - 48
-            if d < 0 or d > 9:
-                break
-            if nsig < 19:
-                if nsig > 0 or d > 0:
-                    m = m * u64(10) + u64(d)
-                    nsig += 1
-                e10 -= 1
-            else:
-                dropped = True
-            p += 1
     return m, e10, dropped, p
 
 
@@ -169,6 +163,7 @@ def parse_rows(buf, start, stop, ncol, delim, out, max_rows, hard, p10_hi, p10_l
             # Fast scan: up to 19 digits (integer and fraction part together) fit a uint64
             # exactly; one unsigned compare per character. Longer tokens are rescanned by
             # the careful loop below, which keeps 19 significant digits.
+            # (two tight loops, not one with a decimal-point flag: the flag costs 40 % here)
             m = u64(0)
             ndig = 0
             while p < stop:
