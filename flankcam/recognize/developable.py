@@ -22,11 +22,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flankcam.recognize.ruled import RuledFit, project_with, solve_control_points, unit_normals
+from flankcam.recognize.ruled import (
+    Residuals,
+    RuledFit,
+    project_with,
+    solve_control_points,
+    unit_normals,
+)
 
 
 @dataclass
-class FamilyFit:
+class FamilyFit(Residuals):
     """A cone or cylinder fit: ``kind`` in {"cone", "cylinder"}; ``extra`` is A or d."""
 
     kind: str
@@ -38,14 +44,6 @@ class FamilyFit:
     distances: np.ndarray
     iterations: int
     converged: bool
-
-    @property
-    def rss(self):
-        return float(np.sum(self.distances**2))
-
-    @property
-    def rms(self):
-        return float(np.sqrt(np.mean(self.distances**2)))
 
     @property
     def n_params(self):

@@ -198,8 +198,20 @@ def ruled_effective_params(points, fit):
     return effective_params(_design(fit.basis_a, fit.basis_b, fit.u, fit.v), unit_normals(su, sv))
 
 
+class Residuals:
+    """rss and rms of a fit's signed point distances (``self.distances``, mm)."""
+
+    @property
+    def rss(self):
+        return float(np.sum(self.distances**2))
+
+    @property
+    def rms(self):
+        return float(np.sqrt(np.mean(self.distances**2)))
+
+
 @dataclass
-class RuledFit:
+class RuledFit(Residuals):
     """A ruled surface fitted to points, with each point's foot parameters.
 
     Attributes
@@ -227,14 +239,6 @@ class RuledFit:
     iterations: int
     converged: bool
     history: list = field(default_factory=list)
-
-    @property
-    def rss(self):
-        return float(np.sum(self.distances**2))
-
-    @property
-    def rms(self):
-        return float(np.sqrt(np.mean(self.distances**2)))
 
     @property
     def n_params(self):
