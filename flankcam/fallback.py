@@ -28,21 +28,13 @@ import time
 
 import numpy as np
 
-from flankcam.errors import MissingDependencyError, ToolpathError, UsageError
+from flankcam.errors import ToolpathError, UsageError
 from flankcam.model import Cutter, ToolPath
+from flankcam.toolpath.gouge import load_opencamlib
 
 
 def _ocl():
-    try:
-        import opencamlib as ocl
-    except ImportError:
-        try:
-            import ocl
-        except ImportError:
-            raise MissingDependencyError(
-                "--fallback 3axis needs opencamlib (pip install opencamlib; wheels exist for "
-                "CPython 3.7-3.11)") from None
-    return ocl
+    return load_opencamlib("--fallback 3axis")
 
 
 def height_field_mesh(points, noise_sigma=None, spacing=0.5, margin=0.01):

@@ -20,7 +20,9 @@ from flankcam.model import MOVE_KINDS, ToolPath
 from flankcam.toolpath.cutter import tool_frame
 
 
-def _ocl():
+def load_opencamlib(purpose):
+    """The opencamlib module (imported on use: wheels exist for CPython ≤ 3.11 only), or a
+    :class:`MissingDependencyError` saying that ``purpose`` needs it."""
     try:
         import opencamlib as ocl
     except ImportError:
@@ -28,10 +30,14 @@ def _ocl():
             import ocl
         except ImportError:
             raise MissingDependencyError(
-                "the gouge check needs opencamlib (`pip install opencamlib`; wheels exist for "
+                f"{purpose} needs opencamlib (`pip install opencamlib`; wheels exist for "
                 "CPython 3.7–3.11)"
             ) from None
     return ocl
+
+
+def _ocl():
+    return load_opencamlib("the gouge check")
 
 
 @dataclass(frozen=True)
