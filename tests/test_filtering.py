@@ -179,6 +179,34 @@ def test_grid_kernels_agree_with_the_tree_fallbacks(monkeypatch):
     assert grid[6][2] == d[:, 1].max()  # the largest gap of the surface itself
 
 
+def test_the_cell_sort_chosen_changes_no_result(monkeypatch):
+    # timsort for scan-ordered keys, quicksort for shuffled ones: same counts, centres, noise
+    # verdicts and chains either way, on a scan in its own order and shuffled
+    import flankcam.recognize.neighbours as nb
+
+    rng = np.random.default_rng(21)
+    scan = profile_scan(60, 0.2, 0.02, 25.0, rng)
+    scan = scan[np.lexsort((scan[:, 0], np.round(scan[:, 2] / 0.2)))]  # along each profile
+    mixed = scan[rng.permutation(len(scan))]
+    r = 0.06
+    threshold = nb._PRESORTED
+    for pts, ordered in ((scan, True), (mixed, False)):
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        dims = ((hi - lo) / r).astype(np.int64) + 3
+        assert np.prod(dims) > 4 * len(pts) + 1024  # too many cells for the counting sort
+        keys = nb._cell_keys(pts, lo, 1 / r, dims)
+        assert (nb._descents(keys) < threshold * len(pts)) == ordered
+        results = []
+        for presorted in (0.0, 1.0):  # never / always timsort
+            monkeypatch.setattr(nb, "_PRESORTED", presorted)
+            grid = Grid.build(pts, r)
+            assert np.all(np.diff(keys[grid.order]) >= 0)  # sorted by cell
+            results.append((grid.counts(), grid.decimate(), F.single_noise(pts, r),
+                            F.chains(pts, hint=r)[0]))
+        for a, b in zip(*results, strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
 @pytest.mark.parametrize("n", [3000, 60000])
 def test_knee_crops_are_the_nearest_points_of_each_seed(n):
     # the candidates-by-threshold path (n > 16384) and the direct one give the brute force

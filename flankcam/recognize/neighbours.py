@@ -89,6 +89,12 @@ class Grid:
         keys = (_cell_keys_par if big else _cell_keys)(points, lo, 1.0 / self.radius, dims)
         if int(np.prod(dims, dtype=np.float64)) <= 4 * len(points) + 1024:
             self.order = _counting_sort(keys, int(np.prod(dims)))
+        elif _descents(keys) < _PRESORTED * len(keys):
+            # a scan comes ordered along its scan lines, so its keys come in ascending runs,
+            # which timsort (numpy's stable sort) merges: 20 against 48 ms for quicksort on
+            # a 1M-point profile scan (benchmarks/bench_filter.py); on a shuffled cloud
+            # quicksort wins (71 against 118 ms), the break-even is near 20 % descents
+            self.order = np.argsort(keys, kind="stable")
         else:
             self.order = np.argsort(keys)
         # cache locality: the kernels scan cells as contiguous runs of sorted points; the
@@ -251,6 +257,20 @@ def _gather_py(points, order, keys, origin):
 
 
 _gather, _gather_par = _compiled(_gather_py)
+
+
+#: Below this fraction of descents (keys[i] < keys[i - 1]) the cell keys are sorted with
+#: timsort, which exploits their ascending runs; above it with quicksort.
+_PRESORTED = 0.15
+
+
+@njit(cache=True)
+def _descents(keys):
+    # how often the sequence steps down: ~5 % on a profile scan, ~50 % when shuffled
+    count = 0
+    for i in range(1, len(keys)):
+        count += keys[i] < keys[i - 1]
+    return count
 
 
 @njit(cache=True)
