@@ -179,6 +179,29 @@ def test_grid_kernels_agree_with_the_tree_fallbacks(monkeypatch):
     assert grid[6][2] == d[:, 1].max()  # the largest gap of the surface itself
 
 
+@pytest.mark.parametrize("fallback", [False, True])
+def test_chains_of_the_alive_points_are_the_chains_of_those_points_alone(monkeypatch, fallback):
+    # the filter chains the single-noise survivors on the single-noise grid (alive mask):
+    # labels, sizes and Max d_min as if the dead points were not there; −1 for the dead
+    rng = np.random.default_rng(8)
+    surface = plane_grid(30, 30, 0.5, jitter=0.02, rng=rng)
+    island = plane_grid(5, 5, 0.5, z=4.0)
+    stray = rng.uniform(-5, 20, (40, 3))
+    pts = np.vstack([surface, island, stray])
+    alive = F.single_noise(pts, 0.8)
+    alive[rng.choice(len(pts), 50, replace=False)] = False  # holes as well
+    if fallback:
+        monkeypatch.setattr(F.Grid, "build", classmethod(lambda cls, *a, **k: None))
+    grid = F.Grid.build(pts, 0.8)
+    labels, sizes, max_dmin = F.chains(pts, hint=0.8, grid=grid, alive=alive)
+    alone = F.chains(pts[alive], hint=0.8)
+    np.testing.assert_array_equal(labels[alive], alone[0])
+    assert np.all(labels[~alive] == -1)
+    np.testing.assert_array_equal(sizes, alone[1])
+    assert max_dmin == alone[2]
+    assert sizes.sum() == np.count_nonzero(alive) and sizes[0] > 800  # the surface
+
+
 def test_the_cell_sort_chosen_changes_no_result(monkeypatch):
     # timsort for scan-ordered keys, quicksort for shuffled ones: same counts, centres, noise
     # verdicts and chains either way, on a scan in its own order and shuffled

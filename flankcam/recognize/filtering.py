@@ -276,8 +276,11 @@ def nearest_distances(points):
     return d[:, 1]
 
 
-def single_noise(points, threshold):
+def single_noise(points, threshold, grid=None):
     """Eq. 3.2: a point whose nearest neighbour is farther than k is noise.
+
+    ``grid``: a :class:`~flankcam.recognize.neighbours.Grid` of ``points`` with cell
+    ``threshold``, when the caller has one.
 
     Returns
     -------
@@ -286,19 +289,27 @@ def single_noise(points, threshold):
     """
     if len(points) < 2:
         return np.zeros(len(points), dtype=bool)
-    grid = Grid.build(points, threshold)
+    grid = Grid.build(points, threshold) if grid is None else grid
     if grid is not None:
         return grid.has_neighbour_within()
     return nearest_distances(points) <= threshold
 
 
-def chains(points, hint=None):
+def chains(points, hint=None, grid=None, alive=None):
     """Eq. 3.4: chain points closer than Max d_min; label and size of every chain.
 
     Two points are in one chain when a sequence of points joins them with every step at most
     Max d_min (the largest nearest-neighbour distance among ``points``). ``hint`` (mm) is a
     distance most nearest neighbours are expected within (the single-noise k), which lets the
     grid answer the nearest-neighbour search.
+
+    Parameters
+    ----------
+    grid : Grid, optional
+        A grid of ``points`` with cell ``hint``, when the caller has one (the filter's
+        single-noise grid: steps 3 and 4 share it).
+    alive : (n,) bool, optional
+        Chain only these points (the others are labelled −1), as if only they were given.
 
     Returns
     -------
@@ -310,37 +321,47 @@ def chains(points, hint=None):
         Max d_min, mm.
     """
     n = len(points)
-    if n == 0:
-        return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.int64), 0.0
-    if n == 1:
-        return np.zeros(1, dtype=np.intp), np.ones(1, dtype=np.int64), 0.0
-    grid = Grid.build(points, hint) if hint is not None else None
+    alive = np.ones(n, dtype=bool) if alive is None else np.asarray(alive, dtype=bool)
+    labels = np.full(n, -1, dtype=np.intp)
+    m = int(np.count_nonzero(alive))
+    if m <= 1:
+        labels[alive] = 0
+        return labels, np.full(m, 1, dtype=np.int64), 0.0
+    if grid is None and hint is not None:
+        grid = Grid.build(points, hint)
     if grid is not None:
-        # exact over the points with a neighbour within hint; the others by the tree
-        max_dmin, lost = grid.max_nearest_within()
+        # exact over the points with a neighbour within the cell; the others by the tree
+        max_dmin, lost = grid.max_nearest_within(alive)
         if lost.any():
-            d, _ = _tree(points).query(points[lost], k=2, workers=-1)
+            d, _ = _tree(points[alive]).query(points[lost], k=2, workers=-1)
             max_dmin = max(max_dmin, float(np.max(d[:, 1])))
     else:
-        max_dmin = float(np.max(nearest_distances(points)))
-    grid = Grid.build(points, max_dmin) if max_dmin > 0 else None
+        max_dmin = float(np.max(nearest_distances(points[alive])))
+    if grid is None or max_dmin > grid.radius:
+        grid = Grid.build(points, max_dmin) if max_dmin > 0 else None
     if grid is not None:
-        root = grid.components()
+        root = grid.components(max_dmin, alive)
     else:
         from scipy.sparse import coo_matrix  # the fallback only (csgraph costs 40 ms to load)
         from scipy.sparse.csgraph import connected_components
 
-        pairs = _tree(points).query_pairs(max_dmin, output_type="ndarray")
-        graph = coo_matrix((np.ones(len(pairs), np.int8), (pairs[:, 0], pairs[:, 1])), (n, n))
+        ids = np.flatnonzero(alive)
+        pairs = _tree(points[ids]).query_pairs(max_dmin, output_type="ndarray")
+        graph = coo_matrix((np.ones(len(pairs), np.int8), (pairs[:, 0], pairs[:, 1])), (m, m))
         _, raw = connected_components(graph, directed=False)
-        root = np.full(raw.max() + 1, n, dtype=np.int64)
-        np.minimum.at(root, raw, np.arange(n))
-        root = root[raw]
-    roots, raw, sizes = np.unique(root, return_inverse=True, return_counts=True)
+        low = np.full(raw.max() + 1, n, dtype=np.int64)
+        np.minimum.at(low, raw, ids)
+        root = np.full(n, -1, dtype=np.int64)
+        root[ids] = low[raw]
+    # chains by decreasing size, ties by lowest index; a root is its chain's lowest index
+    size_of = np.bincount(root[alive], minlength=n)
+    roots = np.flatnonzero(size_of)
+    sizes = size_of[roots]
     rank = np.lexsort((roots, -sizes))
-    relabel = np.empty_like(rank)
-    relabel[rank] = np.arange(len(rank))
-    return relabel[raw], sizes[rank], max_dmin
+    relabel = np.full(n, -1, dtype=np.intp)
+    relabel[roots[rank]] = np.arange(len(rank))
+    labels[alive] = relabel[root[alive]]
+    return labels, sizes[rank], max_dmin
 
 
 # --------------------------------------------------------------------------- the filter
@@ -430,13 +451,15 @@ def filter_cloud(
         )
 
     t0 = time.perf_counter()
-    keep_single = single_noise(points[centres] - origin, k)
-    after_single = centres[keep_single]
+    kept_points = np.take(points, centres, axis=0) - origin
+    grid = Grid.build(kept_points, k) if len(centres) >= 2 else None  # steps 3 and 4 share it
+    keep_single = single_noise(kept_points, k, grid=grid)
+    n_after_single = int(np.count_nonzero(keep_single))
     timings["single_noise"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    labels, sizes, max_dmin = chains(points[after_single] - origin, hint=k)
-    final = after_single[labels == 0] if len(after_single) else after_single
+    labels, sizes, max_dmin = chains(kept_points, hint=k, grid=grid, alive=keep_single)
+    final = centres[labels == 0]
     timings["multi_noise"] = time.perf_counter() - t0
 
     if len(final) == 0:
@@ -454,8 +477,8 @@ def filter_cloud(
         knee_sample_size=int(used),
         n_input=n,
         n_after_decimation=int(len(centres)),
-        n_single_noise=int(len(centres) - len(after_single)),
-        n_multi_noise=int(len(after_single) - len(final)),
+        n_single_noise=int(len(centres) - n_after_single),
+        n_multi_noise=int(n_after_single - len(final)),
         noise_threshold=float(k),
         chain_threshold=float(max_dmin),
         chain_sizes=sizes,

@@ -144,32 +144,57 @@ class Grid:
         out[self.order] = found.view(np.bool_)
         return out
 
-    def max_nearest_within(self):
+    def _alive_sorted(self, alive):
+        if alive is None:
+            return np.ones(len(self.order), dtype=np.uint8)
+        alive = np.asarray(alive, dtype=np.bool_)
+        if alive.shape != self.order.shape:
+            raise ValueError(f"`alive` must have one flag per point ({len(self.order)}), "
+                             f"got shape {alive.shape}")
+        return np.take(alive, self.order).view(np.uint8)
+
+    def _radius2(self, radius):
+        if radius is None:
+            return self.radius**2
+        if not 0 <= radius <= self.radius:
+            raise ValueError(f"radius {radius} must lie in [0, the cell size {self.radius}]")
+        return float(radius) ** 2
+
+    def max_nearest_within(self, alive=None):
         """Largest nearest-neighbour distance over the points that have a neighbour within
         ``radius`` (0 if none), and a mask of the points that have none.
 
         Exact, and cheaper than every nearest distance: a point stops searching as soon as
         it sees a neighbour no farther than the largest distance found so far.
+
+        ``alive`` (n,) bool, optional: only these points count, as points and as
+        neighbours (the others are reported as not lost).
         """
-        best, lost = _max_nearest_within(*self._soa, self.radius**2, self.runs, self.cell_of)
+        best, lost = _max_nearest_within(*self._soa, self.radius**2, self.runs, self.cell_of,
+                                         self._alive_sorted(alive))
         out = np.empty(len(lost), dtype=np.bool_)
         out[self.order] = lost.view(np.bool_)
         return float(np.sqrt(best)), out
 
-    def components(self):
+    def components(self, radius=None, alive=None):
         """Connected components of the graph "closer than or at ``radius``".
+
+        Parameters
+        ----------
+        radius : float, optional
+            At most the cell size (the default).
+        alive : (n,) bool, optional
+            Only these points are vertices.
 
         Returns
         -------
         (n,) int
-            For each point, the lowest point index of its component.
+            For each point, the lowest point index of its component; −1 for points not alive.
         """
-        root_sorted = _components(*self._soa, self.radius**2, self.runs, self.cell_of)
-        # root_sorted holds the lowest *sorted* position of each component; map to indices
-        lowest = np.full(len(self.order), len(self.order), dtype=np.int64)
-        np.minimum.at(lowest, root_sorted, self.order)
+        lowest = _components(*self._soa, self._radius2(radius), self.runs, self.cell_of,
+                             self._alive_sorted(alive), self.order)
         out = np.empty(len(self.order), dtype=np.int64)
-        out[self.order] = lowest[root_sorted]
+        out[self.order] = lowest
         return out
 
     def decimate(self):
@@ -427,19 +452,21 @@ def _any_within_py(xs, ys, zs, r2, runs, cell_of):
 
 
 @njit(cache=True)
-def _max_nearest_within(xs, ys, zs, r2, runs, cell_of):
+def _max_nearest_within(xs, ys, zs, r2, runs, cell_of, alive):
     # running maximum m of the squared nearest distances; a point whose search meets a
     # neighbour at d² ≤ m cannot raise it and stops there
     n = len(xs)
     lost = np.zeros(n, dtype=np.uint8)
     m = 0.0
     for i in range(n):
+        if not alive[i]:
+            continue
         cell = cell_of[i]
         x, y, z = xs[i], ys[i], zs[i]
         best = np.inf
         for s in range(runs.shape[1]):
             for j in range(runs[cell, s, 0], runs[cell, s, 1]):
-                if j == i:
+                if j == i or not alive[j]:
                     continue
                 dx = xs[j] - x
                 dy = ys[j] - y
@@ -496,10 +523,14 @@ def _find(parent, i):
 
 
 @njit(cache=True)
-def _components(xs, ys, zs, r2, runs, cell_of):
+def _components(xs, ys, zs, r2, runs, cell_of, alive, order):
+    # union-find over the pairs within r (each once: j > i); returns, per sorted point, the
+    # lowest point index (through ``order``) of its component, −1 where not alive
     n = len(xs)
     parent = np.arange(n)
     for i in range(n):
+        if not alive[i]:
+            continue
         cell = cell_of[i]
         x, y, z = xs[i], ys[i], zs[i]
         for s in range(runs.shape[1]):
@@ -507,14 +538,23 @@ def _components(xs, ys, zs, r2, runs, cell_of):
                 dx = xs[j] - x
                 dy = ys[j] - y
                 dz = zs[j] - z
-                if dx * dx + dy * dy + dz * dz <= r2:
+                if dx * dx + dy * dy + dz * dz <= r2 and alive[j]:
                     a = _find(parent, i)
                     b = _find(parent, j)
                     if a != b:
                         parent[max(a, b)] = min(a, b)
+    lowest = np.full(n, -1, dtype=np.int64)
     for i in range(n):
-        parent[i] = _find(parent, i)
-    return parent
+        if alive[i]:
+            root = _find(parent, i)
+            parent[i] = root
+            if lowest[root] < 0 or order[i] < lowest[root]:
+                lowest[root] = order[i]
+    out = np.full(n, -1, dtype=np.int64)
+    for i in range(n):
+        if alive[i]:
+            out[i] = lowest[parent[i]]
+    return out
 
 
 @njit(cache=True, parallel=True)
