@@ -83,6 +83,21 @@ def test_priority_order_is_count_descending_then_index():
 # --------------------------------------------------------------------------- step 1
 
 
+@pytest.mark.parametrize("guess", [1e-4, 0.05, 3.0, 0.0])
+def test_median_spacing_is_the_trees_median_whatever_the_guess(guess):
+    rng = np.random.default_rng(5)
+    plane = plane_grid(40, 40, 0.1, jitter=0.01, rng=rng)
+    line = np.c_[np.sort(rng.uniform(0, 50, 3000)), np.zeros((3000, 2))]
+    blob = rng.normal(0, 1.0, (3000, 3))
+    doubled = np.vstack([plane, plane[:900]])  # duplicates: their zero distances are left out
+    for pts in (plane, line, blob, doubled):
+        d, _ = cKDTree(pts).query(pts, k=2)
+        nn = d[:, 1]
+        expected = np.median(nn[nn > 0])
+        assert F.median_spacing(pts, guess) == pytest.approx(expected, rel=1e-12)
+    assert F.median_spacing(np.zeros((20, 3)), guess) == 0.0
+
+
 def test_steepest_fall_picks_the_radius_before_the_drop():
     radii = np.array([1.0, 1.2, 1.44, 1.73, 2.07])
     remaining = np.array([1000, 950, 900, 300, 250])

@@ -228,10 +228,15 @@ def knee_radius(points, rng, sample_size=DEFAULT_KNEE_SAMPLE, origin=None):
         seeds = points[rng.choice(n, size=crops, replace=False)] - origin
         picked = nearest_points(points, seeds, per_crop, origin=origin)
         sample = points[np.unique(np.concatenate(picked))] - origin
-    stree = _tree(sample)
-    d, _ = stree.query(sample, k=2, workers=1)  # threads cost more than they give here
-    nn = d[:, 1]
-    spacing = float(np.median(nn[nn > 0])) if np.any(nn > 0) else 0.0
+    if n <= sample_size:
+        extent = np.sort(np.ptp(sample, axis=0))
+        guess = max(np.sqrt(extent[2] * extent[1] / len(sample)), extent[2] / len(sample))
+    else:
+        # a crop of m points and radius ρ on a surface: spacing ~ ρ √(π / m)
+        rho = max(float(np.max(np.sum((points[p] - origin - seed) ** 2, axis=1)))
+                  for p, seed in zip(picked, seeds, strict=True)) ** 0.5
+        guess = rho * np.sqrt(np.pi / per_crop)
+    spacing = median_spacing(sample, guess)
     if not spacing > 0:
         raise FilterError("all points coincide: no spacing to choose a sphere radius from")
     radii, remaining = [], []
@@ -247,6 +252,32 @@ def knee_radius(points, rng, sample_size=DEFAULT_KNEE_SAMPLE, origin=None):
     radii = np.array(radii)
     remaining = np.array(remaining, dtype=np.int64)
     return float(radii[steepest_fall(radii, remaining)]), radii, remaining, len(sample), spacing
+
+
+def median_spacing(points, guess):
+    """Median distance of each point to its nearest other point, over the positive ones.
+
+    On a grid of cell h = ``guess`` (× 4 until the median point has its neighbour within h):
+    exact, since the points without a neighbour within h lie above the median. 0 when all
+    points coincide. Falls back to ``cKDTree`` where the grid cannot address the cloud.
+    """
+    if len(points) < 2:
+        return 0.0
+    h = float(guess) if np.isfinite(guess) and guess > 0 else 1.0
+    diagonal = float(np.linalg.norm(np.ptp(points, axis=0))) if len(points) else 0.0
+    while True:
+        grid = Grid.build(points, h)
+        if grid is None:
+            nn = nearest_distances(points)
+        else:
+            nn = grid.nearest_within()
+        positive = nn[nn > 0]
+        if len(positive) == 0:
+            return 0.0
+        median = float(np.median(positive))
+        if np.isfinite(median) or grid is None or h > diagonal:
+            return median
+        h *= 4.0
 
 
 def steepest_fall(radii, remaining):

@@ -136,6 +136,13 @@ class Grid:
         counts[self.order] = sorted_counts
         return counts
 
+    def nearest_within(self):
+        """Distance of each point to its nearest other point, or inf beyond ``radius``."""
+        d = _nearest_within(*self._soa, self.radius**2, self.runs, self.cell_of)
+        out = np.empty_like(d)
+        out[self.order] = d
+        return out
+
     def has_neighbour_within(self):
         """True for each point with another point within ``radius`` (Eq. 3.2's test)."""
         kernel = _any_within_par if len(self.order) >= PARALLEL_MIN else _any_within
@@ -428,6 +435,26 @@ def _greedy(xs, ys, zs, r2, runs, cell_of, visit):
                 dz = zs[j] - z
                 dead[j] |= dx * dx + dy * dy + dz * dz <= r2
     return kept[:m]
+
+
+@njit(cache=True)
+def _nearest_within(xs, ys, zs, r2, runs, cell_of):
+    n = len(xs)
+    out = np.empty(n, dtype=np.float64)
+    for i in range(n):
+        cell = cell_of[i]
+        x, y, z = xs[i], ys[i], zs[i]
+        best = np.inf
+        for s in range(runs.shape[1]):
+            for j in range(runs[cell, s, 0], runs[cell, s, 1]):
+                dx = xs[j] - x
+                dy = ys[j] - y
+                dz = zs[j] - z
+                d = dx * dx + dy * dy + dz * dz
+                if d < best and j != i:
+                    best = d
+        out[i] = np.sqrt(best) if best <= r2 else np.inf
+    return out
 
 
 def _any_within_py(xs, ys, zs, r2, runs, cell_of):
