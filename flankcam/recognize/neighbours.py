@@ -597,29 +597,48 @@ def squared_distances(points, centre, origin):
     return out
 
 
-@njit(cache=True)
+_COLLECT_CHUNKS = 2
+
+
+@njit(cache=True, parallel=True)
 def _collect_near(points, seeds, origin, thr, cap):
-    # one pass: for every seed the points with d² ≤ thr[seed] (index and d²), up to cap each
+    # one pass over the points, in two halves on two threads: for every seed the points with
+    # d² ≤ thr[seed] (index and d²), up to cap each; the halves are joined in index order
     n_seeds = len(seeds)
-    idx = np.empty((n_seeds, cap), dtype=np.int64)
-    d2s = np.empty((n_seeds, cap))
-    count = np.zeros(n_seeds, dtype=np.int64)
-    for i in range(len(points)):
-        x = points[i, 0] - origin[0]
-        y = points[i, 1] - origin[1]
-        z = points[i, 2] - origin[2]
-        for s in range(n_seeds):
-            dx = x - seeds[s, 0]
-            dy = y - seeds[s, 1]
-            dz = z - seeds[s, 2]
-            d = dx * dx + dy * dy + dz * dz
-            if d <= thr[s]:
-                c = count[s]
-                if c < cap:
-                    idx[s, c] = i
-                    d2s[s, c] = d
-                count[s] = c + 1
-    return idx, d2s, count
+    n = len(points)
+    idx = np.empty((_COLLECT_CHUNKS, n_seeds, cap), dtype=np.int64)
+    d2s = np.empty((_COLLECT_CHUNKS, n_seeds, cap))
+    count = np.zeros((_COLLECT_CHUNKS, n_seeds), dtype=np.int64)
+    for part in prange(_COLLECT_CHUNKS):
+        for i in range(part * n // _COLLECT_CHUNKS, (part + 1) * n // _COLLECT_CHUNKS):
+            x = points[i, 0] - origin[0]
+            y = points[i, 1] - origin[1]
+            z = points[i, 2] - origin[2]
+            for s in range(n_seeds):
+                dx = x - seeds[s, 0]
+                dy = y - seeds[s, 1]
+                dz = z - seeds[s, 2]
+                d = dx * dx + dy * dy + dz * dz
+                if d <= thr[s]:
+                    c = count[part, s]
+                    if c < cap:
+                        idx[part, s, c] = i
+                        d2s[part, s, c] = d
+                    count[part, s] = c + 1
+    total = np.zeros(n_seeds, dtype=np.int64)
+    out_idx = np.empty((n_seeds, cap), dtype=np.int64)
+    out_d2 = np.empty((n_seeds, cap))
+    for s in range(n_seeds):
+        m = 0
+        for part in range(_COLLECT_CHUNKS):
+            c = count[part, s]
+            total[s] += c
+            for t in range(min(c, cap)):
+                if m < cap:
+                    out_idx[s, m] = idx[part, s, t]
+                    out_d2[s, m] = d2s[part, s, t]
+                m += 1
+    return out_idx, out_d2, total
 
 
 def nearest_points(points, seed_points, k, origin=None):
