@@ -7,7 +7,7 @@ from scipy.spatial import cKDTree
 from flankcam.errors import FilterError, TooFewPointsError
 from flankcam.model import Cloud
 from flankcam.recognize import filtering as F
-from flankcam.recognize.neighbours import Grid, nearest_points, priority_order
+from flankcam.recognize.neighbours import Grid, cell_order, nearest_points
 
 
 def plane_grid(nx, ny, h, z=0.0, jitter=0.0, rng=None):
@@ -75,9 +75,24 @@ def test_neighbour_counts_are_exact():
     np.testing.assert_array_equal(counts, tree_counts)
 
 
-def test_priority_order_is_count_descending_then_index():
-    counts = np.array([2, 7, 2, 0, 7, 5])
-    assert priority_order(counts).tolist() == [1, 4, 5, 0, 2, 3]
+def test_ties_go_in_grid_order_cell_then_index():
+    # two pairs 0.5 apart, each point with one neighbour (r = 0.6): equal counts, so the
+    # first visited is the one in the lower cell (x first), whatever its index
+    pts = np.array([[5.2, 0.0, 0.0], [5.7, 0.0, 0.0],   # cells x 8 and 9 (cell 0.6)
+                    [0.3, 0.0, 0.0], [0.8, 0.0, 0.0]])  # cells x 0 and 1
+    assert cell_order(pts, 0.6).tolist() == [2, 3, 0, 1]
+    for method in ("grid", "tree"):
+        assert F.decimate(pts, 0.6, method=method).tolist() == [0, 2]
+    # within a cell: by index
+    same = np.array([[0.1, 0.1, 0.1], [0.0, 0.0, 0.0], [0.2, 0.0, 0.0]])
+    assert cell_order(same, 1.0).tolist() == [0, 1, 2]
+    # y before z within an x column
+    col = np.array([[0.0, 0.0, 5.0], [0.0, 3.0, 0.0], [0.0, 0.0, 0.0]])
+    assert cell_order(col, 1.0).tolist() == [2, 0, 1]
+    # the grid stores the points in exactly this order (shuffled input: the quicksort path)
+    rng = np.random.default_rng(2)
+    cloud = rng.uniform(0, 30, (5000, 3))
+    np.testing.assert_array_equal(Grid(cloud, 0.1).order, cell_order(cloud, 0.1))
 
 
 # --------------------------------------------------------------------------- step 1

@@ -611,6 +611,7 @@ def test_every_program_is_safe(job):
 def test_the_property_wrote_programs_on_every_post():
     """Not vacuous: the examples above produced programs on every shipped post (a refusal is
     allowed per example, not everywhere)."""
+    need(lc.rs274_available(), "rs274 not installed (sh .ci/linuxcnc-setup.sh)")  # as above
     if STATS["examples"] == 0:
         pytest.skip("run together with test_every_program_is_safe")
     print(STATS)

@@ -70,9 +70,11 @@ def test_every_headline_number_of_the_html_is_in_the_json(wall):
     _, _, paths = wall
     r = json.loads(paths["report_json"].read_text())
     html = paths["report_html"].read_text()
-    for value in (r["max_overcut_mm"], r["max_undercut_mm"], r["mean_undercut_mm"],
-                  r["machining"]["program"]["feed_time_min"]):
-        assert f"{value:.4f}"[:5] in html
+    for value in (r["max_overcut_mm"], r["max_undercut_mm"], r["mean_undercut_mm"]):
+        # deviations to 0.1 µm; below that in scientific notation
+        text = f"{value:.3e}" if 0 < abs(value) < 1e-4 else f"{value:.4f}"
+        assert f"{text} mm" in html
+    assert f"{r['machining']['program']['feed_time_min']:.3f} min" in html
     for rule in r["recognition"]["rules"]:
         assert f"{rule['length_mm']:.4f}" in html
         assert f"{rule['twist_deg']:.4f}" in html

@@ -69,7 +69,9 @@ class Grid:
     Attributes
     ----------
     order : (n,) int
-        Point indices sorted by cell; the kernels read ``points[order]`` as three arrays.
+        Point indices sorted by cell, and by index within a cell (every sort used is stable,
+        so the order depends on the points and the radius only); the kernels read
+        ``points[order]`` as three arrays.
     start : (c + 1,) int
         Sorted positions ``start[j]:start[j+1]`` are the points of cell j.
     runs : (c, 9, 2) int32
@@ -89,14 +91,15 @@ class Grid:
         keys = (_cell_keys_par if big else _cell_keys)(points, lo, 1.0 / self.radius, dims)
         if int(np.prod(dims, dtype=np.float64)) <= 4 * len(points) + 1024:
             self.order = _counting_sort(keys, int(np.prod(dims)))
-        elif _descents(keys) < _PRESORTED * len(keys):
+        elif _descents(keys) < _PRESORTED * len(keys) or not _composite_fits(dims, len(keys)):
             # a scan comes ordered along its scan lines, so its keys come in ascending runs,
             # which timsort (numpy's stable sort) merges: 20 against 48 ms for quicksort on
             # a 1M-point profile scan (benchmarks/bench_filter.py); on a shuffled cloud
             # quicksort wins (71 against 118 ms), the break-even is near 20 % descents
             self.order = np.argsort(keys, kind="stable")
         else:
-            self.order = np.argsort(keys)
+            # quicksort is not stable: sort (key, index) pairs, unique, as one integer
+            self.order = np.argsort(_composite(keys))
         # cache locality: the kernels scan cells as contiguous runs of sorted points; the
         # counts read the coordinates as three arrays (their inner loop vectorises)
         gather = _gather_par if big else _gather
@@ -207,11 +210,12 @@ class Grid:
     def decimate(self):
         """The paper's greedy decimation at ``radius``; kept point indices, ascending.
 
-        Visits points by decreasing exact neighbour count (ties: lowest point index), keeps
-        each one still present and deletes the points within ``radius`` of it.
+        Visits points by decreasing exact neighbour count, ties in grid order (cell, then
+        point index: see :func:`cell_order`), keeps each one still present and deletes the
+        points within ``radius`` of it.
         """
         sorted_counts = self._sorted_counts()
-        visit = _visit_order(sorted_counts, self.order)
+        visit = _visit_order(sorted_counts)
         xs, ys, zs = self._soa
         kept = _greedy(xs, ys, zs, self.radius**2, self.runs, self.cell_of, visit)
         return np.sort(self.order[kept])
@@ -303,6 +307,20 @@ def _descents(keys):
     for i in range(1, len(keys)):
         count += keys[i] < keys[i - 1]
     return count
+
+
+def _composite_fits(dims, n):
+    # key · n + index stays below 2**63
+    return float(np.prod(dims, dtype=np.float64)) * max(n, 1) < 2.0**62
+
+
+@njit(cache=True)
+def _composite(keys):
+    n = len(keys)
+    out = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        out[i] = keys[i] * n + i
+    return out
 
 
 @njit(cache=True)
@@ -513,13 +531,10 @@ def _max_nearest_within(xs, ys, zs, r2, runs, cell_of, alive):
 
 
 @njit(cache=True)
-def _visit_order(sorted_counts, order):
-    # sorted positions by decreasing count, ties by increasing original index: a stable
-    # counting sort over the original indices
-    n = len(order)
-    rank = np.empty(n, dtype=np.int64)
-    for p in range(n):
-        rank[order[p]] = p
+def _visit_order(sorted_counts):
+    # sorted positions by decreasing count, ties by position (grid order): a stable
+    # counting sort; the greedy then visits each count's points cell by cell (cache-friendly)
+    n = len(sorted_counts)
     top = sorted_counts.max() if n else 0
     bucket = np.zeros(top + 2, dtype=np.int64)
     for p in range(n):
@@ -527,18 +542,26 @@ def _visit_order(sorted_counts, order):
     for k in range(1, top + 2):
         bucket[k] += bucket[k - 1]
     visit = np.empty(n, dtype=np.int64)
-    for i in range(n):
-        p = rank[i]
+    for p in range(n):
         k = top - sorted_counts[p]
         visit[bucket[k]] = p
         bucket[k] += 1
     return visit
 
 
-@njit(cache=True)
-def priority_order(counts):
-    """Indices by decreasing count, ties by increasing index (a stable counting sort)."""
-    return _visit_order(counts, np.arange(len(counts)))
+def cell_order(points, radius):
+    """Point indices in grid order at ``radius``: by cell (x, then y, then z cell index,
+    cells of size r from the lower corner of the bounding box), then by index.
+
+    The decimation's tie-break (:meth:`Grid.decimate`); computed without the grid, so it
+    also holds where the grid cannot address the cloud.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.intp)
+    lo = points.min(axis=0)
+    cell = np.floor((points - lo) * (1.0 / float(radius)))
+    return np.lexsort((np.arange(len(points)), cell[:, 2], cell[:, 1], cell[:, 0]))
 
 
 @njit(cache=True)
