@@ -119,6 +119,22 @@ def test_steepest_fall_picks_the_radius_before_the_drop():
     assert F.steepest_fall(radii, remaining) == 2
 
 
+def test_knee_sizes_in_one_call_are_the_decimations_own():
+    # decimated_sizes (the knee's radii side by side, compiled) against Grid.decimate, on a
+    # scan in its order and shuffled, over radii that take each cell sort (counting sort,
+    # quicksort of (key, index), timsort in Grid)
+    from flankcam.recognize.neighbours import decimated_sizes
+
+    rng = np.random.default_rng(9)
+    scan = profile_scan(40, 0.2, 0.02, 20.0, rng)
+    scan = scan[np.lexsort((scan[:, 0], np.round(scan[:, 2] / 0.2)))]
+    radii = [0.013 * 2 ** (i / 4) for i in range(0, 30, 3)]
+    for pts in (scan, scan[rng.permutation(len(scan))]):
+        expected = [len(F.decimate(pts, r)) for r in radii]
+        assert decimated_sizes(pts, radii).tolist() == expected
+        assert expected[0] > 5 * expected[-1]  # the radii span the curve
+
+
 def test_knee_lands_at_the_profile_spacing_of_a_profile_scan():
     rng = np.random.default_rng(5)
     spacing = 1.0

@@ -35,6 +35,7 @@ from __future__ import annotations
 import itertools
 import time
 
+import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -44,6 +45,8 @@ from flankcam.progress import NullProgress, Progress
 from flankcam.recognize.neighbours import (
     Grid,
     cell_order,
+    decimated_sizes,
+    grid_available,
     nearest_points,
 )
 
@@ -249,10 +252,20 @@ def knee_radius(points, rng, sample_size=DEFAULT_KNEE_SAMPLE, origin=None):
         raise FilterError("all points coincide: no spacing to choose a sphere radius from")
     radii, remaining = [], []
     floor = min(KNEE_FLOOR, max(10, len(sample) // 10))
-    for i in range(KNEE_STEPS):
-        r = spacing * KNEE_RATIO**i
-        radii.append(r)
-        remaining.append(len(decimate(sample, r)))
+    trial = [spacing * KNEE_RATIO**i for i in range(KNEE_STEPS)]
+    box = (sample.min(axis=0), sample.max(axis=0))
+    width = max(1, numba.get_num_threads())  # radii side by side, one per thread
+    for i in range(0, KNEE_STEPS, width):
+        batch = trial[i:i + width]
+        if all(grid_available(sample, r, box) for r in batch):
+            sizes = decimated_sizes(sample, batch)
+        else:
+            sizes = [len(decimate(sample, r)) for r in batch]
+        for r, size in zip(batch, sizes, strict=True):
+            radii.append(r)
+            remaining.append(int(size))
+            if size < floor:
+                break
         if remaining[-1] < floor:
             break
     if len(remaining) > 1 and remaining[-1] < floor:

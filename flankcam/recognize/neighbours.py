@@ -705,3 +705,61 @@ _count_cells, _count_cells_par = _compiled(_count_cells_py)
 _cell_keys, _cell_keys_par = _compiled(_cell_keys_py)
 _run_table, _run_table_par = _compiled(_run_table_py)
 _any_within, _any_within_par = _compiled(_any_within_py)
+
+
+@njit(cache=True)
+def _decimated_size(points, radius, r2):
+    # Grid(points, radius).decimate(), in one compiled call: same keys, same stable cell
+    # order, same counts, visit order and greedy loop; only the number of centres is kept
+    n = len(points)
+    lo, hi = _bounds(points)
+    inv = 1.0 / radius
+    dims = np.empty(3, dtype=np.int64)
+    for a in range(3):
+        dims[a] = np.int64((hi[a] - lo[a]) * inv) + 3
+    keys = _cell_keys(points, lo, inv, dims)
+    n_keys = float(dims[0]) * float(dims[1]) * float(dims[2])
+    if n_keys <= 4 * n + 1024:
+        order = _counting_sort(keys, dims[0] * dims[1] * dims[2])
+    elif n_keys * max(n, 1) < 2.0**62:
+        order = np.argsort(_composite(keys))
+    else:
+        order = np.argsort(keys, kind="mergesort")
+    xs, ys, zs, sorted_keys = _gather(points, order, keys, np.zeros(3))
+    cells, start, cell_of = _runs(sorted_keys)
+    steps = np.empty(9, dtype=np.int64)
+    s = 0
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            steps[s] = (dx * dims[1] + dy) * dims[2]
+            s += 1
+    runs = _run_table(cells, start, steps)
+    counts = _count_cells(xs, ys, zs, r2, start, runs)
+    return len(_greedy(xs, ys, zs, r2, runs, cell_of, _visit_order(counts)))
+
+
+@njit(cache=True, parallel=True)
+def _decimated_sizes(points, radii, radii2):
+    out = np.empty(len(radii), dtype=np.int64)
+    for i in prange(len(radii)):
+        out[i] = _decimated_size(points, radii[i], radii2[i])
+    return out
+
+
+def decimated_sizes(points, radii):
+    """Centres the greedy decimation (:meth:`Grid.decimate`) keeps at each of ``radii``.
+
+    Each radius on its own grid, as :meth:`Grid.decimate` would run it, the radii side by
+    side on the machine's threads (the loop itself is sequential). Every radius must be
+    addressable (:func:`grid_available`).
+
+    Returns
+    -------
+    (k,) int
+    """
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    radii = np.asarray(radii, dtype=np.float64)
+    radii2 = np.array([float(r) ** 2 for r in radii])
+    if len(points) == 0:
+        return np.zeros(len(radii), dtype=np.int64)
+    return _decimated_sizes(points, radii, radii2)
