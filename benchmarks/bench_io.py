@@ -4,8 +4,10 @@
 Generates, in a temporary folder, a 1M-point scan-like cloud (a wavy 200 × 100 mm sheet with
 0.01 mm noise, coordinates in mm) written two ways:
 
-- ``scanner``: ``%.6f``, space separated, as scanner software exports (the issue's target);
+- ``scanner``: ``%.6f``, space separated, as scanner software exports;
 - ``flankcam``: flankcam's own ``write_cloud`` output (shortest repr, 15–17 digits).
+
+The target holds for both.
 
 For each file it times, in interleaved rounds (best of ``--repeat``, same machine state):
 ``flankcam.io.read_cloud``, ``pandas.read_csv(path, sep=' ', header=None, engine='c')`` and
@@ -95,9 +97,10 @@ def main(argv=None):
                 f"pandas {pandas_same}"
             )
             verdicts.append((label, ratio, same))
-    label, ratio, same = verdicts[0]
-    ok = ratio <= TARGET and same
-    print(f"target (scanner file): ratio <= {TARGET}: {'PASS' if ok else 'FAIL'} ({ratio:.2f})")
+    ok = all(ratio <= TARGET and same for _, ratio, same in verdicts)
+    shown = ", ".join(f"{label} {ratio:.2f}" for label, ratio, _ in verdicts)
+    print(f"target (every file): ratio <= {TARGET}, values exact: "
+          f"{'PASS' if ok else 'FAIL'} ({shown})")
     return 0 if ok else 1
 
 

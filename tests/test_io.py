@@ -29,6 +29,7 @@ def parser_mode(request, monkeypatch):
             pytest.skip(native.status())
         monkeypatch.setattr(text, "_CHUNK_MIN_BYTES", 16)  # exercise the threaded chunks
         monkeypatch.setattr(text, "NATIVE_MIN_BYTES", 0)  # and the kernel on small files
+        monkeypatch.setattr(fio, "MAP_MIN_BYTES", 1)  # on memory-mapped files (bytes: others)
     else:
         monkeypatch.setenv("FLANKCAM_NO_NATIVE", "1")
         if mode == "slow":
@@ -47,6 +48,18 @@ def rows(arr, fmt="{!r}", sep=" "):
 
 
 # --------------------------------------------------------------------------- text formats
+
+
+def test_large_text_files_are_mapped_not_copied(tmp_path, monkeypatch):
+    import mmap
+
+    p = put(tmp_path, "big.xyz", rows(PTS) * 4)
+    assert isinstance(fio._map_bytes(p), bytes)  # small: read
+    monkeypatch.setattr(fio, "MAP_MIN_BYTES", 16)
+    mapped = fio._map_bytes(p)
+    assert isinstance(mapped, mmap.mmap) and mapped[:] == p.read_bytes()
+    np.testing.assert_array_equal(read_cloud(p).points, np.vstack([PTS] * 4))
+    assert isinstance(fio._map_bytes(put(tmp_path, "empty.xyz", "")), bytes)  # no 0-byte map
 
 
 def test_plain_xyz_exact(tmp_path, parser_mode):

@@ -405,15 +405,16 @@ def big_scan(tmp_path_factory):
     return path
 
 
-def bytes_read(pid):
-    """Bytes the process has read so far (``rchar`` of /proc/PID/io)."""
+def has_read(pid, path):
+    """True once the process has the whole file: read (``rchar`` of /proc/PID/io) or
+    memory-mapped (the text reader maps large files; the mapping is in /proc/PID/maps)."""
     try:
         for line in Path(f"/proc/{pid}/io").read_text().splitlines():
-            if line.startswith("rchar:"):
-                return int(line.split()[1])
+            if line.startswith("rchar:") and int(line.split()[1]) >= path.stat().st_size:
+                return True
+        return str(path.resolve()) in Path(f"/proc/{pid}/maps").read_text()
     except (FileNotFoundError, ProcessLookupError):
-        pass
-    return 0
+        return False
 
 
 def leftovers(folder, name):
@@ -425,9 +426,8 @@ def test_ctrl_c_exit_130_one_line_nothing_written(big_scan, tmp_path):
     out = tmp_path / "out.xyz"
     p = flankcam("filter", big_scan, "-o", out, "--json", tmp_path / "r.json", "-q")
     # wait until it has read the cloud (past the imports, into the filter), then Ctrl-C
-    size = big_scan.stat().st_size
     t0 = time.monotonic()
-    while bytes_read(p.pid) < size and p.poll() is None and time.monotonic() - t0 < 60:
+    while not has_read(p.pid, big_scan) and p.poll() is None and time.monotonic() - t0 < 60:
         time.sleep(0.01)
     assert p.poll() is None, "filter finished before it could be interrupted"
     p.send_signal(signal.SIGINT)

@@ -12,6 +12,7 @@ file, the 1-based line where meaningful, and the problem; too few points raise
 
 from __future__ import annotations
 
+import mmap
 import os
 from pathlib import Path
 
@@ -30,6 +31,35 @@ __all__ = ["SUPPORTED_READ", "SUPPORTED_WRITE", "read_cloud", "write_cloud"]
 def _read_bytes(path):
     try:
         with open(path, "rb") as fh:
+            return fh.read()
+    except FileNotFoundError:
+        raise CloudFormatError(path, "no such file") from None
+    except IsADirectoryError:
+        raise CloudFormatError(path, "is a directory, not a point file") from None
+    except OSError as exc:
+        raise CloudFormatError(path, f"cannot read: {exc.strerror or exc}") from None
+
+
+#: Text files at least this large are memory-mapped instead of read into one bytes object.
+MAP_MIN_BYTES = 4_000_000
+
+
+def _map_bytes(path):
+    """The file's content for the text reader: an ``mmap`` (read-only, pages mapped up
+    front) for a large regular file, else ``bytes``.
+
+    Reading 57 MB into a new bytes object costs ~28 ms of page faults and copying (a fifth
+    of a 1M-point read); mapping the page cache costs ~2 ms. The reader only reads it.
+    """
+    try:
+        with open(path, "rb") as fh:
+            size = os.fstat(fh.fileno()).st_size
+            if size >= MAP_MIN_BYTES and os.path.isfile(path):
+                flags = mmap.MAP_PRIVATE | getattr(mmap, "MAP_POPULATE", 0)
+                try:
+                    return mmap.mmap(fh.fileno(), 0, flags=flags, prot=mmap.PROT_READ)
+                except (OSError, ValueError):
+                    pass  # a file system without mmap: read it
             return fh.read()
     except FileNotFoundError:
         raise CloudFormatError(path, "no such file") from None
@@ -79,7 +109,7 @@ def read_cloud(path, sample=None, seed=0, min_points=1):
             raise CloudFormatError(path, "no such file")
         points, normals = mesh.read_mesh(path, sample, seed)
     else:
-        data = _read_bytes(path)
+        data = _read_bytes(path) if ext in (".ply", ".pcd") else _map_bytes(path)
         if ext == ".ply":
             from flankcam.io import ply
 

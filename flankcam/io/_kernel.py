@@ -5,13 +5,38 @@ See :mod:`flankcam.io.native` for the grammar and the rounding argument.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
 
 u64 = np.uint64
 mask32 = u64(0xFFFFFFFF)
+_MANTISSA = u64(0xFFFFFFFFFFFFF)
+
+
+@intrinsic
+def _bits(typingctx, x):
+    """The IEEE 754 bits of a double as uint64 (a register move, no libm call)."""
+    if x != types.float64:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.IntType(64))
+
+    return types.uint64(types.float64), codegen
+
+
+@intrinsic
+def _double(typingctx, b):
+    """The double whose IEEE 754 bits are the uint64 ``b``."""
+    if b != types.uint64:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+
+    return types.float64(types.uint64), codegen
 
 
 @njit(cache=True, nogil=True)
@@ -34,51 +59,58 @@ def less128(ah, al, bh, bl):
     return ah < bh or (ah == bh and al < bl)
 
 
-@njit(cache=True, nogil=True)
-def below_midpoint(ah, al, c, q, p10_hi, p10_lo):
-    """(ah, al) < c * 10^q, both as 128-bit numbers; c < 2^54, q <= 21 (product < 2^124)."""
-    hi, lo = mul64(c, p10_lo[q])
-    hi = hi + c * p10_hi[q]
-    return less128(ah, al, hi, lo)
+@njit(cache=True, nogil=True, inline="always")
+def exact_quotient(m, p_hi, p_lo, p_f):
+    """m / P correctly rounded, P = 10^q = (p_hi, p_lo) as 128 bits = p_f as a double, for
+    m > 2^53 and 1 <= q <= 21; returns (ok, value).
 
-
-@njit(cache=True, nogil=True)
-def above_midpoint(ah, al, c, q, p10_hi, p10_lo):
-    """(ah, al) > c * 10^q."""
-    hi, lo = mul64(c, p10_lo[q])
-    hi = hi + c * p10_hi[q]
-    return less128(hi, lo, ah, al)
-
-
-@njit(cache=True, nogil=True)
-def exact_quotient(m, q, p10_hi, p10_lo, p10_f):
-    """m / 10^q correctly rounded, for m > 2^53 and 1 <= q <= 21; returns (ok, value).
-
-    v0 = m / 10^q in floating point is within an ulp or two of the exact quotient x. A double
+    v0 = m / P in floating point is within an ulp of the exact quotient x. A double
     big * 2^e2 is x correctly rounded iff x lies strictly between its midpoints
-    (2 big -+ 1) * 2^(e2-1), i.e. (2 big - 1) * 10^q < m * 2^s < (2 big + 1) * 10^q with
-    s = 1 - e2, compared exactly in 128-bit integers. v0 and its two neighbours are tried;
-    anything undecided (ties, binade edges, out-of-range shifts) returns ok = False.
+    (2 big -+ 1) * 2^(e2-1), i.e. iff the exact 128-bit difference d = m * 2^s - 2 big * P
+    (s = 1 - e2) has |d| < P. One product gives d for v0; each step to a neighbour moves d by
+    2 P, towards the side d points to. Anything undecided (ties |d| = P, binade edges,
+    out-of-range shifts) returns ok = False. Scalars only: array arguments would cost a
+    reference count per call (measured: twice the time of the whole test), and the bits of
+    v0 come by a bit cast, not frexp/ldexp calls.
     """
-    v0 = float(m) / p10_f[q]
-    f, e = math.frexp(v0)
-    big0 = u64(math.ldexp(f, 53))  # v0 = big0 * 2^e2, big0 in [2^52, 2^53)
-    e2 = e - 53
+    v0 = float(m) / p_f  # positive and normal: m > 2^53, P ≤ 10^21
+    bits = _bits(v0)
+    big = (bits & _MANTISSA) | (u64(1) << u64(52))  # v0 = big * 2^e2, big in [2^52, 2^53)
+    e2 = np.int64(bits >> u64(52)) - 1075
     s = 1 - e2
     if e2 > 0 or s > 63:  # then m * 2^s < 2^64 * 2^63 fits in 128 bits
         return False, 0.0
     ah = m >> u64(64 - s)
     al = m << u64(s)
-    two = u64(2)
-    one = u64(1)
-    for k in range(3):
-        big = big0 if k == 0 else (big0 - one if k == 1 else big0 + one)
-        if big <= (one << u64(52)) or big >= (one << u64(53)):
-            return False, 0.0  # at a binade edge the gaps differ: leave it to float()
-        if above_midpoint(ah, al, two * big - one, q, p10_hi, p10_lo) and below_midpoint(
-            ah, al, two * big + one, q, p10_hi, p10_lo
-        ):
-            return True, math.ldexp(float(big), e2)
+    # t = 2 big * P (< 2^54 * 10^21 < 2^125)
+    th, tl = mul64(big, p_lo)
+    th = th + big * p_hi
+    th = (th << u64(1)) | (tl >> u64(63))
+    tl = tl << u64(1)
+    # |d| and its sign: d = (ah, al) - (th, tl)
+    positive = less128(th, tl, ah, al)
+    if positive:
+        dh, dl = ah - th - (u64(1) if al < tl else u64(0)), al - tl
+    else:
+        dh, dl = th - ah - (u64(1) if tl < al else u64(0)), tl - al
+    p2h = (p_hi << u64(1)) | (p_lo >> u64(63))
+    p2l = p_lo << u64(1)
+    for step in range(3):
+        if less128(dh, dl, p_hi, p_lo):  # |d| < P: big is the correctly rounded quotient
+            if big <= (u64(1) << u64(52)) or big >= (u64(1) << u64(53)):
+                return False, 0.0  # at a binade edge the gaps differ: leave it to float()
+            if step == 0:
+                return True, v0
+            return True, _double((bits & ~_MANTISSA) | (big & _MANTISSA))  # same binade
+        if dh == p_hi and dl == p_lo:
+            return False, 0.0  # a tie: leave it to float()
+        # |d| > P: one step towards x, d moves by 2 P
+        big = big + u64(1) if positive else big - u64(1)
+        if less128(dh, dl, p2h, p2l):  # |d| < 2 P: d changes sign
+            dh, dl = p2h - dh - (u64(1) if p2l < dl else u64(0)), p2l - dl
+            positive = not positive
+        else:
+            dh, dl = dh - p2h - (u64(1) if dl < p2l else u64(0)), dl - p2l
     return False, 0.0
 
 
@@ -209,7 +241,7 @@ def parse_rows(buf, start, stop, ncol, delim, out, max_rows, hard, p10_hi, p10_l
             elif not dropped and m <= (u64(1) << u64(53)) and -22 <= e10 <= 22:
                 v = float(m) * p10_f[e10] if e10 >= 0 else float(m) / p10_f[-e10]
             elif not dropped and -21 <= e10 < 0:
-                ok, v = exact_quotient(m, -e10, p10_hi, p10_lo, p10_f)
+                ok, v = exact_quotient(m, p10_hi[-e10], p10_lo[-e10], p10_f[-e10])
             else:
                 ok = False
                 v = 0.0

@@ -41,6 +41,16 @@ _CHUNKS_PER_THREAD = 4
 _PREAMBLE_MAX_LINES = 10_000  # header lines tolerated before the first data row
 
 
+_NON_BLANK = re.compile(rb"[^ \t\n\r\x0b\x0c]")  # what bytes.isspace() calls blank
+
+
+def _newlines(data, start, stop):
+    """Newlines in ``data[start:stop]``; ``data`` is bytes or an mmap (which has no count)."""
+    if isinstance(data, bytes):
+        return data.count(b"\n", start, stop)
+    return data[start:stop].count(b"\n")
+
+
 def _strip_comment(text):
     for mark in ("#", "//"):
         i = text.find(mark)
@@ -201,7 +211,7 @@ def _parse_native(fn, path, data, start, lineno, ncol, delim, max_rows, allow_na
         t.join()
     for rows, _, err in results:
         if rows < 0:
-            ln = lineno + data.count(b"\n", start, err)
+            ln = lineno + _newlines(data, start, err)
             _check_line(path, data, err, ln, ncol, delim, lineno, allow_nan)
             return None  # the slow grammar accepts what the kernel refused: slow pass reads it
     if len(results) == 1:
@@ -313,11 +323,11 @@ def read_text(path, data):
         raise CloudFormatError(path, "empty file")
     nul = data.find(b"\0")
     if nul >= 0:
-        line = data.count(b"\n", 0, nul) + 1
+        line = _newlines(data, 0, nul) + 1
         raise CloudFormatError(path, "binary data (NUL byte) in a text point file", line=line)
-    if data.startswith(b"\xef\xbb\xbf"):  # UTF-8 byte-order mark
+    if data[:3] == b"\xef\xbb\xbf":  # UTF-8 byte-order mark
         data = data[3:]
-    if data.isspace():
+    if _NON_BLANK.search(data) is None:
         raise CloudFormatError(path, "no numeric rows (only blank lines)")
     offset, lineno, ncol, delim, header = _first_data_row(path, data)
     names = _column_names(header, ncol, delim)
