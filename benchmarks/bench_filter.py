@@ -10,7 +10,9 @@ both with numpy/scipy. Prints times (best of ``--repeat``) and the quality figur
 
 - outliers removed (% of the injected uniform outliers),
 - floating clusters removed (all of their points),
-- surface coverage: % of noise-free surface samples within 1 mm of a kept point.
+- surface coverage: % of noise-free surface samples within 1 mm of a kept point;
+
+and, for information, both pipelines on the same points shuffled (no scan order).
 
 Run: python benchmarks/bench_filter.py [--points 1000000] [--repeat 5]
 """
@@ -114,6 +116,18 @@ def main(argv=None):
     print(f"outliers removed: {out_removed:.2f} % (target ≥ 98 %)")
     print(f"floating-cluster points left: {clusters_left} (target 0)")
     print(f"deterministic (second run identical): {np.array_equal(again.kept_index, kept)}")
+    # the same points in no particular order (a merged or resampled cloud): no scan-line runs
+    # for the cell sort to exploit; the knee crops differ too (seeds are drawn by index)
+    mixed = points[rng.permutation(len(points))]
+    mixed_cloud = Cloud(mixed)
+    t_ref_m = t_fc_m = np.inf
+    for _ in range(max(1, args.repeat // 2)):
+        dt, _ = best_time(lambda: reference(mixed), 1)
+        t_ref_m = min(t_ref_m, dt)
+        dt, res_m = best_time(lambda: filter_cloud(mixed_cloud), 1)
+        t_fc_m = min(t_fc_m, dt)
+    print(f"same points shuffled: reference {t_ref_m:.3f} s, flankcam {t_fc_m:.3f} s, "
+          f"ratio {t_fc_m / t_ref_m:.2f} (r = {res_m.radius:.4f} mm, kept {len(res_m.kept_index)})")
     return 0
 
 
