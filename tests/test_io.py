@@ -54,12 +54,13 @@ def test_large_text_files_are_mapped_not_copied(tmp_path, monkeypatch):
     import mmap
 
     p = put(tmp_path, "big.xyz", rows(PTS) * 4)
-    assert isinstance(fio._map_bytes(p), bytes)  # small: read
+    assert isinstance(fio._read_bytes(p, mapped=True), bytes)  # small: read
     monkeypatch.setattr(fio, "MAP_MIN_BYTES", 16)
-    mapped = fio._map_bytes(p)
+    assert isinstance(fio._read_bytes(p), bytes)  # not asked for (PLY, PCD)
+    mapped = fio._read_bytes(p, mapped=True)
     assert isinstance(mapped, mmap.mmap) and mapped[:] == p.read_bytes()
     np.testing.assert_array_equal(read_cloud(p).points, np.vstack([PTS] * 4))
-    assert isinstance(fio._map_bytes(put(tmp_path, "empty.xyz", "")), bytes)  # no 0-byte map
+    assert isinstance(fio._read_bytes(put(tmp_path, "empty.xyz", ""), mapped=True), bytes)
 
 
 def test_plain_xyz_exact(tmp_path, parser_mode):

@@ -28,33 +28,20 @@ SUPPORTED_WRITE = (".xyz", ".ply")
 __all__ = ["SUPPORTED_READ", "SUPPORTED_WRITE", "read_cloud", "write_cloud"]
 
 
-def _read_bytes(path):
-    try:
-        with open(path, "rb") as fh:
-            return fh.read()
-    except FileNotFoundError:
-        raise CloudFormatError(path, "no such file") from None
-    except IsADirectoryError:
-        raise CloudFormatError(path, "is a directory, not a point file") from None
-    except OSError as exc:
-        raise CloudFormatError(path, f"cannot read: {exc.strerror or exc}") from None
-
-
 #: Text files at least this large are memory-mapped instead of read into one bytes object.
 MAP_MIN_BYTES = 4_000_000
 
 
-def _map_bytes(path):
-    """The file's content for the text reader: an ``mmap`` (read-only, pages mapped up
-    front) for a large regular file, else ``bytes``.
+def _read_bytes(path, mapped=False):
+    """The file's content: ``bytes``, or with ``mapped`` an ``mmap`` (read-only, pages
+    mapped up front) when the file is a regular one of at least ``MAP_MIN_BYTES``.
 
     Reading 57 MB into a new bytes object costs ~28 ms of page faults and copying (a fifth
-    of a 1M-point read); mapping the page cache costs ~2 ms. The reader only reads it.
+    of a 1M-point read); mapping the page cache costs ~2 ms. The text reader only reads it.
     """
     try:
         with open(path, "rb") as fh:
-            size = os.fstat(fh.fileno()).st_size
-            if size >= MAP_MIN_BYTES and os.path.isfile(path):
+            if mapped and os.fstat(fh.fileno()).st_size >= MAP_MIN_BYTES and os.path.isfile(path):
                 flags = mmap.MAP_PRIVATE | getattr(mmap, "MAP_POPULATE", 0)
                 try:
                     return mmap.mmap(fh.fileno(), 0, flags=flags, prot=mmap.PROT_READ)
@@ -109,7 +96,7 @@ def read_cloud(path, sample=None, seed=0, min_points=1):
             raise CloudFormatError(path, "no such file")
         points, normals = mesh.read_mesh(path, sample, seed)
     else:
-        data = _read_bytes(path) if ext in (".ply", ".pcd") else _map_bytes(path)
+        data = _read_bytes(path, mapped=ext not in (".ply", ".pcd"))
         if ext == ".ply":
             from flankcam.io import ply
 

@@ -467,6 +467,15 @@ def _count_cells_py(xyz, r2, start, runs):
     return counts
 
 
+@njit(cache=True, inline="always")
+def _dist2(xyz, j, x, y, z):
+    # |p_j − (x, y, z)|², the one distance every kernel compares (same operations, same order)
+    dx = xyz[j, 0] - x
+    dy = xyz[j, 1] - y
+    dz = xyz[j, 2] - z
+    return dx * dx + dy * dy + dz * dz
+
+
 @njit(cache=True)
 def _greedy(xyz, r2, runs, cell_of, visit):
     # Branch-free deletion: every point of the 9 runs within r of the kept centre is marked
@@ -484,10 +493,7 @@ def _greedy(xyz, r2, runs, cell_of, visit):
         x, y, z = xyz[i, 0], xyz[i, 1], xyz[i, 2]
         for s in range(runs.shape[1]):
             for j in range(runs[cell, s, 0], runs[cell, s, 1]):
-                dx = xyz[j, 0] - x
-                dy = xyz[j, 1] - y
-                dz = xyz[j, 2] - z
-                dead[j] |= dx * dx + dy * dy + dz * dz <= r2
+                dead[j] |= _dist2(xyz, j, x, y, z) <= r2
     return kept[:m]
 
 
@@ -501,10 +507,7 @@ def _nearest_within(xyz, r2, runs, cell_of):
         best = np.inf
         for s in range(runs.shape[1]):
             for j in range(runs[cell, s, 0], runs[cell, s, 1]):
-                dx = xyz[j, 0] - x
-                dy = xyz[j, 1] - y
-                dz = xyz[j, 2] - z
-                d = dx * dx + dy * dy + dz * dz
+                d = _dist2(xyz, j, x, y, z)
                 if d < best and j != i:
                     best = d
         out[i] = np.sqrt(best) if best <= r2 else np.inf
@@ -520,10 +523,7 @@ def _any_within_py(xyz, r2, runs, cell_of):
         for s in range(runs.shape[1]):
             hit = False
             for j in range(runs[cell, s, 0], runs[cell, s, 1]):
-                dx = xyz[j, 0] - x
-                dy = xyz[j, 1] - y
-                dz = xyz[j, 2] - z
-                if j != i and dx * dx + dy * dy + dz * dz <= r2:
+                if j != i and _dist2(xyz, j, x, y, z) <= r2:
                     hit = True
                     break
             if hit:
@@ -549,10 +549,7 @@ def _max_nearest_within(xyz, r2, runs, cell_of, alive):
             for j in range(runs[cell, s, 0], runs[cell, s, 1]):
                 if j == i or not alive[j]:
                     continue
-                dx = xyz[j, 0] - x
-                dy = xyz[j, 1] - y
-                dz = xyz[j, 2] - z
-                d = dx * dx + dy * dy + dz * dz
+                d = _dist2(xyz, j, x, y, z)
                 if d < best:
                     best = d
                     if best <= m:
@@ -621,10 +618,7 @@ def _components(xyz, r2, runs, cell_of, alive, order):
         x, y, z = xyz[i, 0], xyz[i, 1], xyz[i, 2]
         for s in range(runs.shape[1]):
             for j in range(max(runs[cell, s, 0], i + 1), runs[cell, s, 1]):
-                dx = xyz[j, 0] - x
-                dy = xyz[j, 1] - y
-                dz = xyz[j, 2] - z
-                if dx * dx + dy * dy + dz * dz <= r2 and alive[j]:
+                if _dist2(xyz, j, x, y, z) <= r2 and alive[j]:
                     a = _find(parent, i)
                     b = _find(parent, j)
                     if a != b:
