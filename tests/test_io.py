@@ -29,7 +29,8 @@ def parser_mode(request, monkeypatch):
             pytest.skip(native.status())
         monkeypatch.setattr(text, "_CHUNK_MIN_BYTES", 16)  # exercise the threaded chunks
         monkeypatch.setattr(text, "NATIVE_MIN_BYTES", 0)  # and the kernel on small files
-        monkeypatch.setattr(fio, "MAP_MIN_BYTES", 1)  # on memory-mapped files (bytes: others)
+        monkeypatch.setattr(fio, "MAP_MIN_BYTES", 1)  # memory-mapped files (others: bytes)
+        monkeypatch.setattr(fio, "MAP_SETTLED_S", -1.0)
     else:
         monkeypatch.setenv("FLANKCAM_NO_NATIVE", "1")
         if mode == "slow":
@@ -50,17 +51,19 @@ def rows(arr, fmt="{!r}", sep=" "):
 # --------------------------------------------------------------------------- text formats
 
 
-def test_large_text_files_are_mapped_not_copied(tmp_path, monkeypatch):
+def test_large_settled_text_files_are_mapped_not_copied(tmp_path, monkeypatch):
     import mmap
 
     p = put(tmp_path, "big.xyz", rows(PTS) * 4)
     assert isinstance(fio._read_bytes(p, mapped=True), bytes)  # small: read
     monkeypatch.setattr(fio, "MAP_MIN_BYTES", 16)
+    assert isinstance(fio._read_bytes(p, mapped=True), bytes)  # just written: read
+    monkeypatch.setattr(fio, "MAP_SETTLED_S", -1.0)
     assert isinstance(fio._read_bytes(p), bytes)  # not asked for (PLY, PCD)
     mapped = fio._read_bytes(p, mapped=True)
     assert isinstance(mapped, mmap.mmap) and mapped[:] == p.read_bytes()
     np.testing.assert_array_equal(read_cloud(p).points, np.vstack([PTS] * 4))
-    assert isinstance(fio._read_bytes(put(tmp_path, "empty.xyz", ""), mapped=True), bytes)
+    assert fio._read_bytes(put(tmp_path, "empty.xyz", ""), mapped=True) == b""  # no 0-byte map
 
 
 def test_plain_xyz_exact(tmp_path, parser_mode):

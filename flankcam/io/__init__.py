@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import mmap
 import os
+import stat
+import time
 from pathlib import Path
 
 import numpy as np
@@ -30,18 +32,26 @@ __all__ = ["SUPPORTED_READ", "SUPPORTED_WRITE", "read_cloud", "write_cloud"]
 
 #: Text files at least this large are memory-mapped instead of read into one bytes object.
 MAP_MIN_BYTES = 4_000_000
+#: ... unless modified less than this many seconds ago (it may still be being written).
+MAP_SETTLED_S = 2.0
 
 
 def _read_bytes(path, mapped=False):
     """The file's content: ``bytes``, or with ``mapped`` an ``mmap`` (read-only, pages
-    mapped up front) when the file is a regular one of at least ``MAP_MIN_BYTES``.
+    mapped up front) when the file is a regular one of at least ``MAP_MIN_BYTES``, last
+    modified more than ``MAP_SETTLED_S`` ago.
 
-    Reading 57 MB into a new bytes object costs ~28 ms of page faults and copying (a fifth
-    of a 1M-point read); mapping the page cache costs ~2 ms. The text reader only reads it.
+    Reading 57 MB into a new bytes object costs ~30 ms of page faults and copying (a fifth
+    of a 1M-point read); mapping the page cache costs ~3 ms (two threads filling anonymous
+    memory: ~20 ms). The reader only reads the map. The price: a file truncated while it is
+    mapped (overwritten in place during the read) ends the process with SIGBUS; a file that
+    was just written is read instead of mapped.
     """
     try:
         with open(path, "rb") as fh:
-            if mapped and os.fstat(fh.fileno()).st_size >= MAP_MIN_BYTES and os.path.isfile(path):
+            st = os.fstat(fh.fileno())
+            if (mapped and st.st_size >= MAP_MIN_BYTES and stat.S_ISREG(st.st_mode)
+                    and time.time() - st.st_mtime > MAP_SETTLED_S):
                 flags = mmap.MAP_PRIVATE | getattr(mmap, "MAP_POPULATE", 0)
                 try:
                     return mmap.mmap(fh.fileno(), 0, flags=flags, prot=mmap.PROT_READ)
