@@ -111,6 +111,9 @@ def test_median_spacing_is_the_trees_median_whatever_the_guess(guess):
         expected = np.median(nn[nn > 0])
         assert F.median_spacing(pts, guess) == pytest.approx(expected, rel=1e-12)
     assert F.median_spacing(np.zeros((20, 3)), guess) == 0.0
+    twins = np.repeat(plane, 2, axis=0)  # every point twice: the distinct points' spacing
+    d, _ = cKDTree(plane).query(plane, k=2)
+    assert F.median_spacing(twins, guess) == pytest.approx(np.median(d[:, 1]), rel=1e-12)
 
 
 def test_steepest_fall_picks_the_radius_before_the_drop():

@@ -276,7 +276,8 @@ def knee_radius(points, rng, sample_size=DEFAULT_KNEE_SAMPLE, origin=None):
 
 
 def median_spacing(points, guess):
-    """Median distance of each point to its nearest other point, over the positive ones.
+    """Median distance of each point to its nearest other point, over the positive ones
+    (over the distinct points when every point has a twin).
 
     On a grid of cell h = ``guess`` (× 4 until the median point has its neighbour within h):
     exact, since the points without a neighbour within h lie above the median. 0 when all
@@ -294,7 +295,10 @@ def median_spacing(points, guess):
             nn = grid.nearest_within()
         positive = nn[nn > 0]
         if len(positive) == 0:
-            return 0.0
+            if not np.any(np.ptp(points, axis=0) > 0):
+                return 0.0  # all points coincide
+            # every point has a twin (a scan merged twice): the spacing of the distinct ones
+            return median_spacing(np.unique(points, axis=0), guess)
         median = float(np.median(positive))
         if np.isfinite(median) or grid is None or h > diagonal:
             return median
