@@ -417,6 +417,20 @@ def has_read(pid, path):
         return False
 
 
+def kill_at(p, delay, total, folder, name):
+    """SIGKILL the process ``p`` after ``delay`` × ``total`` seconds, or with ``delay`` =
+    "writing" the moment a temporary file of output ``name`` appears in ``folder``."""
+    t0 = time.monotonic()
+    if delay == "writing":
+        while not leftovers(folder, name) and p.poll() is None:
+            time.sleep(0.002)
+    else:
+        while time.monotonic() - t0 < delay * total and p.poll() is None:
+            time.sleep(0.01)
+    p.kill()
+    p.communicate(timeout=60)
+
+
 def leftovers(folder, name):
     return sorted(p.name for p in Path(folder).iterdir() if p.name.startswith(f".{name}."))
 
@@ -458,16 +472,7 @@ def test_sigkill_never_leaves_a_partial_output(big_scan, tmp_path):
         folder = tmp_path / f"k{k}"
         folder.mkdir()
         out = folder / "out.xyz"
-        p = flankcam("filter", big_scan, "-o", out, "-q")
-        t0 = time.monotonic()
-        if delay == "writing":  # the moment the temporary file appears
-            while not leftovers(folder, "out.xyz") and p.poll() is None:
-                time.sleep(0.002)
-        else:
-            while time.monotonic() - t0 < delay * total and p.poll() is None:
-                time.sleep(0.01)
-        p.kill()
-        p.communicate(timeout=60)
+        kill_at(flankcam("filter", big_scan, "-o", out, "-q"), delay, total, folder, "out.xyz")
         assert not out.exists() or out.read_bytes() == full
         left = leftovers(folder, "out.xyz")
         assert all(n.endswith(".tmp") for n in left)  # SIGKILL cannot clean up its temp file

@@ -22,6 +22,7 @@ from test_reliability import (
     assert_refused,
     digest,
     flankcam,
+    kill_at,
     leftovers,
 )
 
@@ -309,15 +310,7 @@ def test_sigkill_of_plan_never_leaves_a_partial_program_or_report(tmp_path):
         src = folder / "cone.xyz"
         shutil.copy(CONE, src)
         p = flankcam("plan", "cone.xyz", "--tool-radius", "6", "--no-compare", "-q", cwd=folder)
-        t0 = time.monotonic()
-        if delay == "writing":  # the moment the first temporary file appears
-            while not leftovers(folder, "cone") and p.poll() is None:
-                time.sleep(0.002)
-        else:
-            while time.monotonic() - t0 < delay * total and p.poll() is None:
-                time.sleep(0.01)
-        p.kill()
-        p.communicate(timeout=60)
+        kill_at(p, delay, total, folder, "cone")  # "writing": the first temporary file
         present = [s for s in PLAN_FILES if (folder / f"cone{s}").exists()]
         for s in present:
             data = (folder / f"cone{s}").read_bytes()
