@@ -265,8 +265,9 @@ def test_chains_of_the_alive_points_are_the_chains_of_those_points_alone(monkeyp
 
 
 def test_the_cell_sort_chosen_changes_no_result(monkeypatch):
-    # timsort for scan-ordered keys, quicksort for shuffled ones: same counts, centres, noise
-    # verdicts and chains either way, on a scan in its own order and shuffled
+    # the small-cloud layout (one compiled call) and the large-cloud one, with timsort for
+    # scan-ordered keys or quicksort for shuffled ones: same counts, centres, noise verdicts
+    # and chains every way, on a scan in its own order and shuffled
     import flankcam.recognize.neighbours as nb
 
     rng = np.random.default_rng(21)
@@ -282,14 +283,16 @@ def test_the_cell_sort_chosen_changes_no_result(monkeypatch):
         keys = nb._cell_keys(pts, lo, 1 / r, dims)
         assert (nb._descents(keys) < threshold * len(pts)) == ordered
         results = []
-        for presorted in (0.0, 1.0):  # never / always timsort
-            monkeypatch.setattr(nb, "_PRESORTED", presorted)
+        for large, presorted in ((False, threshold), (True, 0.0), (True, 1.0)):
+            monkeypatch.setattr(nb, "PARALLEL_MIN", 0 if large else 10**9)
+            monkeypatch.setattr(nb, "_PRESORTED", presorted)  # never / always timsort
             grid = Grid.build(pts, r)
             assert np.all(np.diff(keys[grid.order]) >= 0)  # sorted by cell
             results.append((grid.counts(), grid.decimate(), F.single_noise(pts, r),
                             F.chains(pts, hint=r)[0]))
-        for a, b in zip(*results, strict=True):
-            np.testing.assert_array_equal(a, b)
+        for other in results[1:]:
+            for a, b in zip(results[0], other, strict=True):
+                np.testing.assert_array_equal(a, b)
 
 
 @pytest.mark.parametrize("n", [3000, 60000])

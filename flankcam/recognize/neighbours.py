@@ -87,12 +87,19 @@ class Grid:
 
     def __init__(self, points, radius, bounds=None, origin=None):
         points = np.ascontiguousarray(points, dtype=np.float64)
+        if len(points) >= 2**31:
+            raise ValueError("the grid addresses at most 2**31 - 1 points")
         origin = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
         self.radius = float(radius)
         lo, hi = _bounds_of(points) if bounds is None else bounds
-        dims = ((hi - lo) * (1.0 / self.radius)).astype(np.int64) + 3
-        big = len(points) >= PARALLEL_MIN
-        keys = (_cell_keys_par if big else _cell_keys)(points, lo, 1.0 / self.radius, dims)
+        inv = 1.0 / self.radius
+        dims = ((hi - lo) * inv).astype(np.int64) + 3
+        if len(points) < PARALLEL_MIN:
+            self.order, self._xyz, self.start, self.cell_of, self.runs = _serial_layout(
+                points, lo, inv, dims, origin)
+            return
+        # a large cloud: the same layout, its steps on both threads
+        keys = _cell_keys_par(points, lo, inv, dims)
         if int(np.prod(dims, dtype=np.float64)) <= 4 * len(points) + 1024:
             self.order = _counting_sort(keys, int(np.prod(dims)))
         elif _descents(keys) < _PRESORTED * len(keys) or not _composite_fits(dims, len(keys)):
@@ -105,14 +112,9 @@ class Grid:
             # quicksort is not stable: sort (key, index) pairs, unique, as one integer
             self.order = _argsort(_composite(keys), "quicksort")
         # cache locality: the kernels scan cells as contiguous runs of sorted points
-        gather = _gather_par if big else _gather
-        self._xyz, sorted_keys = gather(points, self.order, keys, origin)
+        self._xyz, sorted_keys = _gather_par(points, self.order, keys, origin)
         cells, self.start, self.cell_of = _runs(sorted_keys)
-        if len(points) >= 2**31:
-            raise ValueError("the grid addresses at most 2**31 - 1 points")
-        steps = np.array([dx * dims[1] + dy for dx in (-1, 0, 1) for dy in (-1, 0, 1)],
-                         dtype=np.int64) * dims[2]
-        self.runs = (_run_table_par if big else _run_table)(cells, self.start, steps)
+        self.runs = _run_table_par(cells, self.start, _run_steps(dims))
 
     @classmethod
     def build(cls, points, radius, origin=None):
@@ -738,15 +740,23 @@ _any_within, _any_within_par = _compiled(_any_within_py)
 
 
 @njit(cache=True)
-def _decimated_size(points, radius, r2):
-    # Grid(points, radius).decimate(), in one compiled call: same keys, same stable cell
-    # order, same counts, visit order and greedy loop; only the number of centres is kept
+def _run_steps(dims):
+    # key offsets of the 9 (dx, dy) columns around a cell (each run spans dz = −1..1)
+    steps = np.empty(9, dtype=np.int64)
+    s = 0
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            steps[s] = (dx * dims[1] + dy) * dims[2]
+            s += 1
+    return steps
+
+
+@njit(cache=True)
+def _serial_layout(points, lo, inv, dims, origin):
+    # Grid's layout of a small cloud in one compiled call: (order, xyz, start, cell_of,
+    # runs). Stable sorts only (a counting sort; quicksort of unique (key, index) values;
+    # mergesort), so the order is the one Grid's large-cloud path gives.
     n = len(points)
-    lo, hi = _bounds(points)
-    inv = 1.0 / radius
-    dims = np.empty(3, dtype=np.int64)
-    for a in range(3):
-        dims[a] = np.int64((hi[a] - lo[a]) * inv) + 3
     keys = _cell_keys(points, lo, inv, dims)
     n_keys = float(dims[0]) * float(dims[1]) * float(dims[2])
     if n_keys <= 4 * n + 1024:
@@ -755,15 +765,21 @@ def _decimated_size(points, radius, r2):
         order = np.argsort(_composite(keys))
     else:
         order = np.argsort(keys, kind="mergesort")
-    xyz, sorted_keys = _gather(points, order, keys, np.zeros(3))
+    xyz, sorted_keys = _gather(points, order, keys, origin)
     cells, start, cell_of = _runs(sorted_keys)
-    steps = np.empty(9, dtype=np.int64)
-    s = 0
-    for dx in (-1, 0, 1):
-        for dy in (-1, 0, 1):
-            steps[s] = (dx * dims[1] + dy) * dims[2]
-            s += 1
-    runs = _run_table(cells, start, steps)
+    return order, xyz, start, cell_of, _run_table(cells, start, _run_steps(dims))
+
+
+@njit(cache=True)
+def _decimated_size(points, radius, r2):
+    # Grid(points, radius).decimate(), in one compiled call (same layout, counts, visit
+    # order and greedy loop); only the number of centres is kept
+    lo, hi = _bounds(points)
+    inv = 1.0 / radius
+    dims = np.empty(3, dtype=np.int64)
+    for a in range(3):
+        dims[a] = np.int64((hi[a] - lo[a]) * inv) + 3
+    _, xyz, start, cell_of, runs = _serial_layout(points, lo, inv, dims, np.zeros(3))
     counts = _count_cells(xyz, r2, start, runs)
     return len(_greedy(xyz, r2, runs, cell_of, _visit_order(counts)))
 
