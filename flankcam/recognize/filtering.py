@@ -233,16 +233,15 @@ def knee_radius(points, rng, sample_size=DEFAULT_KNEE_SAMPLE, origin=None):
     origin = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
     if n <= sample_size:
         sample = points - origin
+        # the cell the spacing search starts from: a surface over the two longest extents
+        extent = np.sort(np.ptp(sample, axis=0))
+        guess = max(np.sqrt(extent[2] * extent[1] / n), extent[2] / n)
     else:
         crops = 4
         per_crop = sample_size // crops
         seeds = points[rng.choice(n, size=crops, replace=False)] - origin
         picked = nearest_points(points, seeds, per_crop, origin=origin)
         sample = points[np.unique(np.concatenate(picked))] - origin
-    if n <= sample_size:
-        extent = np.sort(np.ptp(sample, axis=0))
-        guess = max(np.sqrt(extent[2] * extent[1] / len(sample)), extent[2] / len(sample))
-    else:
         # a crop of m points and radius ρ on a surface: spacing ~ ρ √(π / m)
         rho = max(float(np.max(np.sum((points[p] - origin - seed) ** 2, axis=1)))
                   for p, seed in zip(picked, seeds, strict=True)) ** 0.5
@@ -286,7 +285,8 @@ def median_spacing(points, guess):
     if len(points) < 2:
         return 0.0
     h = float(guess) if np.isfinite(guess) and guess > 0 else 1.0
-    diagonal = float(np.linalg.norm(np.ptp(points, axis=0))) if len(points) else 0.0
+    extent = np.ptp(points, axis=0)
+    diagonal = float(np.linalg.norm(extent))
     while True:
         grid = Grid.build(points, h)
         if grid is None:
@@ -295,7 +295,7 @@ def median_spacing(points, guess):
             nn = grid.nearest_within()
         positive = nn[nn > 0]
         if len(positive) == 0:
-            if not np.any(np.ptp(points, axis=0) > 0):
+            if diagonal == 0:
                 return 0.0  # all points coincide
             # every point has a twin (a scan merged twice): the spacing of the distinct ones
             return median_spacing(np.unique(points, axis=0), guess)
