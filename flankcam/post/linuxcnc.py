@@ -9,6 +9,10 @@
   a small Python "display" program drives it through the ``linuxcnc`` module of Debian's
   Python, no GUI/PyVCP/vismach) and collects every error-channel message. It runs in real
   time and must run as a non-root user.
+- :func:`record_motion` (``run_simulation(..., record=True)``) records the motion every
+  servo period while a program runs: HAL ``sampler`` in the servo thread (``HALCMD`` lines
+  appended to the adapted ini, see :func:`_recorder_hal`), drained by ``halsampler``, which
+  the display program starts before and stops after each program.
 
 Debian 12: ``apt-get install -y --no-install-recommends linuxcnc-uspace``.
 """
@@ -23,6 +27,8 @@ import subprocess
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from flankcam.errors import MissingDependencyError
 
@@ -120,7 +126,7 @@ def parse_canon(stdout):
 
 _DISPLAY = r'''#!/usr/bin/python3
 """Headless "display" for flankcam's LinuxCNC simulation test: runs the jobs, records errors."""
-import json, os, sys, time
+import json, os, subprocess, sys, time
 import linuxcnc
 
 jobs = json.load(open(os.path.join(os.path.dirname(os.path.abspath(__file__)), "jobs.json")))
@@ -145,6 +151,45 @@ def wait(pred, timeout):
         time.sleep(0.02)
     return False
 
+def halcmd(*args):
+    proc = subprocess.run(["halcmd", *args], capture_output=True, text=True, timeout=20)
+    if proc.returncode:
+        raise RuntimeError("halcmd %s: %s" % (" ".join(args), proc.stderr.strip()))
+    return proc.stdout.strip()
+
+def record_start(path):
+    """halsampler drains sampler.0's FIFO into path while the program runs (-t: numbered)."""
+    err = open(path + ".err", "w")
+    proc = subprocess.Popen(["halsampler", "-t", "-c", "0", path], stdin=subprocess.DEVNULL,
+                            stdout=subprocess.DEVNULL, stderr=err)
+    overruns = int(halcmd("getp", "sampler.0.overruns"))
+    halcmd("setp", "sampler.0.enable", "1")
+    return {"proc": proc, "path": path, "err": err, "overruns": overruns}
+
+def record_stop(rec):
+    """Sampling off, wait until halsampler has emptied the FIFO, then stop it (SIGTERM:
+    it leaves its loop and flushes its output)."""
+    halcmd("setp", "sampler.0.enable", "0")
+    proc, t0, drained = rec["proc"], time.time(), False
+    while time.time() - t0 < 30 and proc.poll() is None:
+        if int(halcmd("getp", "sampler.0.curr-depth")) == 0:
+            drained = True
+            break
+        time.sleep(0.05)
+    time.sleep(0.1)
+    alive = proc.poll() is None
+    if alive:
+        proc.terminate()
+    try:
+        proc.wait(10)
+    except subprocess.TimeoutExpired:
+        proc.kill(); proc.wait(5)
+    rec["err"].close()
+    return {"path": rec["path"], "drained": drained, "alive_at_end": alive,
+            "returncode": proc.returncode,
+            "overruns": int(halcmd("getp", "sampler.0.overruns")) - rec["overruns"],
+            "stderr": open(rec["path"] + ".err").read()[-2000:]}
+
 try:
     wait(lambda: s.task_state is not None, 10)
     c.state(linuxcnc.STATE_ESTOP_RESET); c.wait_complete(5)
@@ -157,6 +202,7 @@ try:
     c.teleop_enable(1); c.wait_complete(5)
     startup = errors()
     for prog in jobs["programs"]:
+        rec = record_start(prog + ".rec") if jobs["record"] else None
         c.mode(linuxcnc.MODE_AUTO); c.wait_complete(5)
         c.program_open(prog); c.wait_complete(5)
         c.auto(linuxcnc.AUTO_RUN, 0)
@@ -166,6 +212,9 @@ try:
         msgs = errors()
         result["programs"].append({"program": prog, "finished": done, "errors": msgs,
                                    "joints": list(s.joint_actual_position[:5])})
+        if rec is not None:
+            time.sleep(jobs["record_tail"])  # the machine at rest after the last block
+            result["programs"][-1]["record"] = record_stop(rec)
         if msgs or not done:
             c.abort(); c.wait_complete(5)
             c.state(linuxcnc.STATE_ESTOP_RESET); c.wait_complete(5)
@@ -214,13 +263,16 @@ def _sim_user():
         return None
 
 
-def _adapt_ini(text, speed=10.0):
-    """The sample ini without GUI/vismach, driven by ./flankcam_display.py, faster axes."""
+def _adapt_ini(text, speed=10.0, extra_hal=()):
+    """The sample ini without GUI/vismach, driven by ./flankcam_display.py, faster axes;
+    ``extra_hal`` (halcmd command lines) appended to the ``[HAL]`` section as ``HALCMD``."""
     out = []
     section = ""
     for line in text.splitlines():
         stripped = line.strip()
         if stripped.startswith("["):
+            if section == "[HAL]":
+                out.extend(f"HALCMD = {cmd}" for cmd in extra_hal)
             section = stripped
         key = stripped.split("=", 1)[0].strip()
         if section == "[APPLICATIONS]":
@@ -264,10 +316,131 @@ def _adapt_ini(text, speed=10.0):
             out.append(f"{key} = {value * speed:g}")
             continue
         out.append(line)
+    if section == "[HAL]":
+        out.extend(f"HALCMD = {cmd}" for cmd in extra_hal)
     return "\n".join(out) + "\n"
 
 
-def run_simulation(programs, mdi=(), timeout=40.0, workdir=None, speed=10.0):
+# --------------------------------------------------------------------------- recording
+
+#: What the recorder samples every servo period: (HAL pin, sampler type, scaled).
+#: ``halsampler`` prints floats with ``%f`` (6 decimals); the scaled ones go through a
+#: ``mult2`` by REC_SCALE = 2**20 first (exact in binary), which leaves ~5e-13 mm.
+REC_PINS = (
+    tuple((f"joint.{j}.pos-cmd", "f", True) for j in range(5))
+    + tuple((f"joint.{j}.coarse-pos-cmd", "f", True) for j in range(5))
+    + tuple((f"axis.{a}.pos-cmd", "f", True) for a in "xyzac")
+    + (
+        ("motion.program-line", "s", False),
+        ("motion.motion-type", "s", False),
+        ("motion.current-vel", "f", True),
+        ("motion.in-position", "b", False),
+        ("motion.tooloffset.z", "f", True),
+    )
+)
+REC_SCALE = 2.0**20
+
+
+def _signals_of(ini_text):
+    """pin -> signal for the ``HALCMD = net SIG pins...`` lines of an ini (a pin already on
+    a signal must be sampled through that signal)."""
+    out = {}
+    for line in ini_text.splitlines():
+        m = re.match(r"\s*HALCMD\s*=\s*net\s+(\S+)\s+(.*)", line)
+        if m:
+            for pin in m.group(2).replace("<=", " ").replace("=>", " ").split():
+                out[pin] = m.group(1)
+    return out
+
+
+def _recorder_hal(depth, linked):
+    """halcmd lines: one ``mult2`` per scaled pin and a ``sampler`` FIFO of all REC_PINS,
+    appended to the servo thread after motion (so a sample is that period's command);
+    sampling starts disabled (the display program turns it on around each program)."""
+    scaled = [k for k, (_pin, _t, sc) in enumerate(REC_PINS) if sc]
+    names = ",".join(f"fcrec-mult{k}" for k in scaled)
+    cfg = "".join(t for _pin, t, _sc in REC_PINS)
+    lines = [
+        f"loadrt mult2 names={names}",
+        f"loadrt sampler depth={int(depth)} cfg={cfg}",
+        "setp sampler.0.enable 0",
+    ]
+    lines += [f"addf fcrec-mult{k} servo-thread" for k in scaled]
+    lines.append("addf sampler.0 servo-thread")
+    for k, (pin, _t, sc) in enumerate(REC_PINS):
+        sig = linked.get(pin, f"fcrec-sig{k}")
+        src = "" if pin in linked else f" {pin}"
+        if sc:
+            lines.append(f"setp fcrec-mult{k}.in1 {REC_SCALE:.0f}")
+            lines.append(f"net {sig}{src} fcrec-mult{k}.in0")
+            lines.append(f"net fcrec-scaled{k} fcrec-mult{k}.out sampler.0.pin.{k}")
+        else:
+            lines.append(f"net {sig}{src} sampler.0.pin.{k}")
+    return lines
+
+
+def _servo_period(ini_text):
+    m = re.search(r"^\s*SERVO_PERIOD\s*=\s*(\d+)", ini_text, re.M)
+    return int(m.group(1)) * 1e-9 if m else 1e-3
+
+
+def parse_halsampler(text, period):
+    """Arrays from ``halsampler -t`` output of REC_PINS (one line per sample: sample number,
+    then the pins; ``overrun`` lines mark gaps). ``gaps`` counts the missing sample numbers
+    between the first and the last sample. (In LinuxCNC 2.9 a sample the full FIFO refuses
+    takes no number, so losses show only in the sampler's ``overruns``.)"""
+    rows = []
+    for line in text.splitlines():
+        line = line.strip()
+        if not line or line == "overrun":  # gaps are read off the sample numbers
+            continue
+        rows.append(line.split())
+    n = len(REC_PINS) + 1
+    if any(len(r) != n for r in rows):
+        raise ValueError(f"halsampler line with other than {n} fields")
+    if not rows:
+        data = np.zeros((0, n))
+    else:
+        data = np.array(rows, dtype=float)
+    sample = data[:, 0].astype(np.int64)
+    vals = data[:, 1:]
+    scale = np.array([REC_SCALE if sc else 1.0 for _p, _t, sc in REC_PINS])
+    vals = vals / scale
+    col = {pin: k for k, (pin, _t, _sc) in enumerate(REC_PINS)}
+    gaps = int(sample[-1] - sample[0] + 1 - len(sample)) if len(sample) else 0
+    world = vals[:, [col[f"axis.{a}.pos-cmd"] for a in "xyzac"]]
+    tool_offset = vals[:, col["motion.tooloffset.z"]]
+    tip = world.copy()
+    tip[:, 2] -= tool_offset
+    line = vals[:, col["motion.program-line"]].astype(np.int64)
+    return {
+        "t": (sample - sample[0]) * period if len(sample) else np.zeros(0),
+        "sample": sample,
+        "joints": vals[:, [col[f"joint.{j}.pos-cmd"] for j in range(5)]],
+        "joints_coarse": vals[:, [col[f"joint.{j}.coarse-pos-cmd"] for j in range(5)]],
+        "world": world,
+        "tip": tip,
+        "line": line,
+        "block": np.r_[line[1:], line[-1:]],
+        "motion_type": vals[:, col["motion.motion-type"]].astype(np.int64),
+        "current_vel": vals[:, col["motion.current-vel"]],
+        "in_position": vals[:, col["motion.in-position"]].astype(bool),
+        "tool_offset": tool_offset,
+        "period": period,
+        "gaps": gaps,
+    }
+
+
+def run_simulation(
+    programs,
+    mdi=(),
+    timeout=40.0,
+    workdir=None,
+    speed=10.0,
+    record=False,
+    record_depth=20000,
+    record_tail=0.2,
+):
     """Run programs (texts) and MDI blocks through a headless xyzac-trt LinuxCNC.
 
     Parameters
@@ -278,13 +451,21 @@ def run_simulation(programs, mdi=(), timeout=40.0, workdir=None, speed=10.0):
         MDI command blocks run afterwards; the joint positions after each are recorded.
     speed : float
         Factor on the sample config's velocities and accelerations (real time!).
+    record : bool
+        Record every servo period of each program (see :func:`record_motion`): per
+        program a ``record`` dict of arrays.
+    record_depth : int
+        Depth (samples) of the sampler FIFO that ``halsampler`` drains while the program
+        runs; it only has to absorb the time halsampler is not scheduled.
+    record_tail : float
+        Seconds recorded after the program has finished (the machine at rest).
 
     Returns
     -------
     dict
         ``programs``: per program ``finished``, ``errors`` (error-channel messages),
-        ``joints``; ``mdi``: per block ``errors``, ``joints``, ``position``; ``fatal``;
-        ``returncode``; ``log`` (LinuxCNC's print file on failure).
+        ``joints`` (and ``record``); ``mdi``: per block ``errors``, ``joints``,
+        ``position``; ``fatal``; ``returncode``; ``log`` (LinuxCNC's print file on failure).
     """
     ok, reason = simulation_available()
     if not ok:
@@ -292,7 +473,11 @@ def run_simulation(programs, mdi=(), timeout=40.0, workdir=None, speed=10.0):
     base = tempfile.mkdtemp(prefix="flankcam-lcnc-", dir=workdir)
     cfg = Path(base) / "xyzac"
     shutil.copytree(SAMPLE_DIR, cfg)
-    ini_text = _adapt_ini((SAMPLE_DIR / "xyzac-trt.ini").read_text(), speed)
+    sample_ini = (SAMPLE_DIR / "xyzac-trt.ini").read_text()
+    ini_text = _adapt_ini(sample_ini, speed)
+    if record:
+        hal = _recorder_hal(record_depth, _signals_of(ini_text))
+        ini_text = _adapt_ini(sample_ini, speed, extra_hal=hal)
     (cfg / "xyzac-trt.ini").write_text(ini_text)
     # tool 1: the 46 mm gauge length of the tests (the simulation reads mm); tool 2: zero
     (cfg / "xyzac-trt.tbl").write_text("T1 P1 Z46 D6 ;flankcam\nT2 P2 Z0 D6\n")
@@ -311,6 +496,8 @@ def run_simulation(programs, mdi=(), timeout=40.0, workdir=None, speed=10.0):
                 "mdi": [list(b) for b in mdi],
                 "timeout": timeout,
                 "result": str(result_path),
+                "record": bool(record),
+                "record_tail": float(record_tail),
             }
         )
     )
@@ -352,6 +539,78 @@ def run_simulation(programs, mdi=(), timeout=40.0, workdir=None, speed=10.0):
         result = {"programs": [], "mdi": [], "fatal": "the display program wrote no result"}
     result["returncode"] = proc.returncode
     result["log"] = (proc.stdout[-3000:] + proc.stderr[-3000:]) if result.get("fatal") else ""
+    period = _servo_period(ini_text)
+    for run in result["programs"]:
+        rec = run.get("record")
+        if rec is None:
+            continue
+        path = Path(rec.pop("path"))
+        arrays = parse_halsampler(path.read_text() if path.is_file() else "", period)
+        run["record"] = {**arrays, **rec}
+        run["record"]["dropped"] = max(rec["overruns"], arrays["gaps"])
     if not os.environ.get("FLANKCAM_KEEP_SIM"):
         shutil.rmtree(base, ignore_errors=True)
     return result
+
+
+def record_motion(program_text, timeout=40.0, workdir=None, speed=10.0, depth=20000, tail=0.2):
+    """Run one program in the headless xyzac-trt simulation and record its motion at servo
+    rate (HAL ``sampler`` in the servo thread, drained continuously by ``halsampler``).
+
+    Sampling is switched on just before the program starts and off ``tail`` seconds after
+    it has finished; halsampler is stopped only once the FIFO is empty, so every sample of
+    that span is returned unless the FIFO overflowed because halsampler was not scheduled
+    for ``depth`` periods (20 s by default). ``dropped`` says how many samples were lost
+    then (the sampler's ``overruns``): the remaining samples are numbered without gaps, so
+    with ``dropped > 0`` the time axis ``t`` is wrong from the first loss on. Check
+    ``dropped == 0``; raise ``depth`` otherwise. Measured here: 0 dropped with the default
+    depth on a 4 s program; 399 of 668 with ``depth=5``.
+
+    Returns
+    -------
+    dict
+        Per sample (m samples, one per servo period ``period``, 1 ms in this config):
+
+        - ``t`` (m,) seconds since the first sample (sample number × ``period``);
+          ``sample`` (m,) halsampler's sample numbers;
+        - ``joints`` (m, 5) ``joint.0..4.pos-cmd``: X Y Z A C joints (mm, degrees), what the
+          servos are given. They come out of LinuxCNC's cubic joint interpolator:
+          ``joints[k]`` is ``joints_coarse[k - 2]`` smoothed (by up to ~5e-4 mm or degrees
+          where the acceleration jumps, at speed 10), equal at rest;
+        - ``joints_coarse`` (m, 5) ``joint.0..4.coarse-pos-cmd``: the inverse kinematics of
+          ``world`` in the same period;
+        - ``world`` (m, 5) ``axis.{x,y,z,a,c}.pos-cmd``: the commanded world position in
+          machine coordinates (no G5x/G92 offsets); with TCP on (M428) it is the tool tip
+          shifted by the tool length in Z; ``tip`` (m, 5) = ``world`` with
+          ``tool_offset`` taken off Z: the programmed X Y Z A C (zero work offsets);
+        - ``line`` (m,) ``motion.program-line``, the line of the executing block (0 idle); it
+          changes one period after the position has left the previous block's end, so
+          ``block`` (m,) = ``line`` one sample later is the block each position belongs to;
+        - ``motion_type`` (m,) ``motion.motion-type`` (0 idle, 1 traverse, 2 feed, 3 arc, ...;
+          lags like ``line``); ``current_vel`` (m,) ``motion.current-vel``; ``in_position``
+          (m,) ``motion.in-position``; ``tool_offset`` (m,) ``motion.tooloffset.z``.
+
+        And ``period`` (s); ``dropped`` (samples lost: the sampler's ``overruns`` over the
+        run, or the gaps in the sample numbers, ``gaps``, if more); ``drained``,
+        ``alive_at_end``, ``returncode``, ``stderr`` (halsampler's state when it was
+        stopped); of the run: ``finished``, ``errors`` (error-channel messages), ``fatal``,
+        ``log``.
+    """
+    result = run_simulation(
+        [program_text],
+        timeout=timeout,
+        workdir=workdir,
+        speed=speed,
+        record=True,
+        record_depth=depth,
+        record_tail=tail,
+    )
+    out = {"fatal": result.get("fatal"), "log": result.get("log", "")}
+    if result["programs"]:
+        run = result["programs"][0]
+        out.update(run.get("record") or {})
+        out["finished"] = run["finished"]
+        out["errors"] = run["errors"]
+    else:
+        out.update(finished=False, errors=[])
+    return out
