@@ -454,7 +454,9 @@ def _add_plan(sub):
     g = p.add_argument_group("post flags")
     g.add_argument("--tcp", choices=("on", "off"), help="TCP on/off (default: the post's)")
     g.add_argument("--lin-tol", type=_positive_float("--lin-tol"), metavar="T",
-                   help="TCP off: tip linearisation tolerance, mm (default 0.01)")
+                   help="largest distance of the controller's motion from the planned one, at the "
+                        "tip and the flute end, mm (default 0.002; blocks are split until it "
+                        "holds)")
     g.add_argument("--inches", action="store_true", help="program in inches (angles unscaled)")
     g.add_argument("--precision", type=int, metavar="N", help="decimals of lengths (0-8)")
     g.add_argument("--line-numbers", action="store_true", help="N words")

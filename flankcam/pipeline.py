@@ -572,8 +572,8 @@ def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timi
     t = time.perf_counter()
     bar = _stage("deviation", progress)
     parsed = parse_program(text, post_def, origin=origin, cutter=cutter, source="<program>")
-    dev = envelope_deviation(patch, parsed.toolpath, nu=DEVIATION_SAMPLES[0],
-                             nv=DEVIATION_SAMPLES[1])
+    motion = parsed.motion()
+    dev = envelope_deviation(patch, motion, nu=DEVIATION_SAMPLES[0], nv=DEVIATION_SAMPLES[1])
     bar.close()
     timings["deviation_s"] = time.perf_counter() - t
 
@@ -629,7 +629,7 @@ def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timi
 def post_with_facts(toolpath, post_def, origin, popts, default_name):
     """Program text and the post plan's facts, planning the moves once (post_program would
     plan them again; on a 3000-station 3-axis path that is seconds)."""
-    from flankcam.post import plan_program, post_program
+    from flankcam.post import LIN_TOL, plan_program, post_program
     from flankcam.post.writer import WriteOptions, write_program
 
     opts = dict(popts)
@@ -645,7 +645,7 @@ def post_with_facts(toolpath, post_def, origin, popts, default_name):
     if not re.fullmatch(r"[A-Za-z0-9_-]{1,24}", name):
         raise UsageError(f"--program-name must be letters, digits, '_' or '-' (1-24), got "
                          f"{name!r}")
-    pp = plan_program(toolpath, post_def, tcp=opts.get("tcp"), lin_tol=opts.get("lin_tol", 0.01),
+    pp = plan_program(toolpath, post_def, tcp=opts.get("tcp"), lin_tol=opts.get("lin_tol", LIN_TOL),
                       origin=origin, inches=opts.get("inches", False))
     facts = _program_facts(pp, toolpath)
     text = write_program(pp, WriteOptions(precision, opts.get("line_numbers", False), True,
@@ -924,8 +924,8 @@ def verify(program, post, surface, tool_radius=None, *, flute_length=None, tool_
     parsed = parse_program(text, post_def, origin=origin, cutter=cutter, source=str(program))
     if len(parsed.toolpath) < 2:
         raise InputError(f"{program}: fewer than two tool positions to measure")
-    dev = envelope_deviation(patch, parsed.toolpath, nu=DEVIATION_SAMPLES[0],
-                             nv=DEVIATION_SAMPLES[1])
+    motion = parsed.motion()
+    dev = envelope_deviation(patch, motion, nu=DEVIATION_SAMPLES[0], nv=DEVIATION_SAMPLES[1])
     summary = _deviation_summary(dev, overcut_tol, undercut_tol)
     notes.extend(tolerance_notes(summary))
     report = {

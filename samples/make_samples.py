@@ -47,6 +47,35 @@ def drafted_cone(u, v, radius=50.0, height=30.0, draft_deg=5.0, sweep_deg=90.0):
     return (1.0 - v)[..., None] * a + v[..., None] * b
 
 
+def pole_wall(u, v, length=120.0, height=40.0, twist_deg=30.0, lean=0.5):
+    """Twisted wall fixtured with its mean rule along +Z (the C axis of a table-table machine):
+    the rules turn from −twist/2 to +twist/2 about X, and the top rail is shifted ``lean`` mm
+    in X, so the tool axis passes about lean/height rad from the C axis at mid-wall, mm.
+
+    a(u) = (L·u − L/2, 0, 0); b(u) = a(u) + (lean, H·sin φ(u), H·cos φ(u)), φ = twist·(u − ½).
+    """
+    phi = np.radians(twist_deg) * (u - 0.5)
+    a = np.stack([length * u - 0.5 * length, np.zeros_like(u), np.zeros_like(u)], axis=-1)
+    b = a + np.stack([np.full_like(u, lean), height * np.sin(phi), height * np.cos(phi)],
+                     axis=-1)
+    return (1.0 - v)[..., None] * a + v[..., None] * b
+
+
+def pole_wall_scan(path, sigma=0.003, seed=20093, **shape):
+    """Write a profile scan of :func:`pole_wall` with normals (tool side −Y) to ``path``."""
+    rng = np.random.default_rng(seed)
+
+    def surface(u, v):
+        return pole_wall(u, v, **shape)
+
+    pts, u, v = profile_scan(surface, 41, 121, sigma, rng)
+    normals = surface_normals(surface, u, v, toward=(0.0, -1.0, 0.0))
+    write_xyz(path, np.hstack([pts, normals]),
+              ["flankcam test part: twisted wall, mean rule along +Z (pole crossing)",
+               f"noise sigma {sigma} mm; x y z nx ny nz, normals to the tool side (-Y)"])
+    return surface
+
+
 def surface_normals(surface, u, v, toward, h=1e-6):
     """Unit normals S_u × S_v of ``surface`` at (u, v), flipped to the side of ``toward``."""
     su = (surface(u + h, v) - surface(u - h, v)) / (2 * h)

@@ -29,6 +29,9 @@ from flankcam.post import (
 LCNC = "linuxcnc-xyzac-trt"
 ROOT = Path(__file__).resolve().parents[1]
 
+#: lin_tol that never splits a block: the tests of one block's words, feeds and limits
+AS_GIVEN = 1e3
+
 
 def cutter():
     return Cutter(radius=3.0, flute_length=20.0, gauge_length=46.0, number=1)
@@ -293,7 +296,8 @@ def test_round_trip_program_parser_forward_kinematics(name):
     """G-code → own parser → forward kinematics → CL equals the input (output precision)."""
     tp = concat(cone_sweep(), tilted_line(n=5, tilt=15.0, az=-60.0))
     origin = (3.0, -2.0, 1.5)
-    text = post_program(tp, name, origin=origin)
+    # blocks as given (no refinement): the round trip of each station
+    text = post_program(tp, name, origin=origin, lin_tol=AS_GIVEN)
     back = parse_program(text, name).toolpath
     assert len(back) == len(tp)
     post = load_post(name)
@@ -452,10 +456,14 @@ def test_joint_limit_mid_move_is_caught():
     tp = limit_case()
     # joint Y at the ends stays inside, in the middle of the C sweep it leaves ±100 mm
     kin = Kinematics(load_post(LCNC))
-    plan = plan_program(tp, LCNC, check_limits=False)
+    plan = plan_program(tp, LCNC, check_limits=False, lin_tol=AS_GIVEN)
     ends = kin.joints(tp.tips[1:], np.array([m.angles for m in plan.moves[1:]]), 46.0)
     assert np.abs(ends[:, 1]).max() < 100.0
     with pytest.raises(PostError, match=r"joint Y would reach 10\d\.\d{3} mm mid-move"):
+        post_program(tp, LCNC, lin_tol=AS_GIVEN)
+    # refined in the controller's motion (C turns about the pole), the inserted blocks
+    # themselves stand beyond the limit
+    with pytest.raises(PostError, match=r"inserted lin move: joint Y would reach 10\d\.\d{3}"):
         post_program(tp, LCNC)
 
 
@@ -511,7 +519,7 @@ def test_tcp_off_linearisation_keeps_the_tip_on_the_line():
 
 def test_inverse_time_feed_on_every_rotary_block():
     tp = cone_sweep(n=5, az0=0.0, az1=40.0, radius=30.0)
-    text = post_program(tp, LCNC)
+    text = post_program(tp, LCNC, lin_tol=AS_GIVEN)
     blocks = g1_blocks(text)
     rotary = [b for b in blocks if "G93" in b or (word(b, "F") is not None and "G94" not in b)]
     assert any(b.startswith("G93 G1") for b in blocks)
@@ -530,7 +538,7 @@ def test_angular_rate_cap_for_nearly_pure_rotation():
     tips = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]])
     axes = np.array([lc_axis(30.0, 0.0), lc_axis(30.0, 20.0)])
     tp = with_approach(tips, axes)
-    plan = plan_program(tp, LCNC)
+    plan = plan_program(tp, LCNC, lin_tol=AS_GIVEN)
     cut = [m for m in plan.moves if m.label == "cut"][0]
     assert cut.inverse_time
     assert cut.f_word == pytest.approx(1800.0 / 20.0)
@@ -798,10 +806,11 @@ def test_round_trip_tcp_off_every_machine(name):
 def test_wrapped_output_pm180():
     post = parse_post(post_text(LCNC, {("axes.C", "wrap"): '"pm180"'}), "wrap.toml")
     tp = spiral(turns_deg=400.0)
-    text = post_program(tp, post)
+    text = post_program(tp, post, lin_tol=AS_GIVEN)
     cs = [word(ln, "C") for ln in g1_blocks(text)]
     assert min(cs) >= -180.0 and max(cs) <= 180.0
-    assert plan_program(tp, post).report["reconfigurations"] == []  # the control rolls over
+    # the control rolls over
+    assert plan_program(tp, post, lin_tol=AS_GIVEN).report["reconfigurations"] == []
     back = parse_program(text, post).toolpath
     assert np.abs(back.axes - tp.axes).max() < 1e-5
 

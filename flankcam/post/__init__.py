@@ -2,7 +2,7 @@
 
 Library entry points::
 
-    post_program(toolpath, "linuxcnc-xyzac-trt", lin_tol=0.01, inches=False, ...) -> str
+    post_program(toolpath, "linuxcnc-xyzac-trt", lin_tol=0.002, inches=False, ...) -> str
     plan_program(toolpath, post, ...) -> Plan          # the moves behind the text, with a report
     parse_program(text, post) -> ParsedProgram         # back to a ToolPath (verify)
     sign_check_program(post) -> str                    # tilt to known poses on the real machine
@@ -19,11 +19,12 @@ import numpy as np
 from flankcam.errors import PostError
 from flankcam.post.kinematics import Kinematics
 from flankcam.post.loader import PostDefinition, list_posts, load_post, parse_post
-from flankcam.post.motion import Move, Operation, Plan, plan_toolpath
+from flankcam.post.motion import LIN_TOL, Move, Operation, Plan, plan_toolpath
 from flankcam.post.parser import ParsedProgram, parse_program
 from flankcam.post.writer import WriteOptions, format_number, write_program
 
 __all__ = [
+    "LIN_TOL",
     "Kinematics",
     "ParsedProgram",
     "Plan",
@@ -49,7 +50,8 @@ def _check_origin(origin):
 
 
 def plan_program(
-    toolpath, post, tcp=None, lin_tol=0.01, origin=(0.0, 0.0, 0.0), inches=False, check_limits=True
+    toolpath, post, tcp=None, lin_tol=LIN_TOL, origin=(0.0, 0.0, 0.0), inches=False,
+    check_limits=True
 ):
     """Plan the moves of ``toolpath`` on ``post`` (name, path or PostDefinition)."""
     post = load_post(post)
@@ -71,7 +73,7 @@ def post_program(
     post,
     *,
     tcp=None,
-    lin_tol=0.01,
+    lin_tol=LIN_TOL,
     origin=(0.0, 0.0, 0.0),
     inches=False,
     precision=None,
@@ -93,7 +95,8 @@ def post_program(
     tcp : bool or None
         TCP on/off (None: the post's ``machine.tcp``).
     lin_tol : float
-        TCP off: tool-tip linearisation tolerance, mm.
+        Largest distance of the controller's motion from the planned one, at the tip and at
+        the flute end, mm (blocks are split until it holds).
     origin : (3,) float
         Cloud point that becomes program zero, mm (reported in the header).
     inches, precision, line_numbers, header, comments, modal, program_name

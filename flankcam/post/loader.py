@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from flankcam.errors import MissingDependencyError, PostError
+from flankcam.post.interpolation import TCP_MODES
 
 try:  # Python 3.11+
     import tomllib
@@ -129,6 +130,7 @@ class PostDefinition:
     singular_cone: float
     tcp: bool
     tcp_capable: bool
+    interpolation: str
     retract_distance: float
     safe_z: float
     work_offset: np.ndarray
@@ -357,6 +359,7 @@ def parse_post(data, path="<post>"):
     tcp = mach.get("tcp", bool, tcp_capable)
     if tcp and not tcp_capable:
         mach.fail("tcp", "false when `machine.tcp_capable` is false", tcp)
+    interpolation = mach.get("interpolation", str, None, choices=TCP_MODES)
     retract_distance = mach.get("retract_distance", float, 20.0, lo=0.0, lo_open=True)
     safe_z = mach.get("safe_z", float, 0.0)
     work_offset = mach.get("work_offset", "vec3", np.zeros(3))
@@ -429,6 +432,16 @@ def parse_post(data, path="<post>"):
 
     dialect = _read_dialect(top, dialect_kind, extension)
     top.finish()
+    said = _interpolation_words(dialect.tcp_on)
+    if interpolation is None:
+        if said is None and tcp_capable:
+            mach.fail("interpolation", f"one of {', '.join(TCP_MODES)}: how the controller "
+                      "moves the rotaries between two blocks with TCP on (docs/post.md)")
+        interpolation = said or "rotary-linear"
+    if said is not None and said != interpolation:
+        mach.fail("interpolation", f"{said!r}: program.tcp_on writes "
+                  f"{' / '.join(dialect.tcp_on)}, which makes the controller interpolate so",
+                  interpolation)
     return PostDefinition(
         name=name,
         description=description,
@@ -440,6 +453,7 @@ def parse_post(data, path="<post>"):
         singular_cone=singular_cone,
         tcp=tcp,
         tcp_capable=tcp_capable,
+        interpolation=interpolation,
         retract_distance=retract_distance,
         safe_z=safe_z,
         work_offset=work_offset,
@@ -447,6 +461,28 @@ def parse_post(data, path="<post>"):
         inverse_time_max=inverse_time_max,
         dialect=dialect,
     )
+
+
+#: Words of a TCP switch that fix how the controller interpolates the orientation (from the
+#: controllers' manuals; docs/post.md lists the sources).
+_INTERPOLATION_WORDS = (
+    (r"\bORIVECT\b", "great-circle"),        # Sinumerik: vector on the great circle
+    (r"\bORIAXES\b", "rotary-linear"),       # Sinumerik: rotary axes linear
+    (r"\bG43\.5\b", "great-circle"),        # Fanuc tool-centre-point type 2 (I J K)
+    (r"\bG43\.4\b", "rotary-linear"),       # Fanuc type 1 (angles)
+    (r"PATHCTRL\s+VECTOR", "great-circle"),   # Heidenhain FUNCTION TCPM
+    (r"PATHCTRL\s+AXIS", "rotary-linear"),
+)
+
+
+def _interpolation_words(lines):
+    """The interpolation the TCP-on lines ask for, or None when they do not say."""
+    text = " ".join(lines).upper()
+    found = None
+    for pattern, mode in _INTERPOLATION_WORDS:
+        if re.search(pattern, text):
+            found = mode
+    return found
 
 
 def _apt_post(top, name, description, extension, path):
@@ -491,6 +527,9 @@ def _apt_post(top, name, description, extension, path):
         singular_cone=0.0,
         tcp=True,
         tcp_capable=True,
+        # what flankcam assumes of CL data: tip straight, axis on the great circle (the
+        # machine's own post decides what its controller does)
+        interpolation="great-circle",
         retract_distance=0.0,
         safe_z=0.0,
         work_offset=np.zeros(3),

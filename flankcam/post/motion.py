@@ -15,8 +15,10 @@ Steps (each documented where it is done):
    a rotary flip while cutting; a branch flip needs ``preference = "allow_flip"``;
 5. singular cone around the primary axis: its angle is held, the secondary solved for the
    nearest achievable axis; the stations and the worst axis error are reported;
-6. TCP off: X Y Z from the kinematic chain, and linearisation — a move is split until the tool
-   tip stays within ``lin_tol`` of the programmed straight line;
+6. X Y Z from the kinematic chain with TCP off; then every feed move is split until the
+   controller's own motion (the post's ``machine.interpolation`` with TCP on, joints linear
+   with TCP off; :mod:`flankcam.post.interpolation`) stays within ``lin_tol`` of the planned
+   motion at the tip and at the flute end;
 7. joint-limit check of every move, sampled along the interpolation the controller performs;
 8. feeds: tip mm/min, or inverse time (G93) for moves with rotation, with the block time never
    shorter than the rotary's ``max_rate`` allows (LinuxCNC#2410) nor than 1/``inverse_time_max``.
@@ -30,10 +32,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flankcam.errors import PostError
+from flankcam.post.interpolation import block_poses, pose_error, slerp
 from flankcam.post.kinematics import Kinematics
 
 TWO_PI = 2.0 * math.pi
 INCH = 25.4
+#: Default bound on how far the controller's motion between two blocks may stray from the
+#: planned motion (tip straight, axis on the great circle), at the tip and the flute end, mm.
+LIN_TOL = 0.002
 
 
 @dataclass
@@ -277,7 +283,7 @@ def plan_toolpath(
     toolpath,
     post,
     tcp=None,
-    lin_tol=0.01,
+    lin_tol=LIN_TOL,
     origin=(0.0, 0.0, 0.0),
     inches=False,
     previous_angles=None,
@@ -292,7 +298,8 @@ def plan_toolpath(
     tcp : bool or None
         Tool-centre-point control on (None: the post's default).
     lin_tol : float
-        TCP off: maximum distance of the tool tip from the programmed straight line, mm.
+        Largest distance of the controller's motion from the planned motion (tip straight,
+        axis on the great circle), at the tip and at the flute end, mm.
     origin : (3,) float
         Cloud point that becomes program zero (G54), mm.
     inches : bool
@@ -447,10 +454,11 @@ def plan_toolpath(
     ]
     report["singular_max_axis_error_deg"] = max(errs) if errs else 0.0
 
-    if not tcp:
-        for op in operations:
-            added = _linearise(kin, op, lin_tol, gauge)
-            report["linearisation_points"] += added
+    mode = post.interpolation if tcp else "joint-linear"
+    flute = float(toolpath.cutter.flute_length)
+    for op in operations:
+        added = _refine(kin, op, lin_tol, gauge, mode, flute, chooser)
+        report["linearisation_points"] += added
     if check_limits:
         for op in operations:
             _check_joint_limits(kin, post, op, tcp, gauge)
@@ -492,55 +500,73 @@ def _move(kin, rapid, label, tip, angles, feed, station, tcp, gauge, singular=Fa
     )
 
 
-def _tip_path(kin, m0, m1, s, gauge):
-    """Tool tips (len(s), 3) when the controller moves X Y Z and angles linearly (TCP off)."""
-    xyz = m0.xyz[None] + s[:, None] * (m1.xyz - m0.xyz)[None]
-    ang = m0.angles[None] + s[:, None] * (m1.angles - m0.angles)[None]
-    return kin.tips_from_machine(xyz, ang, gauge)
+def _poses(kin, gauge, mode, m0, m1, s):
+    """The controller's motion from move m0 to m1 at fractions s (the one motion model,
+    :func:`flankcam.post.interpolation.block_poses`): tips, axes, angles."""
+    k = len(s)
+
+    def state(m):
+        return {"tip": np.broadcast_to(m.tip, (k, 3)), "axis": np.broadcast_to(m.axis, (k, 3)),
+                "angles": np.broadcast_to(m.angles, (k, 2)),
+                "machine": np.broadcast_to(m.xyz, (k, 3))}
+
+    return block_poses(kin, gauge, state(m0), state(m1), mode, s)
 
 
-def _line_distance(p, a, b):
-    ab = b - a
-    L2 = float(ab @ ab)
-    if L2 < 1e-24:
-        return np.linalg.norm(p - a, axis=1)
-    t = np.clip((p - a) @ ab / L2, 0.0, 1.0)
-    return np.linalg.norm(p - (a + t[:, None] * ab), axis=1)
+def _mid_move(kin, a, b, gauge, tcp, chooser):
+    """The planned pose halfway from a to b (tip straight, axis on the great circle), with
+    the angles of the IK solution nearest the blend of a's and b's."""
+    tip = 0.5 * (a.tip + b.tip)
+    axis = slerp(a.axis[None], b.axis[None], np.array([0.5]))[0]
+    ref = 0.5 * (a.angles + b.angles)
+    cone = math.radians(chooser.post.singular_cone)
+    singular = bool(kin.singular_angle(axis[None])[0] < cone) if cone > 0 else False
+    if singular:
+        theta2, achieved = kin.secondary_for(ref[0], axis)
+        ang = np.array([ref[0], _nearest(theta2, ref[1])])
+        axis = achieved
+    else:
+        sol, _ok = kin.inverse(axis[None])
+        ang = min((_nearest(sol[0, j], ref) for j in range(2)),
+                  key=lambda c: _travel(c, ref))
+    xyz = tip.copy() if tcp else kin.machine_xyz(tip[None], ang[None], gauge)[0]
+    return Move(b.rapid, "lin", tip, axis, ang, xyz, b.feed, -1, singular)
 
 
-def _linearise(kin, op, tol, gauge, max_depth=12):
-    """TCP off: split feed moves — and rapids that turn a rotary, which would otherwise swing
-    the tip off their line, below the safe height — until the tip deviates ≤ tol from the
-    straight line."""
+def _refine(kin, op, tol, gauge, mode, flute, chooser, max_depth=12):
+    """Split feed moves until the controller's own motion (``mode``) stays within ``tol`` mm
+    of the planned one — tip straight, axis on the great circle between the stations — at the
+    tip and at the flute end.
+
+    With TCP off that is the linearisation of the tip's path through the kinematic chain;
+    with TCP on and the rotaries interpolated linearly it spreads a fast turn of the primary
+    axis near the singular direction over as many blocks as the tolerance needs (the axis
+    would otherwise swing around a cone, far off the great circle). Rapids that turn a rotary
+    are split too with TCP off (their tip would swing off its line).
+    """
     s = np.linspace(0.0, 1.0, 9)[1:-1]
     out = [op.moves[0]]
     added = 0
+    tcp = mode != "joint-linear"
     for m1 in op.moves[1:]:
         m0 = out[-1]
-        if m1.rapid and not np.any(m1.angles != m0.angles):
+        if (m1.rapid and (tcp or not np.any(m1.angles != m0.angles))) or (
+                tcp and not np.any(m1.angles != m0.angles)):
             out.append(m1)
             continue
         stack = [(m0, m1, 0)]
         pieces = []
         while stack:
             a, b, depth = stack.pop()
-            dev = _line_distance(_tip_path(kin, a, b, s, gauge), a.tip, b.tip).max()
+            tips, axes, _ang = _poses(kin, gauge, mode, a, b, s)
+            ref_t = a.tip[None] + s[:, None] * (b.tip - a.tip)[None]
+            ref_x = slerp(np.broadcast_to(a.axis, (len(s), 3)), np.broadcast_to(b.axis,
+                                                                               (len(s), 3)), s)
+            dev = float(pose_error(tips, axes, ref_t, ref_x, flute).max())
             if dev <= tol or depth >= max_depth:
                 pieces.append(b)
                 continue
-            mid_tip = 0.5 * (a.tip + b.tip)
-            mid_ang = 0.5 * (a.angles + b.angles)
-            mid = Move(
-                b.rapid,
-                "lin",
-                mid_tip,
-                kin.tool_axis(mid_ang),
-                mid_ang,
-                kin.machine_xyz(mid_tip[None], mid_ang[None], gauge)[0],
-                b.feed,
-                -1,
-                False,
-            )
+            mid = _mid_move(kin, a, b, gauge, tcp, chooser)
             added += 1
             stack.append((mid, b, depth + 1))
             stack.append((a, mid, depth + 1))
@@ -581,8 +607,7 @@ def _check_joint_limits(kin, post, op, tcp, gauge):
         else:
             prev, ss = op.moves[k - 1], s
         if tcp:
-            tip = prev.tip[None] + ss[:, None] * (m.tip - prev.tip)[None]
-            ang = prev.angles[None] + ss[:, None] * (m.angles - prev.angles)[None]
+            tip, _axes, ang = _poses(kin, gauge, post.interpolation, prev, m, ss)
             joints = kin.joints(tip, ang, gauge)
         else:
             joints = (prev.xyz[None] + ss[:, None] * (m.xyz - prev.xyz)[None]) + kin.work_offset

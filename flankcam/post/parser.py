@@ -17,9 +17,10 @@ import numpy as np
 
 from flankcam.errors import PostError
 from flankcam.model import Cutter, ToolPath
+from flankcam.post.interpolation import DENSE_TOL, MachineTrace, machine_toolpath
 from flankcam.post.kinematics import Kinematics
 from flankcam.post.loader import TEMPLATE_FIELDS, load_post
-from flankcam.post.motion import INCH
+from flankcam.post.motion import INCH, TWO_PI
 
 
 @dataclass
@@ -37,6 +38,11 @@ class ParsedProgram:
     lines : (n,) int
         1-based line of each station.
     inches : bool
+    trace : MachineTrace or None
+        Every block from the first fully known machine state on — CL stations, moves in
+        machine coordinates (retracts), rotary pre-positioning — with the interpolation the
+        controller performs into it (:mod:`flankcam.post.interpolation`).
+    kinematics : Kinematics or None
     """
 
     toolpath: ToolPath
@@ -44,6 +50,14 @@ class ParsedProgram:
     tcp: np.ndarray
     lines: np.ndarray
     inches: bool
+    trace: MachineTrace | None = None
+    kinematics: Kinematics | None = None
+
+    def motion(self, tol=DENSE_TOL):
+        """The controller's motion through every block as a dense ToolPath (see
+        :func:`flankcam.post.interpolation.machine_toolpath`); what the deviation measures."""
+        return machine_toolpath(self.kinematics, float(self.toolpath.cutter.gauge_length),
+                                self.trace, self.toolpath.cutter, tol)
 
 
 _NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)"
@@ -97,7 +111,12 @@ def parse_program(text, post, origin=None, cutter=None, source="<program>"):
 
         tp = read_apt(text, origin=origin, source=source)
         n = len(tp)
-        return ParsedProgram(tp, np.full((n, 2), np.nan), np.ones(n, bool), np.zeros(n, int), False)
+        rapid = np.array([k == "rapid" for k in tp.kinds])
+        trace = MachineTrace(tp.tips, tp.axes, np.full((n, 2), np.nan), tp.tips,
+                             ("start",) + ("great-circle",) * (n - 1), rapid,
+                             np.zeros(n, bool), np.asarray(tp.feeds), np.zeros(n, int))
+        return ParsedProgram(tp, np.full((n, 2), np.nan), np.ones(n, bool), np.zeros(n, int),
+                             False, trace, None)
     kin = Kinematics(post)
     tcp_on = [_template_regex(t) for t in d.tcp_on]
     tcp_off = [_template_regex(t) for t in d.tcp_off]
@@ -127,6 +146,7 @@ def parse_program(text, post, origin=None, cutter=None, source="<program>"):
     vec = [None, None, None]
     tool = 1
     stations = []  # (tip or xyz, angles, vec, rapid, feed_word, inverse_time, tcp, line)
+    events = []  # every motion block, in order, for the machine trace
     for lineno, raw in enumerate(text.splitlines(), start=1):
         line = raw.strip()
         m = re.search(
@@ -153,6 +173,7 @@ def parse_program(text, post, origin=None, cutter=None, source="<program>"):
             continue
         if any(r.match(line) for r in retract):
             xyz = [None, None, None]
+            events.append(("machine", _machine_words(word_re, line), lineno))
             continue
         if any(r.match(line) for r in fixed):
             continue  # header / tool-change lines of the post (plane resets, cycles, ...)
@@ -175,6 +196,7 @@ def parse_program(text, post, origin=None, cutter=None, source="<program>"):
             _check_numbers(words, source, lineno, raw)
             if any(w.upper() == "M" and int(float(v)) == 91 for w, v in words):
                 xyz = [None, None, None]
+                events.append(("machine", _machine_words(word_re, body), lineno))
                 continue
             motion_rapid = rapid
         else:
@@ -205,6 +227,7 @@ def parse_program(text, post, origin=None, cutter=None, source="<program>"):
                     tool = int(float(v))
             if 53 in gcodes:
                 xyz = [None, None, None]
+                events.append(("machine", _machine_words(word_re, upper), lineno))
                 continue
             motion_rapid = motion == "rapid"
         feed_word = None
@@ -225,6 +248,8 @@ def parse_program(text, post, origin=None, cutter=None, source="<program>"):
                 feed_word = val
         if not moved or (d.kind == "gcode" and motion is None):
             continue
+        events.append(("move", [(w.upper(), float(v)) for w, v in words], motion_rapid,
+                       feed_word, inverse_time, tcp, lineno))
         if any(c is None for c in xyz):
             continue  # rotary pre-positioning with the tool retracted: not a CL station
         use_vec = tcp and d.orientation == "vector"
@@ -286,4 +311,130 @@ def parse_program(text, post, origin=None, cutter=None, source="<program>"):
                 feeds[k] = fw * scale
     tips = tips + origin
     tp = ToolPath(tips, axes, tuple(kinds), feeds, cutter, meta={"parsed_from": source})
-    return ParsedProgram(tp, angles, tcps, lines, inches)
+    trace = _machine_trace(events, post, kin, gauge, scale, origin, source)
+    return ParsedProgram(tp, angles, tcps, lines, inches, trace, kin)
+
+
+def _machine_words(word_re, line):
+    """The X / Y / Z values of a move in machine coordinates (a retract line)."""
+    return [(w.upper(), float(v)) for w, v in word_re.findall(line.upper())
+            if w.upper() in ("X", "Y", "Z")]
+
+
+def _nearest_angles(kin, axis, ref):
+    """The machine angles a controller turns to for a programmed tool-axis vector: of both
+    inverse solutions and their 2π representatives, the one nearest the current angles."""
+    if kin.singular_angle(axis[None])[0] < 1e-9:
+        theta2, _ = kin.secondary_for(ref[0], axis)
+        sols = [np.array([ref[0], theta2])]
+    else:
+        sol, _ok = kin.inverse(axis[None])
+        sols = [sol[0, 0], sol[0, 1]]
+    cands = [s + TWO_PI * np.round((ref - s) / TWO_PI) for s in sols]
+    return min(cands, key=lambda c: float(np.sum(np.abs(c - ref))))
+
+
+def _machine_trace(events, post, kin, gauge, scale, origin, source):
+    """Replay the program's motion blocks on the machine's physical state.
+
+    The state (controlled point with TCP off, angles) is known from the first block that
+    fixes X, Y, Z and both rotaries; from then on every block — CL moves with TCP on or off,
+    moves in machine coordinates (their values are joint positions: the spindle gauge point),
+    rotary pre-positioning — is a state with the interpolation the controller performs into
+    it. Blocks before that (the start-up retract from wherever the machine stands) are not
+    measured: their start is unknown.
+    """
+    d = post.dialect
+    tcp_mode = post.interpolation
+    names = [n.upper() for n in post.chain]
+    vec_words = [w.upper() for w in d.vector_words]
+    home = np.array([math.radians(post.rotaries[n].home) for n in post.chain])
+    machine = None  # controlled point, TCP-off program frame, mm
+    angles = None
+    known = [None, None, None]  # program words seen before the state is known
+    known_ang = [None, None]
+    rows = []
+    for ev in events:
+        if ev[0] == "machine":
+            _kind, words, lineno = ev
+            if machine is None:
+                continue
+            new = machine.copy()
+            for w, v in words:
+                j = "XYZ".index(w)
+                # the value is the joint position (gauge point, machine frame)
+                new[j] = v * scale - post.work_offset[j] - (gauge if j == 2 else 0.0)
+            machine = new
+            rows.append((machine.copy(), angles.copy(), "joint-linear", True, True, None, False,
+                         lineno))
+            continue
+        _kind, words, rapid, fw, inv, tcp, lineno = ev
+        new_ang = None if angles is None else angles.copy()
+        given_xyz = {}
+        vec = {}
+        for w, v in words:
+            if w in ("X", "Y", "Z"):
+                given_xyz["XYZ".index(w)] = v * scale
+            elif w in names:
+                if new_ang is None:
+                    known_ang[names.index(w)] = math.radians(v)
+                else:
+                    new_ang[names.index(w)] = math.radians(v)
+            elif w in vec_words:
+                vec[vec_words.index(w)] = v
+        if machine is None:
+            for j, v in given_xyz.items():
+                known[j] = v
+            if new_ang is None and all(a is not None for a in known_ang):
+                new_ang = np.array(known_ang, dtype=np.float64)
+            use_vec = tcp and d.orientation == "vector" and len(vec) == 3
+            if any(c is None for c in known) or (new_ang is None and not use_vec):
+                angles = new_ang
+                continue
+            if use_vec:
+                axis = np.array([vec[0], vec[1], vec[2]], dtype=np.float64)
+                axis = axis / np.linalg.norm(axis)
+                new_ang = _nearest_angles(kin, axis, home if new_ang is None else new_ang)
+            p = np.array(known, dtype=np.float64)
+            machine = kin.machine_xyz(p[None], new_ang[None], gauge)[0] if tcp else p
+            angles = new_ang
+            rows.append((machine.copy(), angles.copy(), "start", bool(rapid), False, None,
+                         False, lineno))
+            continue
+        if tcp:
+            tip = kin.tips_from_machine(machine[None], angles[None], gauge)[0]
+            for j, v in given_xyz.items():
+                tip[j] = v
+            if d.orientation == "vector" and vec:
+                cur = kin.tool_axis(angles)
+                axis = np.array([vec.get(j, cur[j]) for j in range(3)], dtype=np.float64)
+                norm = np.linalg.norm(axis)
+                if not norm > 0:
+                    raise PostError(f"{source}, line {lineno}: tool-axis vector is zero")
+                new_ang = _nearest_angles(kin, axis / norm, angles)
+            new_machine = kin.machine_xyz(tip[None], new_ang[None], gauge)[0]
+            mode = tcp_mode
+        else:
+            new_machine = machine.copy()
+            for j, v in given_xyz.items():
+                new_machine[j] = v
+            mode = "joint-linear"
+        machine, angles = new_machine, new_ang
+        rows.append((machine.copy(), angles.copy(), mode, bool(rapid), False, fw, inv, lineno))
+    if not rows:
+        raise PostError(f"{source}: no fully known machine position in the program")
+    mach = np.array([r[0] for r in rows])
+    ang = np.array([r[1] for r in rows])
+    tips = kin.tips_from_machine(mach, ang, gauge)
+    axes = kin.tool_axis(ang)
+    rapid = np.array([r[3] for r in rows])
+    feeds = np.zeros(len(rows))
+    for k, r in enumerate(rows):
+        fw, inv = r[5], r[6]
+        if k == 0 or rapid[k] or fw is None:
+            continue
+        # inverse time: F is 1/min, so the tip feed is the tip's length × F
+        feeds[k] = float(np.linalg.norm(tips[k] - tips[k - 1])) * fw if inv else fw * scale
+    return MachineTrace(tips + origin, axes, ang, mach, tuple(r[2] for r in rows), rapid,
+                        np.array([r[4] for r in rows]), feeds,
+                        np.array([r[7] for r in rows], dtype=np.int64))
