@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from flankcam import __version__
-from flankcam.errors import InputError, NotRuledError, ToolpathError, UsageError
+from flankcam.errors import InputError, NotRuledError, PostError, ToolpathError, UsageError
 from flankcam.model import Cutter, Recognition
 
 EXIT_OK = 0
@@ -564,7 +564,21 @@ def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timi
 
     t = time.perf_counter()
     bar = _stage("post", progress)
-    text, facts = post_with_facts(toolpath, post_def, origin, popts, _program_name(rec.source))
+    try:
+        text, facts = post_with_facts(toolpath, post_def, origin, popts,
+                                      _program_name(rec.source))
+    except PostError as above:
+        # the links from above do not fit the machine (a joint past its travel at the safe
+        # height): enter and leave each pass from the tool side at cutting depth
+        toolpath, tp_report = plan_toolpath(patch, cutter, strategy,
+                                            **dict(common, link="lateral"))
+        try:
+            text, facts = post_with_facts(toolpath, post_def, origin, popts,
+                                          _program_name(rec.source))
+        except PostError as lateral:
+            raise PostError(f"no link fits the machine: from above, {above}; from the tool "
+                            f"side at cutting depth, {lateral}") from None
+        notes.append(f"links from the tool side at cutting depth: from above, {above}")
     bar.close()
     timings["post_s"] = time.perf_counter() - t
 
@@ -579,8 +593,18 @@ def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timi
 
     tol = params["overcut_tol_mm"]
     headline = _deviation_summary(dev, tol, params["undercut_tol_mm"])
-    within = headline["within_tolerance"]
+    fit_rms = float(patch.statistics.get("fit", {}).get("rms") or 0.0)
+    links = link_moves(motion, pts.points, params["clearance_mm"], tol + 3.0 * fit_rms)
+    singular = singular_approach(parsed, motion, dev, post_def)
+    within = headline["within_tolerance"] and not links["gouge"]
     notes.extend(tolerance_notes(headline))
+    notes.extend(links["notes"])
+    if singular is not None and singular["closest_deg"] < SINGULAR_NOTE_DEG:
+        notes.append(f"the tool axis passes {singular['closest_deg']:.3f}° from the "
+                     f"{singular['axis']} axis (program line {singular['line']}); the motion "
+                     f"there is the controller's own, measured: deviation "
+                     f"{singular['deviation_mm']:+.4f} mm within "
+                     f"{singular['radius_mm']:.0f} mm of that pose")
     band_half = (tp_report.get("intervals") or {}).get("max_prediction_half_width_mm")
     if not headline["undercut_within_tolerance"] and chosen == "optimized" and band_half:
         notes.append(f"the optimized strategy offsets the tool by the measurement band (up to "
@@ -610,6 +634,11 @@ def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timi
         "max_normal_twist_rad": tp_clean.get("max_normal_twist_rad"),
         "program": facts,
         "program_path_points": int(len(parsed.toolpath)),
+        "motion": {"model": post_def.interpolation if facts.get("tcp") else "joint-linear",
+                   "dense_points": int(len(motion)),
+                   "dense_tol_mm": motion.meta.get("dense_tol_mm")},
+        "links": {k: v for k, v in links.items() if k != "notes"},
+        "singular_axis": singular,
     }
     tool = {"radius_mm": R, "diameter_mm": 2 * R, "flute_length_mm": flute,
             "flute_assumed": flute_assumed, "gauge_length_mm": float(cutter.gauge_length),
@@ -624,6 +653,92 @@ def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timi
     timings["total_s"] = time.perf_counter() - t_all
     return PlanResult(report, text, toolpath, patch, rec, pts, dev,
                       EXIT_OK if within else EXIT_OUT_OF_TOLERANCE, timings=timings)
+
+
+#: Closer than this to the primary rotary axis, the report says so in a note (degrees).
+SINGULAR_NOTE_DEG = 5.0
+
+
+def link_moves(motion, points, clearance, gouge_tol):
+    """Closest approach of the link moves (every rapid, in the controller's motion) to the
+    points of the part.
+
+    Rapids along the tool axis (the last one down to the approach, the first one up from the
+    retract) may come as close as the cut itself but must not enter the part (``gouge_tol``,
+    mm: the overcut tolerance plus 3 fit RMS of the scan); every other link move must stay
+    ``clearance`` mm away. Returns a JSON-ready dict with ``gouge`` (bool) and ``notes``.
+    """
+    from flankcam.model import ToolPath
+    from flankcam.toolpath.deviation import swept_distance
+
+    blocks = np.asarray(motion.meta.get("blocks", np.arange(len(motion))))
+    lines = np.asarray(motion.meta.get("lines", np.zeros(len(motion), int)))
+    kinds = list(motion.kinds)
+    axial = np.zeros(len(motion), bool)
+    for b in np.unique(blocks[1:]):
+        idx = np.flatnonzero(blocks == b)
+        i0 = idx[0] - 1
+        if kinds[idx[-1]] != "rapid":
+            continue
+        d = motion.tips[idx[-1]] - motion.tips[i0]
+        a = motion.axes[i0]
+        # along the axis to the program's precision (4 decimals: a few 1e-4 mm / 1e-6)
+        same_axis = float(np.max(np.abs(motion.axes[idx[-1]] - a))) < 1e-5
+        off_axis = float(np.linalg.norm(d - (d @ a) * a))
+        if same_axis and off_axis < 2e-3:
+            axial[idx] = True
+    relabel = tuple("approach" if (k == "rapid" and axial[i]) else k
+                    for i, k in enumerate(kinds))
+    tp = ToolPath(motion.tips, motion.axes, relabel, motion.feeds, motion.cutter)
+    points = np.asarray(points, dtype=np.float64)
+    out = {"points": int(len(points)), "clearance_mm": float(clearance),
+           "gouge_tol_mm": _r6(gouge_tol), "closest_mm": None, "closest_line": None,
+           "axial_closest_mm": None, "gouge": False, "notes": []}
+    for key, kind, mask in (("closest", "rapid", ~axial), ("axial_closest", "approach", axial)):
+        if not np.any(mask & np.array([k == "rapid" for k in kinds])):
+            continue
+        d = swept_distance(points, tp, kinds=(kind,))
+        out[f"{key}_mm"] = _r6(float(d.min()))
+        if key == "closest":
+            # the dense station nearest the closest point names the program line
+            p = points[int(np.argmin(d))]
+            cand = np.flatnonzero(mask & np.array([k == "rapid" for k in kinds]))
+            near = cand[int(np.argmin(np.linalg.norm(motion.tips[cand] - p, axis=1)))]
+            out["closest_line"] = int(lines[near])
+    worst = min(v for v in (out["closest_mm"], out["axial_closest_mm"], np.inf)
+                if v is not None)
+    if worst < -gouge_tol:
+        out["gouge"] = True
+        out["notes"].append(f"GOUGE: a link move enters the part by {-worst:.4f} mm "
+                            f"(closest approach of the rapids to the {len(points)} points of "
+                            "the part)")
+    elif out["closest_mm"] is not None and out["closest_mm"] < clearance - 1e-6:
+        out["notes"].append(f"a link move comes {out['closest_mm']:.3f} mm from the part, "
+                            f"closer than the clearance {clearance:g} mm (program line "
+                            f"{out['closest_line']})")
+    return out
+
+
+def singular_approach(parsed, motion, dev, post_def):
+    """Closest approach of the tool axis to the primary rotary axis over the machine's
+    motion, and the worst deviation of the surface near that pose (within the flute length
+    plus the radius of its tip). None for CL data (no machine)."""
+    kin = parsed.kinematics
+    if kin is None:
+        return None
+    ang = kin.singular_angle(motion.axes)
+    cut = np.array([k != "rapid" for k in motion.kinds])
+    if not np.any(cut):
+        return None
+    i = int(np.flatnonzero(cut)[np.argmin(ang[cut])])
+    radius = float(motion.cutter.flute_length + motion.cutter.radius)
+    pts = dev.points.reshape(-1, 3)
+    near = np.linalg.norm(pts - motion.tips[i], axis=1) <= radius
+    d = dev.deviation.reshape(-1)[near]
+    worst = float(d[np.argmin(d)]) if d.size else None
+    return {"axis": post_def.chain[0], "closest_deg": _r6(math.degrees(float(ang[i]))),
+            "line": int(motion.meta["lines"][i]), "radius_mm": radius,
+            "deviation_mm": _r6(worst)}
 
 
 def post_with_facts(toolpath, post_def, origin, popts, default_name):

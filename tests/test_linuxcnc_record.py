@@ -156,3 +156,140 @@ def test_joints_are_the_kinematics_of_the_tip(rec):
         f"joints: coarse vs chain {dev_coarse:.3g} mm, pos-cmd vs coarse 2 periods "
         f"earlier {dev_lag:.3g}, at rest vs chain {dev_end:.3g} mm"
     )
+
+
+# --------------------------------------------------------------------------- pole crossing
+
+
+def trt_axis(a_deg, c_deg):
+    """xyzac-trt-kins (LinuxCNC's trtfuncs.c): t = (sin A·sin C, sin A·cos C, cos A)."""
+    a, c = np.radians(a_deg), np.radians(c_deg)
+    return np.stack([np.sin(a) * np.sin(c), np.sin(a) * np.cos(c), np.cos(a)], axis=-1)
+
+
+def cylinder_distance(points, tips, axes, radius, length):
+    """Signed distance of points (m, 3) to the union of flat-end cylinders (k poses),
+    brute force: min over the poses, negative inside (written from the geometry alone)."""
+    best = np.full(len(points), np.inf)
+    for s in range(0, len(tips), 256):
+        t, a = tips[s:s + 256], axes[s:s + 256]
+        w = points[:, None, :] - t[None]
+        h = np.einsum("mkj,kj->mk", w, a)
+        rho = np.sqrt(np.maximum(np.einsum("mkj,mkj->mk", w, w) - h * h, 0.0))
+        dr = rho - radius
+        dh = np.maximum(-h, h - length)
+        outside = np.hypot(np.maximum(dr, 0.0), np.maximum(dh, 0.0))
+        inside = np.minimum(np.maximum(dr, dh), 0.0)
+        best = np.minimum(best, np.where((dr > 0) | (dh > 0), outside, inside).min(axis=1))
+    return best
+
+
+def program_origin(result):
+    """The cloud point of program zero, from the report (cloud = program + origin)."""
+    return np.array(result.report["post"]["origin"], dtype=np.float64)
+
+
+@pytest.fixture(scope="module")
+def pole_plan(tmp_path_factory):
+    """The developers' pole-crossing case: a twisted wall with its mean rule along +Z (the C
+    axis), planned end to end on the LinuxCNC table-table post, and its program recorded."""
+    ok, reason = lc.simulation_available()
+    need(ok, reason)
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "samples"))
+    import make_samples
+
+    from flankcam.pipeline import plan
+
+    scan = tmp_path_factory.mktemp("pole") / "pole.xyz"
+    make_samples.pole_wall_scan(scan)
+    result = plan(scan, 6.0, flute_length=42.0, tool_length=62.0, compare=False)
+    rec = lc.record_motion(result.program, timeout=120.0)
+    return result, rec
+
+
+def test_the_pole_case_crosses_near_the_c_axis(pole_plan):
+    result, _rec = pole_plan
+    angles = np.array([[float(w) for w in re.findall(r"A(-?[\d.]+)", ln)]
+                       for ln in result.program.splitlines() if ln.startswith(("G1", "G93"))
+                       and " A" in ln]).ravel()
+    assert angles.min() < 2.0  # the axis passes within 2° of C
+    assert result.report["max_overcut_mm"] <= 0.01
+
+
+def test_flankcam_motion_model_agrees_with_the_recorded_motion(pole_plan):
+    """At every servo sample of every block flankcam measures, its motion model (the post's
+    interpolation) gives the recorded tip within 1 µm and axis within 1e-4 rad; the fraction
+    of the block is read off the record itself (X Y Z A C projected on the block's chord)."""
+    from flankcam.post import load_post, parse_program
+    from flankcam.post.interpolation import block_poses
+
+    result, rec = pole_plan
+    assert rec["fatal"] is None and rec["errors"] == [] and rec["finished"], rec.get("log")
+    assert rec["dropped"] == 0
+    post = load_post("linuxcnc-xyzac-trt")
+    parsed = parse_program(result.program, post, cutter=result.toolpath.cutter)
+    trace, kin = parsed.trace, parsed.kinematics
+    origin = program_origin(result)
+    gauge = result.toolpath.cutter.gauge_length
+    rec_tip = rec["tip"]
+    worst_tip = worst_axis = 0.0
+    counted = 0
+    for k in range(1, len(trace)):
+        if trace.machine_coords[k] or trace.modes[k] == "joint-linear":
+            continue  # TCP off: world = joints, checked by the kinematics test
+        sel = np.flatnonzero(rec["block"] == trace.lines[k])
+        if len(sel) == 0:
+            continue
+        x = rec_tip[sel]
+        s5 = rec_tip[sel[0] - 1] if sel[0] > 0 else x[0]
+        e5 = x[-1]
+        scale = np.array([1.0, 1.0, 1.0, 0.5, 0.5])  # mm per degree in the projection
+        d = (e5 - s5) * scale
+        if not np.dot(d, d) > 1e-12:
+            continue
+        f = np.clip(((x - s5) * scale) @ d / np.dot(d, d), 0.0, 1.0)
+        start = {key: getattr(trace, name)[[k - 1]].repeat(len(f), 0) for key, name in
+                 (("tip", "tips"), ("axis", "axes"), ("angles", "angles"),
+                  ("machine", "machine"))}
+        end = {key: getattr(trace, name)[[k]].repeat(len(f), 0) for key, name in
+               (("tip", "tips"), ("axis", "axes"), ("angles", "angles"),
+                ("machine", "machine"))}
+        tips, axes, _ = block_poses(kin, gauge, start, end, trace.modes[k], f)
+        got_tip = x[:, :3] + origin  # cloud = program + origin
+        got_axis = trt_axis(x[:, 3], x[:, 4])
+        worst_tip = max(worst_tip, float(np.linalg.norm(tips - got_tip, axis=1).max()))
+        cosang = np.clip(np.einsum("ij,ij->i", axes, got_axis), -1.0, 1.0)
+        worst_axis = max(worst_axis, float(np.arccos(cosang).max()))
+        counted += len(sel)
+    assert counted > 1000
+    assert worst_tip < 1e-3, worst_tip
+    assert worst_axis < 1e-4, worst_axis
+
+
+def test_deviation_of_the_recorded_motion_agrees_with_the_report(pole_plan):
+    """The report's max overcut / undercut, against the brute-force swept cylinder over the
+    recorded servo samples (from the first block flankcam measures on), within 2 µm."""
+    from flankcam.pipeline import DEVIATION_SAMPLES
+    from flankcam.post import load_post, parse_program
+
+    result, rec = pole_plan
+    post = load_post("linuxcnc-xyzac-trt")
+    parsed = parse_program(result.program, post, cutter=result.toolpath.cutter)
+    trace = parsed.trace
+    # from the end of the first block flankcam measures from (its start is not known)
+    keep = rec["block"] > int(trace.lines[0])
+    x = rec["tip"][keep]
+    tips = x[:, :3] + program_origin(result)
+    axes = trt_axis(x[:, 3], x[:, 4])
+    nu, nv = DEVIATION_SAMPLES
+    u, v = np.linspace(0, 1, nu), np.linspace(0, 1, nv)
+    pts = result.patch.point(u[:, None], v[None, :]).reshape(-1, 3)
+    cutter = result.toolpath.cutter
+    d = cylinder_distance(pts, tips, axes, cutter.radius, cutter.flute_length)
+    over = max(0.0, -float(d.min()))
+    under = max(0.0, float(d.max()))
+    assert over == pytest.approx(result.report["max_overcut_mm"], abs=2e-3)
+    assert under == pytest.approx(result.report["max_undercut_mm"], abs=2e-3)

@@ -132,7 +132,7 @@ def word(line, address):
 # --------------------------------------------------------------------------- golden strings
 
 GOLDEN_LINUXCNC = """\
-G21 G90 G94 G17 G40 G49 G80
+G21 G90 G94 G17 G40 G49 G80 G61
 M429
 G53 G0 Z100.0000
 T1 M6

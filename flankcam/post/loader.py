@@ -50,6 +50,8 @@ TEMPLATE_FIELDS = (
     "units_word",
     "units_name",
     "safe_z",
+    "park_x",
+    "park_y",
     "tool_radius",
     "tool_length",
     "home_rotaries",
@@ -133,6 +135,7 @@ class PostDefinition:
     interpolation: str
     retract_distance: float
     safe_z: float
+    park: tuple
     work_offset: np.ndarray
     feed_rotary: str
     inverse_time_max: float
@@ -362,6 +365,8 @@ def parse_post(data, path="<post>"):
     interpolation = mach.get("interpolation", str, None, choices=TCP_MODES)
     retract_distance = mach.get("retract_distance", float, 20.0, lo=0.0, lo_open=True)
     safe_z = mach.get("safe_z", float, 0.0)
+    # machine X, Y where the tool waits while the rotaries turn (clear of the part's swing)
+    park = (mach.get("park_x", float, 0.0), mach.get("park_y", float, 0.0))
     work_offset = mach.get("work_offset", "vec3", np.zeros(3))
     mach.finish()
 
@@ -456,6 +461,7 @@ def parse_post(data, path="<post>"):
         interpolation=interpolation,
         retract_distance=retract_distance,
         safe_z=safe_z,
+        park=park,
         work_offset=work_offset,
         feed_rotary=feed_rotary,
         inverse_time_max=inverse_time_max,
@@ -532,6 +538,7 @@ def _apt_post(top, name, description, extension, path):
         interpolation="great-circle",
         retract_distance=0.0,
         safe_z=0.0,
+        park=(0.0, 0.0),
         work_offset=np.zeros(3),
         feed_rotary="tip",
         inverse_time_max=math.inf,

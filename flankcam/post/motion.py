@@ -3,8 +3,9 @@
 Steps (each documented where it is done):
 
 1. inverse kinematics at every station, both solutions (:mod:`flankcam.post.kinematics`);
-2. operations: a new one starts at every rapid that follows a non-rapid move; every operation
-   starts with its full pose (X Y Z and both rotaries), pre-positioned with the tool retracted;
+2. operations: a new one starts at the second rapid of every run of rapids after a cut (the
+   first leaves the cut and belongs to it); every operation starts with its full pose (X Y Z
+   and both rotaries), pre-positioned with the tool retracted and parked;
 3. angle choice per operation: at its start, the solutions within the axis limits, then the
    ``preference`` of the axes, then the shortest move from the previous angles (looking ahead
    over the operation so that a start that would hit a limit later loses); along it, the
@@ -339,7 +340,12 @@ def plan_toolpath(
         else np.asarray(previous_angles, dtype=np.float64)
     )
 
-    starts = [0] + [i for i in range(1, n) if kinds[i] == "rapid" and kinds[i - 1] != "rapid"]
+    # A run of rapids after a cut: its first rapid leaves that cut (up the axis) and stays in
+    # its operation; the next one starts a new operation, which is pre-positioned with the
+    # tool parked. A pass's last rapid is never an operation of its own (that would park the
+    # tool and come back to the part for nothing).
+    starts = [0] + [i for i in range(2, n) if kinds[i] == "rapid" and kinds[i - 1] == "rapid"
+                    and kinds[i - 2] != "rapid"]
     bounds = list(zip(starts, starts[1:] + [n], strict=True))
     operations = []
     report = {

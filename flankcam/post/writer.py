@@ -139,6 +139,8 @@ class _Writer:
             "units_word": self.d.words["inch"] if self.plan.inches else self.d.words["metric"],
             "units_name": "INCH" if self.plan.inches else "MM",
             "safe_z": self.num(self.post.safe_z * self.scale, self.lin_dec),
+            "park_x": self.num(self.post.park[0] * self.scale, self.lin_dec),
+            "park_y": self.num(self.post.park[1] * self.scale, self.lin_dec),
             "tool_radius": self.num(c.radius * self.scale, self.lin_dec),
             "tool_length": self.num(c.gauge_length * self.scale, self.lin_dec),
             "home_rotaries": " ".join(home),

@@ -25,6 +25,10 @@ from flankcam.toolpath.strategies import (
 )
 
 BAND_POLICIES = ("shift", "ignore")
+#: How a pass is entered and left: "above" — down and up the tool axis from the safe height;
+#: "lateral" — at cutting depth, feeding in and out along the tool-side normal, with only a
+#: short lift along the axis (when the machine's travel cannot take the tool above the part).
+LINKS = ("above", "lateral")
 ON_OVERCUT = ("raise", "report")
 
 
@@ -131,12 +135,32 @@ def _pass_moves(tips, axes, u, clearance, safe_z, feed, plunge):
     return t, a, kinds, feeds, uu
 
 
+def _lateral_pass_moves(tips, axes, u, clearance, side, feed, plunge):
+    """One pass entered and left from the tool side at cutting depth: (tips, axes, kinds,
+    feeds, u).
+
+    Rapid to ``clearance`` up the axis from the side point, rapid down the axis to the side
+    point (``clearance`` off the lead-in along the tool-side normal ``side``), feed in along
+    the normal to the lead-in, cut, feed out along the normal, rapid up the axis.
+    """
+    first_side = tips[0] + clearance * side[0]
+    last_side = tips[-1] + clearance * side[-1]
+    t = np.vstack([first_side + clearance * axes[0], first_side, tips, last_side,
+                   last_side + clearance * axes[-1]])
+    a = np.vstack([axes[0], axes[0], axes, axes[-1], axes[-1]])
+    n = len(tips)
+    kinds = ["rapid", "rapid", "approach"] + ["cut"] * (n - 1) + ["retract", "rapid"]
+    feeds = np.concatenate([[0.0, 0.0, plunge], np.full(n - 1, feed), [feed, 0.0]])
+    uu = np.concatenate([[np.nan, np.nan], u, [np.nan, np.nan]])
+    return t, a, kinds, feeds, uu
+
+
 def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol=0.005,
                   overtravel=None, tip_offset=0.0, stepdown=None, stock=0.0, passes=1,
                   feed=1000.0, plunge_feed=None, rpm=10000.0, safe_z=None, clearance=5.0,
                   points=None, confidence=0.95, band_policy="shift", floor_z=None,
                   check_surfaces=None, on_overcut="raise", algorithm="LD_SLSQP", maxeval=300,
-                  max_stations=5000, samples=(201, 21)):
+                  max_stations=5000, samples=(201, 21), link="above"):
     """Plan the flank-milling CL path of one ruled patch.
 
     Parameters
@@ -157,6 +181,8 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
         Tip position along the axis from the lower rail end, mm (negative: below it).
     stepdown : float, optional
         Axial depth per pass, mm, in (0, flute]; needed when the rule is longer than the flutes.
+    link : {"above", "lateral"}
+        How each pass is entered and left (:data:`LINKS`).
     stock, passes : float, int
         Radial stock on the surface (mm) removed in ``passes`` equal radial passes, the last
         being the finish pass.
@@ -216,6 +242,7 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
     clearance = _number("clearance", clearance, 0.0, 1000.0, lo_open=True)
     _choice("band_policy", band_policy, BAND_POLICIES)
     _choice("on_overcut", on_overcut, ON_OVERCUT)
+    _choice("link", link, LINKS)
     max_stations = _integer("max_stations", max_stations, 2)
     if floor_z is not None:
         floor_z = _number("floor_z", floor_z)
@@ -311,6 +338,12 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
         for off in offsets:
             for lev in levels:
                 pt = ctips + off * radial + lev * caxes
+                if link == "lateral":
+                    segs.append(_lateral_pass_moves(pt, caxes, cu, clearance, radial, feed,
+                                                    plunge))
+                    pass_meta.append({"radial_offset_mm": round(off, 6), "axial_level_mm":
+                                      round(lev, 6), "cut_points": int(len(pt))})
+                    continue
                 need = float(np.max(pt[[0, -1], 2] + clearance * caxes[[0, -1], 2]))
                 if sz < need - 1e-9:
                     raise UsageError(f"`safe_z` ({sz} mm) is below the clearance points "
@@ -330,7 +363,8 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
             "overtravel_mm": overtravel,
             "tip_offset_mm": tip_offset,
             "tip_rail": "a" if up > 0 else "b",
-            "safe_z_mm": sz,
+            "safe_z_mm": sz if link == "above" else None,
+            "link": link,
             "clearance_mm": clearance,
             "chord_tol_mm": chord_tol,
             "overcut_tol_mm": overcut_tol,
