@@ -6,7 +6,11 @@ Prints, for analytic patches (no recognition involved):
    optimized table, the optimized/spo ratio (target ≤ 1/3) and overcut against the tolerance;
 3. envelope against per-position deviation (what a per-position check misses);
 4. nlopt algorithm comparison on the same stations (SLSQP, MMA, COBYLA);
-5. 500 stations optimised (target ≤ 5 s).
+5. 500 stations optimised (target ≤ 5 s);
+6. every case posted to every machine post and read back: the deviation on the great-circle
+   model of the blocks (what the report used to say) and on the controller's own motion (what
+   it says now), and the pole-crossing twisted wall end to end, unrefined and refined, measured
+   on the machine's motion against the true surface.
 """
 
 from __future__ import annotations
@@ -125,6 +129,58 @@ def speed():
               f"{'PASS' if dt <= 5.0 else 'FAIL'}")
 
 
+def machine_motion():
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    from flankcam.pipeline import plan
+    from flankcam.post import parse_program, post_program
+    from flankcam.toolpath.deviation import envelope_deviation, swept_distance
+
+    posts = ("linuxcnc-xyzac-trt", "fanuc-30i-ac-trt", "fanuc-30i-vector",
+             "sinumerik-840d-traori", "heidenhain-tnc640-tcpm")
+    print("\n== 6. deviation on the machine's motion (optimized, overcut mm: great-circle model of "
+          "the blocks / controller's motion)")
+    print(f"{'case':28s} " + " ".join(f"{p[:22]:>22s}" for p in posts))
+    for patch in cases():
+        tp, _ = plan_toolpath(patch, CUTTER, "optimized", overcut_tol=OVERCUT_TOL,
+                              chord_tol=CHORD_TOL, samples=SAMPLES)
+        cells = []
+        for post in posts:
+            try:
+                text = post_program(tp, post)
+            except Exception as exc:  # noqa: BLE001 - the table names what did not fit
+                cells.append(f"{'refused: ' + type(exc).__name__:>22s}")
+                continue
+            parsed = parse_program(text, post, cutter=CUTTER)
+            gc = envelope_deviation(patch, parsed.toolpath, nu=SAMPLES[0], nv=SAMPLES[1])
+            mm = envelope_deviation(patch, parsed.motion(), nu=SAMPLES[0], nv=SAMPLES[1])
+            cells.append(f"{gc.max_overcut:10.4f} / {mm.max_overcut:9.4f}")
+        print(f"{patch.source:28s} " + " ".join(cells))
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "samples"))
+    import make_samples
+
+    print("\npole-crossing twisted wall (120 x 40 mm, 30° twist, mean rule along C, σ 3 µm), "
+          "R 6, flute 42, linuxcnc-xyzac-trt; overcut mm against the true surface")
+    with tempfile.TemporaryDirectory() as tmp:
+        scan = Path(tmp) / "pole.xyz"
+        surface = make_samples.pole_wall_scan(scan)
+        u, v = np.meshgrid(np.linspace(0, 1, 241), np.linspace(0, 1, 41), indexing="ij")
+        true = surface(u.ravel(), v.ravel())
+        for label, lin_tol in (("unrefined blocks", 1e3), ("refined (lin_tol 0.002)", 0.002)):
+            r = plan(scan, 6.0, flute_length=42.0, tool_length=62.0, compare=False,
+                     post_options={"lin_tol": lin_tol})
+            parsed = parse_program(r.program, "linuxcnc-xyzac-trt", cutter=r.toolpath.cutter)
+            gc = -min(0.0, float(swept_distance(true, parsed.toolpath).min()))
+            mm = -min(0.0, float(swept_distance(true, parsed.motion()).min()))
+            sing = r.report["machining"]["singular_axis"]
+            print(f"  {label:26s} blocks {len(parsed.toolpath):4d}  great-circle model "
+                  f"{gc:.4f}  machine motion {mm:.4f}  report {r.report['max_overcut_mm']:.4f}"
+                  f"  closest to C {sing['closest_deg']:.3f}°")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--algorithm-stations", type=int, default=6,
@@ -136,6 +192,7 @@ def main():
     envelope_vs_position()
     algorithms(args.algorithm_stations)
     speed()
+    machine_motion()
     print(f"\ntotal {time.perf_counter() - t:.1f} s")
 
 

@@ -175,8 +175,9 @@ def test_program_zero_tool_axis_vector_is_a_post_error():
     text = _program("fanuc-30i-vector")
     bad = text.replace("I0.044691 J0.220467 K0.97437", "I0. J0. K0.", 1)
     assert bad != text
-    with pytest.raises(PostError, match=r"p\.nc, line 20: tool-axis vector \[0\.0, 0\.0, 0\.0\] "
-                                        r"is zero"):
+    line = next(k for k, ln in enumerate(bad.splitlines(), 1) if "I0. J0. K0." in ln)
+    with pytest.raises(PostError, match=rf"p\.nc, line {line}: tool-axis vector \[0\.0, 0\.0, "
+                                        r"0\.0\] is zero"):
         parse_program(bad, "fanuc-30i-vector", source="p.nc")
 
 
