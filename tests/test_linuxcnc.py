@@ -135,7 +135,7 @@ def test_headless_simulation_xyzac_trt():
     short = tilted_line(n=2)
     on = post_program(short, LCNC)
     off = post_program(cone_sweep(n=3, az0=0.0, az1=20.0), LCNC, tcp=False, lin_tol=0.05)
-    bad = post_program(limit_case(), LCNC, check_limits=False)
+    bad = post_program(limit_case(), LCNC, check_limits=False, lin_tol=1e3)
     pose = (10.0, 5.0, 20.0, -30.0, 45.0)  # X Y Z A C with TCP on
     go = "G0 X{} Y{} Z{} A{} C{}".format(*pose)
     # tool 1 of the simulation's table is 46 mm long: with G43 and without
@@ -157,6 +157,6 @@ def test_headless_simulation_xyzac_trt():
     # the unchecked program: LinuxCNC stops on the joint limit flankcam predicted
     assert runs[2]["errors"], "LinuxCNC accepted a move beyond joint Y's limit"
     assert any("limit" in e.lower() for e in runs[2]["errors"]), runs[2]["errors"]
-    plan = plan_program(limit_case(), LCNC, check_limits=False)
+    plan = plan_program(limit_case(), LCNC, check_limits=False, lin_tol=1e3)
     assert len(plan.moves) == 3
     assert cutter().number == 1
