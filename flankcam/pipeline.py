@@ -601,7 +601,7 @@ def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timi
     notes.extend(links["notes"])
     if singular is not None and singular["closest_deg"] < SINGULAR_NOTE_DEG:
         notes.append(f"the tool axis passes {singular['closest_deg']:.3f}° from the "
-                     f"{singular['axis']} axis (program line {singular['line']}); the motion "
+                     f"{singular['axis']} axis (motion block {singular['block']}); the motion "
                      f"there is the controller's own, measured: deviation "
                      f"{singular['deviation_mm']:+.4f} mm within "
                      f"{singular['radius_mm']:.0f} mm of that pose")
@@ -672,7 +672,6 @@ def link_moves(motion, points, clearance, gouge_tol):
     from flankcam.toolpath.deviation import swept_distance
 
     blocks = np.asarray(motion.meta.get("blocks", np.arange(len(motion))))
-    lines = np.asarray(motion.meta.get("lines", np.zeros(len(motion), int)))
     kinds = list(motion.kinds)
     axial = np.zeros(len(motion), bool)
     for b in np.unique(blocks[1:]):
@@ -692,7 +691,7 @@ def link_moves(motion, points, clearance, gouge_tol):
     tp = ToolPath(motion.tips, motion.axes, relabel, motion.feeds, motion.cutter)
     points = np.asarray(points, dtype=np.float64)
     out = {"points": int(len(points)), "clearance_mm": float(clearance),
-           "gouge_tol_mm": _r6(gouge_tol), "closest_mm": None, "closest_line": None,
+           "gouge_tol_mm": _r6(gouge_tol), "closest_mm": None, "closest_block": None,
            "axial_closest_mm": None, "gouge": False, "notes": []}
     for key, kind, mask in (("closest", "rapid", ~axial), ("axial_closest", "approach", axial)):
         if not np.any(mask & np.array([k == "rapid" for k in kinds])):
@@ -704,7 +703,9 @@ def link_moves(motion, points, clearance, gouge_tol):
             p = points[int(np.argmin(d))]
             cand = np.flatnonzero(mask & np.array([k == "rapid" for k in kinds]))
             near = cand[int(np.argmin(np.linalg.norm(motion.tips[cand] - p, axis=1)))]
-            out["closest_line"] = int(lines[near])
+            # the motion block (counted from the first full pose: the program's line numbers
+            # move with its header comments, e.g. --stamp, and the report must not)
+            out["closest_block"] = int(blocks[near])
     worst = min(v for v in (out["closest_mm"], out["axial_closest_mm"], np.inf)
                 if v is not None)
     if worst < -gouge_tol:
@@ -714,8 +715,8 @@ def link_moves(motion, points, clearance, gouge_tol):
                             "the part)")
     elif out["closest_mm"] is not None and out["closest_mm"] < clearance - 1e-6:
         out["notes"].append(f"a link move comes {out['closest_mm']:.3f} mm from the part, "
-                            f"closer than the clearance {clearance:g} mm (program line "
-                            f"{out['closest_line']})")
+                            f"closer than the clearance {clearance:g} mm (motion block "
+                            f"{out['closest_block']})")
     return out
 
 
@@ -737,7 +738,7 @@ def singular_approach(parsed, motion, dev, post_def):
     d = dev.deviation.reshape(-1)[near]
     worst = float(d[np.argmin(d)]) if d.size else None
     return {"axis": post_def.chain[0], "closest_deg": _r6(math.degrees(float(ang[i]))),
-            "line": int(motion.meta["lines"][i]), "radius_mm": radius,
+            "block": int(motion.meta["blocks"][i]), "radius_mm": radius,
             "deviation_mm": _r6(worst)}
 
 
