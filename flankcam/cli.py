@@ -279,6 +279,7 @@ def _run_recognize(args):
         format_rules,
         format_summary,
         recognition_to_dict,
+        tool_side_undetermined,
         write_mesh,
     )
     from flankcam.recognize.recognition import recognize
@@ -309,11 +310,16 @@ def _run_recognize(args):
         meta["filter"] = result.to_dict()
         filter_line = (f"filter       {n_in} -> {len(cloud)} points (sphere radius "
                        f"{result.radius:.4f} mm)")
-    # The tool side is needed for the JSON the later stages read; printing the verdicts
-    # does not depend on it, so it may stay undetermined there (and says so).
+    # Recognition does not need the tool side: an undetermined one is written as null (with
+    # its reason) and said on stderr; only `plan` (and `verify`) refuse without it.
     rec = recognize(cloud, method=args.method, viewpoint=args.viewpoint,
-                    require_tool_side=bool(args.json), seed=args.seed)
+                    require_tool_side=False, seed=args.seed)
     rec.meta.update(meta)
+    if why := tool_side_undetermined(rec.patches[0].statistics):
+        print(f"flankcam recognize: warning: tool side not determined ({why}); "
+              + ("tool_side_normal is null in the JSON; " if args.json else "")
+              + "`plan` needs --viewpoint X,Y,Z (a point on the tool side) or a scan with "
+              "normals", file=sys.stderr)
     _emit(args, format_summary(rec, args.cloud, filter_line))
     if args.rules:
         print(format_rules(rec.patches[0], args.rules))

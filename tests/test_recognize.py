@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from flankcam.errors import RecognitionError, TooFewPointsError, UsageError
-from flankcam.model import Cloud
+from flankcam.model import Cloud, Rail, RuledPatch
 from flankcam.recognize import synthetic as S
-from flankcam.recognize.recognition import recognize
+from flankcam.recognize.recognition import recognize, tool_side
 
 SIGMA = 0.01
 N = 4000
@@ -235,10 +235,12 @@ def test_seed_methods_and_their_limits():
 def test_tool_side_sources():
     rng = np.random.default_rng(6)
     wall = S.sample_unorganised(S.twisted_wall(), 1200, SIGMA, rng)  # a vertical wall
-    with pytest.raises(RecognitionError, match="near-vertical"):
+    # its normals twist through horizontal (z about -0.17 to +0.17): +Z sees both sides
+    with pytest.raises(RecognitionError, match="sees the patch from both sides"):
         recognize(wall)
     rec = recognize(wall, require_tool_side=False)
-    assert rec.patches[0].statistics["tool_side"]["source"] == "undetermined"
+    side = rec.patches[0].statistics["tool_side"]
+    assert side["source"] == "undetermined" and "normals point up and down" in side["reason"]
     # a viewpoint on the -Y side of the wall (the wall runs along X)
     patch = recognize(wall, viewpoint=(20.0, -100.0, 10.0)).patches[0]
     n = patch.normal(np.array([0.5]), np.array([0.5]))[0]
@@ -253,6 +255,66 @@ def test_tool_side_sources():
     cone = S.sample_unorganised(S.cone_wall(), 1200, SIGMA, rng)
     patch = recognize(cone).patches[0]
     assert patch.normal(np.array([0.5]), np.array([0.5]))[0][2] > 0.1
+
+
+def test_the_view_from_above_decides_a_wall_that_faces_up_and_is_vertical_in_part():
+    """Normals from z = 0 (vertical at u = 0) up to sin 40°: none faces down, so the side is
+    the one +Z sees (this was refused as 'near-vertical' when any normal was within 2°)."""
+    rng = np.random.default_rng(6)
+    wall = S.sample_unorganised(S.leaning_wall(), 1500, SIGMA, rng)
+    patch = recognize(wall).patches[0]
+    side = patch.statistics["tool_side"]
+    assert side["source"] == "default viewpoint far above +Z"
+    assert -0.01 < side["min_normal_z"] < 0.01
+    n = patch.normal(np.array([0.0, 0.5, 1.0]), np.array([0.5, 0.5, 0.5]))
+    # up and towards +Y, the side the wall leans away from: z = sin(lean) at mid-rule; the
+    # fit may run u either way, so the vertical end is u = 0 or u = 1
+    ends = np.sort(n[[0, 2], 2])
+    assert ends[0] == pytest.approx(0.0, abs=0.02)
+    assert ends[1] == pytest.approx(np.sin(np.radians(40.0)), abs=0.03)
+    assert n[1, 2] == pytest.approx(np.sin(np.radians(20.0)), abs=0.02)
+    assert np.all(n[:, 1] > 0.7)
+    # mirrored in z, the wall leans the other way over its foot: the side +Z sees is -Y now
+    flipped = Cloud(wall.points * np.array([1.0, 1.0, -1.0]))
+    side = recognize(flipped).patches[0].statistics["tool_side"]
+    assert side["source"] == "default viewpoint far above +Z"
+    assert side["tool_side_normal"][2] == pytest.approx(np.sin(np.radians(20.0)), abs=0.02)
+    assert side["tool_side_normal"][1] < -0.9
+
+
+def _bilinear(a0, a1, b0, b1):
+    line = [Rail("bezier", np.array([p, q], dtype=float), 1) for p, q in ((a0, a1), (b0, b1))]
+    return RuledPatch(tuple(line), 1.0, True, False)
+
+
+@pytest.mark.parametrize("b0, b1, swap, sign, verdict", [
+    # vertical at u = 0, leaning 40° towards -Y at u = 1: S_u × S_v points down (z 0 ..
+    # -0.64), flipped to the side +Z sees
+    ((0, 0, 20), (40, -12.86, 15.32), False, -1.0, None),
+    # the same patch with its rails swapped: S_u × S_v points up already
+    ((0, 0, 20), (40, -12.86, 15.32), True, 1.0, None),
+    # leaning +Y at u = 0, -Y at u = 1: normals z -0.64 .. +0.64, both sides seen from +Z
+    ((0, 12.86, 15.32), (40, -12.86, 15.32), False, None, "sees the patch from both sides"),
+    # a vertical plane
+    ((0, 0, 20), (40, 0, 20), False, None, "vertical for the default viewpoint"),
+])
+def test_the_side_the_view_from_above_decides(b0, b1, swap, sign, verdict):
+    a0, a1 = (0, 0, 0), (40, 0, 0)
+    patch = _bilinear(b0, b1, a0, a1) if swap else _bilinear(a0, a1, b0, b1)
+    cloud = Cloud(np.zeros((1, 3)))
+    if verdict is None:
+        got, side = tool_side(patch, cloud, None, None, True)
+        assert got == sign and side["source"] == "default viewpoint far above +Z"
+        # at (½, ½), by hand: S_u = (40, −6.43, −2.34), S_v = (0, −6.43, 17.66), their cross
+        # product (−128.6, −706.4, −257.2) has length 762.7; the tool side is its opposite
+        n = np.asarray(side["tool_side_normal"])
+        np.testing.assert_allclose(n, [0.1686, 0.9262, 0.3372], atol=2e-4)
+        assert side["min_normal_z"] == pytest.approx(0.0, abs=1e-12)
+        return
+    with pytest.raises(RecognitionError, match=verdict):
+        tool_side(patch, cloud, None, None, True)
+    got, side = tool_side(patch, cloud, None, None, False)
+    assert got == 1.0 and side["source"] == "undetermined" and verdict in side["reason"]
 
 
 def test_bad_input_is_one_clear_error():

@@ -133,18 +133,90 @@ def test_cli_recognize_errors(tmp_path, capsys):
     wall = S.sample_unorganised(S.twisted_wall(), 1500, 0.01, rng)
     src = tmp_path / "wall.xyz"
     np.savetxt(src, wall.points, fmt="%.6f")
-    # near-vertical wall, default viewpoint, JSON asked: a refusal, one line
-    code = main(["recognize", str(src), "--no-filter", "--json", str(tmp_path / "w.json")])
-    err = capsys.readouterr().err
-    assert code == 3 and "tool side is ambiguous" in err and "--viewpoint" in err
-    assert len(err.strip().splitlines()) == 1
     # printing the verdicts alone is fine (exit 0) and says the side is undetermined
     assert main(["recognize", str(src), "--no-filter"]) == 0
-    assert "tool side    undetermined" in capsys.readouterr().out
+    out = capsys.readouterr()
+    assert "tool side    undetermined" in out.out
+    assert out.err.startswith("flankcam recognize: warning: tool side not determined (")
     assert main(["recognize", str(src), "--no-filter", "--viewpoint", "1,2"]) == 2
     assert "--viewpoint must be three numbers" in capsys.readouterr().err
     assert main(["recognize", str(src), "--no-filter", "--mesh", str(tmp_path / "m.obj")]) == 2
     assert "--mesh must end in .stl or .ply" in capsys.readouterr().err
+
+
+def test_recognize_writes_its_json_when_the_tool_side_is_undetermined(tmp_path, capsys):
+    """A twisted wall without normals, seen from +Z from both sides: the rails, rules and
+    verdicts are written with exit 0, the side as null with its reason; one stderr line. Read
+    back as a surface to measure against (`verify --surface`) it is refused: no side, no
+    overcut sign."""
+    rng = np.random.default_rng(2)
+    wall = S.sample_unorganised(S.twisted_wall(), 1500, 0.01, rng)
+    src, out = tmp_path / "wall.xyz", tmp_path / "w.json"
+    np.savetxt(src, wall.points, fmt="%.6f")
+    code = main(["recognize", str(src), "--no-filter", "-q", "--json", str(out)])
+    err = capsys.readouterr().err
+    assert code == 0
+    assert err.count("\n") == 1 and err.startswith(
+        "flankcam recognize: warning: tool side not determined (the default viewpoint far "
+        "above +Z sees the patch from both sides: its normals point up and down, z from -0.1")
+    assert err.endswith("); tool_side_normal is null in the JSON; `plan` needs --viewpoint "
+                        "X,Y,Z (a point on the tool side) or a scan with normals\n")
+    p = json.loads(out.read_text())["patches"][0]
+    assert p["tool_side_normal"] is None and p["normal_sign"] is None
+    assert p["ruled"] is True and p["developable"] is False and len(p["rules"]) == 21
+    assert [r["kind"] for r in p["rails"]] == ["bezier", "bezier"]
+    side = p["statistics"]["tool_side"]
+    assert side["source"] == "undetermined" and "sees the patch from both sides" in side["reason"]
+    with pytest.raises(InputError, match=r"patches\[0\]: the tool side of this surface is not "
+                       r"determined \(the default viewpoint .* --viewpoint X,Y,Z"):
+        read_patch(out)
+    # the same wall seen from a viewpoint on its -Y side: the side is written
+    code = main(["recognize", str(src), "--no-filter", "-q", "--json", str(out),
+                 "--viewpoint", "20,-100,10"])
+    assert code == 0 and capsys.readouterr().err == ""
+    p = json.loads(out.read_text())["patches"][0]
+    assert p["tool_side_normal"][1] < -0.9 and p["normal_sign"] in (1.0, -1.0)
+    assert read_patch(out).normal(np.array([0.5]), np.array([0.5]))[0][1] < -0.9
+
+
+def _rotated_blade(seed):
+    """The blade turned by the random rotation of ``seed``, and its true normals' z range on
+    the 11 × 11 grid of the tool-side rule (signed so that the larger magnitude is up)."""
+    rot = S.random_rotation(np.random.default_rng(seed))
+    face = S.blade().transformed(rot, np.zeros(3))
+    ra, rb = S.blade().rails
+    true = RuledPatch((Rail("bezier", ra.control_points @ rot.T, 3),
+                       Rail("bezier", rb.control_points @ rot.T, 3)), 1.0, True, False)
+    g = np.linspace(0.0, 1.0, 11)
+    uu, vv = np.meshgrid(g, g, indexing="ij")
+    nz = true.normal(uu.ravel(), vv.ravel())[:, 2]
+    nz = nz if nz.max() >= -nz.min() else -nz
+    return face, nz.min(), nz.max()
+
+
+@pytest.mark.parametrize("seed, decided", [(16, True), (261, True), (0, False), (1, False)])
+def test_recognize_a_rotated_blade_writes_its_json(tmp_path, capsys, seed, decided):
+    """A blade scanned in any orientation, without normals: exit 0 and the JSON. Seeds 16 and
+    261 turn it so that no normal faces down but some are within 0.01 of horizontal (once
+    refused as 'near-vertical'): the side is the one +Z sees. Seeds 0 and 1 turn it so that
+    its normals straddle horizontal: the side is null."""
+    face, lo, hi = _rotated_blade(seed)
+    assert (0.0 <= lo < 0.01 and hi > 0.7) if decided else (lo < -0.1 and hi > 0.1)
+    cloud = S.sample_unorganised(face, 3000, 0.01, np.random.default_rng(seed + 1))
+    src, out = tmp_path / "blade.xyz", tmp_path / "blade.json"
+    np.savetxt(src, cloud.points, fmt="%.6f")
+    code = main(["recognize", str(src), "--no-filter", "-q", "--json", str(out)])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    p = json.loads(out.read_text())["patches"][0]
+    assert p["ruled"] is True and len(p["rules"]) == 21
+    side = p["statistics"]["tool_side"]
+    if decided:
+        assert err == "" and side["source"] == "default viewpoint far above +Z"
+        assert p["tool_side_normal"][2] > 0.1 and side["min_normal_z"] < 0.03
+    else:
+        assert err.startswith("flankcam recognize: warning: tool side not determined")
+        assert p["tool_side_normal"] is None and "from both sides" in side["reason"]
 
 
 def test_recognition_json_keeps_method_and_meta():

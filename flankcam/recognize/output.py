@@ -14,8 +14,10 @@ JSON (``flankcam recognize --json``; read back by ``verify --surface`` and the p
 Both rails share u in [0, 1]; rule u joins rails[0](u) to rails[1](u); ``point`` is rails[0](u),
 ``direction`` the unit vector towards rails[1](u), ``length`` |b(u) − a(u)| in mm.
 ``normal_sign`` makes n = S_u × S_v point to the tool side; ``tool_side_normal`` is that
-normal at (u, v) = (½, ½). Floats are written with Python's round-trip repr, so a patch read
-back evaluates to the same numbers bit for bit.
+normal at (u, v) = (½, ½). Both are null when the tool side is undetermined (neither input
+normals, a viewpoint nor the view from +Z decide it); ``statistics.tool_side.reason`` says why,
+and such a file cannot be read back as a surface to measure against. Floats are written with
+Python's round-trip repr, so a patch read back evaluates to the same numbers bit for bit.
 """
 
 from __future__ import annotations
@@ -54,16 +56,25 @@ def rules_table(patch, n):
 def patch_to_dict(patch, n_rules=DEFAULT_JSON_RULES):
     """JSON-ready dict of one RuledPatch (the contract above)."""
     centre = patch.normal(np.array([0.5]), np.array([0.5]))[0]
+    known = not tool_side_undetermined(patch.statistics)
     return {
         "ruled": bool(patch.ruled),
         "developable": bool(patch.developable),
-        "normal_sign": float(patch.normal_sign),
+        "normal_sign": float(patch.normal_sign) if known else None,
         "rails": [r.to_dict() for r in patch.rails],
         "rules": rules_table(patch, n_rules),
         "statistics": patch.statistics,
-        "tool_side_normal": [float(c) for c in centre],
+        "tool_side_normal": [float(c) for c in centre] if known else None,
         "source": patch.source,
     }
+
+
+def tool_side_undetermined(statistics):
+    """The reason the tool side of a patch is undetermined (from its statistics), or None."""
+    side = statistics.get("tool_side") if isinstance(statistics, dict) else None
+    if isinstance(side, dict) and side.get("source") == "undetermined":
+        return str(side.get("reason") or "no reason recorded")
+    return None
 
 
 def patch_from_dict(d, where="patch"):
@@ -91,6 +102,11 @@ def patch_from_dict(d, where="patch"):
                            d.get("source", ""))
         if sign is None:  # older files: orient by the stored tool-side normal
             ts = d.get("tool_side_normal")
+            if ts is None and (why := tool_side_undetermined(d.get("statistics"))):
+                raise InputError(
+                    f"{where}: the tool side of this surface is not determined ({why}); "
+                    "recognise it again with --viewpoint X,Y,Z (a point on the tool side) or "
+                    "from a scan with normals")
             if ts is None:
                 raise InputError(f"{where}: needs `normal_sign` or `tool_side_normal`")
             try:

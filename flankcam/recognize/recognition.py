@@ -56,8 +56,9 @@ from flankcam.recognize.verdicts import developable_test, family_test, fit_free,
 
 METHODS = ("auto", "profiles", "unorganised", "delaunay", "hull")
 MIN_POINTS = 40
-# The default viewpoint is "far above +Z": ambiguous when a normal is within this angle of
-# horizontal or the normals point both up and down.
+# The default viewpoint is "far above +Z": it decides the side when the patch faces one way,
+# every normal on one side of horizontal (or within this angle of it) and some clearly beyond
+# this angle; undecided when the normals straddle horizontal or all lie within it.
 DEFAULT_VIEW_MIN_DEG = 2.0
 
 
@@ -341,7 +342,13 @@ def tool_side(patch, cloud, fit, viewpoint, require):
     """Sign making ``patch.normal`` point to the tool side, and how it was decided.
 
     Input normals (out of the material) win; then ``viewpoint`` (the tool side faces it); then
-    the default viewpoint far above +Z, refused when the patch is near-vertical.
+    the default viewpoint far above +Z: the side the patch faces when all its normals face up
+    (or down), some by more than ``DEFAULT_VIEW_MIN_DEG`` and none by more than that the other
+    way — a wall leaning out over its whole length and vertical along one edge is decided.
+    Undecided when the normals straddle horizontal (a wall twisting through vertical, seen
+    from +Z from both sides) or all lie within ``DEFAULT_VIEW_MIN_DEG`` of it (a vertical
+    wall). Undecided raises :class:`RecognitionError` when ``require``, else is recorded as
+    ``{"source": "undetermined", "reason": ...}`` with sign +1.
     """
     g = np.linspace(0.0, 1.0, 11)
     uu, vv = np.meshgrid(g, g, indexing="ij")
@@ -378,14 +385,20 @@ def tool_side(patch, cloud, fit, viewpoint, require):
         return 1.0, {"source": "undetermined", "reason": "viewpoint on both sides"}
     nz = n[:, 2]
     limit = np.sin(np.radians(DEFAULT_VIEW_MIN_DEG))
-    if np.all(nz > limit) or np.all(nz < -limit):
-        sign = 1.0 if nz[0] > 0 else -1.0
+    up = bool(np.all(nz >= -limit) and np.any(nz > limit))
+    down = bool(np.all(nz <= limit) and np.any(nz < -limit))
+    if up or down:
+        sign = 1.0 if up else -1.0
         return sign, {"source": "default viewpoint far above +Z",
-                      "min_normal_z": float(np.min(np.abs(nz))),
+                      "min_normal_z": float(np.min(sign * nz)),
                       "tool_side_normal": (sign * centre_n).tolist()}
-    reason = (f"the patch is near-vertical for the default viewpoint far above +Z (normal z "
-              f"from {nz.min():+.3f} to {nz.max():+.3f}: within {DEFAULT_VIEW_MIN_DEG:g}° of "
-              "horizontal or on both sides)")
+    span = f"z from {nz.min():+.3f} to {nz.max():+.3f}"
+    if nz.min() < -limit:
+        reason = ("the default viewpoint far above +Z sees the patch from both sides: its "
+                  f"normals point up and down, {span}")
+    else:
+        reason = ("the patch is vertical for the default viewpoint far above +Z: every normal "
+                  f"within {DEFAULT_VIEW_MIN_DEG:g}° of horizontal, {span}")
     if require:
         raise RecognitionError(
             f"tool side is ambiguous: {reason}; give --viewpoint X,Y,Z (a point on the tool "

@@ -117,6 +117,23 @@ def blade(scale=1.0):
     return _ruled_face("cubic-rail blade", False, ra, rb)
 
 
+def leaning_wall(length=40.0, height=20.0, lean_deg=40.0):
+    """A wall vertical at u = 0 that leans over to ``lean_deg`` at u = 1 (non-developable):
+    rails a(u) = (L·u, 0, 0), b(u) = a(u) + H·(0, −sin θ, cos θ), θ = lean·u. Its normals on
+    the side it leans to point up by 0 (at u = 0) to about sin(lean): the view from +Z decides
+    its side although part of it is vertical.
+    """
+
+    def a(u):
+        return np.stack([length * u, np.zeros_like(u), np.zeros_like(u)], axis=1)
+
+    def b(u):
+        t = np.radians(lean_deg) * u
+        return a(u) + height * np.stack([np.zeros_like(u), -np.sin(t), np.cos(t)], axis=1)
+
+    return _ruled_face("leaning wall", False, a, b)
+
+
 def bump_rail_wall(length=60.0, height=15.0):
     """A wall whose rails carry a narrow bump: no single low-degree Bézier follows it."""
 
