@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -628,9 +629,38 @@ def build_parser():
     return parser
 
 
+#: The options that take a point X,Y,Z (mm). A value that starts with a minus sign, as
+#: `-100,0,50`, is not a plain negative number to argparse, which takes it for an option
+#: ("expected one argument"); main() attaches it to its option (`--viewpoint=-100,0,50`).
+VECTOR_OPTIONS = ("--viewpoint", "--origin")
+_NEGATIVE_START = re.compile(r"-[0-9.]")
+
+
+def attach_negative_vectors(argv):
+    """``argv`` with each value after a vector option (or a prefix of one, as argparse allows)
+    that starts like a negative number attached to it: ``--origin -5,0,0`` → ``--origin=-5,0,0``.
+    Tokens after ``--`` are left alone."""
+    out = []
+    i = 0
+    while i < len(argv):
+        token = argv[i]
+        if token == "--":
+            out.extend(argv[i:])
+            break
+        if (i + 1 < len(argv) and token.startswith("--") and len(token) > 2 and "=" not in token
+                and any(name.startswith(token) for name in VECTOR_OPTIONS)
+                and _NEGATIVE_START.match(argv[i + 1])):
+            out.append(f"{token}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(token)
+        i += 1
+    return out
+
+
 def main(argv=None):
     parser = build_parser()
-    argv = sys.argv[1:] if argv is None else list(argv)
+    argv = attach_negative_vectors(sys.argv[1:] if argv is None else list(argv))
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse printed its one-line usage error

@@ -170,9 +170,10 @@ def test_recognize_writes_its_json_when_the_tool_side_is_undetermined(tmp_path, 
     with pytest.raises(InputError, match=r"patches\[0\]: the tool side of this surface is not "
                        r"determined \(the default viewpoint .* --viewpoint X,Y,Z"):
         read_patch(out)
-    # the same wall seen from a viewpoint on its -Y side: the side is written
+    # the same wall seen from a viewpoint on its -Y side: the side is written (a negative
+    # first coordinate after --viewpoint is its value, not an option)
     code = main(["recognize", str(src), "--no-filter", "-q", "--json", str(out),
-                 "--viewpoint", "20,-100,10"])
+                 "--viewpoint", "-20,-100,10"])
     assert code == 0 and capsys.readouterr().err == ""
     p = json.loads(out.read_text())["patches"][0]
     assert p["tool_side_normal"][1] < -0.9 and p["normal_sign"] in (1.0, -1.0)
