@@ -420,8 +420,8 @@ def _add_plan(sub):
     p.add_argument("-o", "--output", metavar="PROGRAM", help="program file (default: next to "
                    "the cloud, extension by the post's dialect)")
     p.add_argument("--cl", metavar="OUT.apt", help="also write the CL path as APT CLDATA")
-    p.add_argument("--report-dir", metavar="DIR", help="folder of the report files (default: "
-                   "the cloud's folder)")
+    p.add_argument("--report-dir", metavar="DIR", help="folder of the report files, created "
+                   "if missing (default: the cloud's folder)")
     p.add_argument("--overcut-tol", type=_plan_nonneg("--overcut-tol"), default=0.01,
                    metavar="T", help="largest overcut allowed, mm (default 0.01)")
     p.add_argument("--undercut-tol", type=_plan_nonneg("--undercut-tol"),
@@ -508,6 +508,63 @@ def _plan_post_options(args):
     return opts
 
 
+def _report_folders_to_create(folder):
+    """The folders missing on the way to ``folder``, outermost first ([] when it exists).
+
+    A path that exists and is not a folder, or whose nearest existing parent is not a
+    writable folder, is refused now, before any work; nothing is created here.
+    """
+    import os
+
+    path = Path(folder)
+    if path.is_dir():
+        return []
+    if path.exists() or path.is_symlink():
+        raise UsageError(f"--report-dir {folder}: not a folder")
+    missing = []
+    while not path.exists():
+        if path.is_symlink():
+            raise UsageError(f"--report-dir {folder}: cannot create it: {path} is a broken "
+                             "symbolic link")
+        missing.append(path)
+        path = path.parent
+    if not path.is_dir():
+        raise UsageError(f"--report-dir {folder}: cannot create it: {path} is not a folder")
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise UsageError(f"--report-dir {folder}: cannot create it: {path} is not writable")
+    return missing[::-1]
+
+
+def _create_folders(folders, option):
+    from flankcam.errors import OutputError
+
+    for i, folder in enumerate(folders):
+        try:
+            folder.mkdir()
+        except FileExistsError:  # made by someone else meanwhile: fine if it is a folder
+            if not folder.is_dir():
+                _remove_created([], folders[:i])
+                raise OutputError(f"{option} {folders[-1]}: cannot create it: {folder} "
+                                  "is not a folder") from None
+        except OSError as exc:
+            _remove_created([], folders[:i])
+            raise OutputError(f"{option} {folders[-1]}: cannot create {folder}: "
+                              f"{exc.strerror or exc}") from exc
+
+
+def _remove_created(files, folders):
+    """Undo a failed write into folders this run created: its files, then the folders left
+    empty (innermost first)."""
+    import contextlib
+
+    for f in files:
+        with contextlib.suppress(OSError):
+            f.unlink()
+    for folder in reversed(folders):
+        with contextlib.suppress(OSError):
+            folder.rmdir()
+
+
 def _run_plan(args):
     from flankcam.pipeline import (
         check_outputs,
@@ -518,12 +575,13 @@ def _run_plan(args):
         write_plan,
     )
 
-    if args.report_dir and not Path(args.report_dir).is_dir():
-        raise UsageError(f"--report-dir {args.report_dir}: not a folder")
+    new_folders = _report_folders_to_create(args.report_dir) if args.report_dir else []
     if (args.ball_radius or args.stepover) and args.fallback != "3axis":
         raise UsageError("--ball-radius and --stepover need --fallback 3axis")
     paths = output_paths(args.cloud, args.post, args.output, args.report_dir, args.cl)
-    check_outputs(paths, [args.cloud])
+    # the files of a folder still to be created cannot exist, nor overwrite the input
+    in_new = {k for k, p in paths.items() if new_folders and p.parent == new_folders[-1]}
+    check_outputs({k: p for k, p in paths.items() if k not in in_new}, [args.cloud])
     result = plan(
         args.cloud, args.tool_radius, flute_length=args.flute_length,
         tool_length=args.tool_length, strategy=args.strategy, post=args.post,
@@ -538,7 +596,13 @@ def _run_plan(args):
         post_options=_plan_post_options(args),
         progress=not (args.quiet or args.json) and sys.stderr.isatty(),
     )
-    write_plan(result, paths)
+    # the report folder is created only now, once there is something to write into it
+    _create_folders(new_folders, "--report-dir")
+    try:
+        write_plan(result, paths)
+    except BaseException:
+        _remove_created([paths[k] for k in in_new], new_folders)
+        raise
     if args.json:
         print(json.dumps(plan_summary_json(result.report), indent=2))
     else:

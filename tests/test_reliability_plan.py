@@ -25,6 +25,7 @@ from test_reliability import (
     kill_at,
     leftovers,
 )
+from test_reliability import run as run_cli
 
 from flankcam import pipeline
 from flankcam.post import load_post
@@ -188,6 +189,57 @@ def test_plan_report_dir_is_not_a_folder(tmp_path, capsys, cone):
     refused(capsys, tmp_path, plan_args(cone, "--report-dir", tmp_path / "file.txt"), 2,
             f"--report-dir {tmp_path / 'file.txt'}: not a folder", [cone, tmp_path / "file.txt"],
             plan_outputs(cone))
+
+
+def test_plan_report_dir_that_does_not_exist_is_created(tmp_path, capsys, cone):
+    """As a user expects of an output folder: `--report-dir rep/today` makes both folders,
+    once the plan has something to write."""
+    rc, out, err = run_cli(capsys, *plan_args(cone, "--report-dir", tmp_path / "rep" / "today"))
+    assert rc == 0, err
+    names = sorted(p.name for p in (tmp_path / "rep" / "today").iterdir())
+    assert names == sorted(f"cone{s}" for s in PLAN_FILES if s != ".ngc")
+    assert (tmp_path / "cone.ngc").is_file()
+
+
+def test_plan_report_dir_is_not_created_when_the_run_fails(tmp_path, capsys, cone):
+    """A run that fails before writing (a cutter larger than the part, found after the cloud
+    is read and recognised) leaves no folder behind."""
+    refused(capsys, tmp_path, plan_args(cone, "--report-dir", tmp_path / "rep" / "today",
+                                        radius="1000"), 2,
+            "--tool-radius 1000 mm is larger than the part", [cone], plan_outputs(cone))
+    assert not (tmp_path / "rep").exists()
+
+
+def test_plan_report_dir_is_removed_when_the_write_fails(tmp_path, capsys, cone, monkeypatch):
+    """A write that fails half-way (the HTML page, after the picture, the mesh and the JSON
+    files) takes the folder it created with it: no partial report is left."""
+    from flankcam.errors import OutputError
+
+    def broken(*args, **kwargs):
+        raise OutputError("rep/cone.report.html: cannot write: No space left on device")
+
+    monkeypatch.setattr("flankcam.report.render_html", broken)
+    refused(capsys, tmp_path, plan_args(cone, "--report-dir", tmp_path / "rep"), 2,
+            "rep/cone.report.html: cannot write: No space left on device", [cone],
+            plan_outputs(cone))
+    assert not (tmp_path / "rep").exists()
+
+
+@pytest.mark.parametrize("case", ["under-a-file", "parent-not-writable"])
+def test_plan_report_dir_that_cannot_be_created(tmp_path, capsys, cone, monkeypatch, case):
+    if case == "under-a-file":
+        (tmp_path / "file.txt").write_text("x")
+        target, why = tmp_path / "file.txt" / "rep", f"{tmp_path / 'file.txt'} is not a folder"
+    else:
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        real = os.access
+        monkeypatch.setattr(os, "access", lambda p, m: False if Path(p) == ro else real(p, m))
+        target, why = ro / "rep" / "today", f"{ro} is not writable"
+    refused(capsys, tmp_path, plan_args(cone, "--report-dir", target), 2,
+            f"--report-dir {target}: cannot create it: {why}", [cone], plan_outputs(cone))
+    if case == "parent-not-writable":
+        assert list((tmp_path / "ro").iterdir()) == []
 
 
 # --------------------------------------------------------------------------- verify
