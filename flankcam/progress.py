@@ -1,9 +1,21 @@
-"""A small progress bar on stderr for long stages (shown only on a terminal or when forced)."""
+"""A small progress bar on stderr for long stages, drawn only on a terminal.
+
+Redirected to a file or a pipe (a batch job, CI, a log) a bar writes nothing: carriage returns
+redrawing one line belong on a screen, and stderr then holds only warnings and errors.
+"""
 
 from __future__ import annotations
 
 import sys
 import time
+
+
+def is_terminal(stream):
+    """True when ``stream`` is an open terminal."""
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError, OSError):  # no isatty, or a closed stream
+        return False
 
 
 class Progress:
@@ -16,7 +28,8 @@ class Progress:
     total : int
         Units of work.
     enabled : bool
-        Draw at all (the CLI disables it with ``--quiet`` or for small inputs).
+        Draw at all (the CLI disables it with ``--quiet`` or for small inputs). Even enabled,
+        nothing is drawn unless ``stream`` is a terminal.
     stream : file, optional
         Default ``sys.stderr``.
     """
@@ -24,10 +37,11 @@ class Progress:
     def __init__(self, label, total, enabled=True, stream=None, min_interval=0.1):
         self.label = label
         self.total = max(int(total), 1)
-        self.enabled = enabled
         self.stream = stream if stream is not None else sys.stderr
+        self.enabled = bool(enabled) and is_terminal(self.stream)
         self.min_interval = min_interval
         self.done = 0
+        self._drawn = None  # the `done` last drawn
         self._last = 0.0
         self._start = time.perf_counter()
 
@@ -39,6 +53,7 @@ class Progress:
         if now - self._last < self.min_interval and self.done < self.total:
             return
         self._last = now
+        self._drawn = self.done
         frac = self.done / self.total
         width = 30
         bar = "#" * int(frac * width)
@@ -49,7 +64,8 @@ class Progress:
 
     def close(self):
         if self.enabled:
-            self.update(self.total)
+            if self._drawn != self.total:  # the full bar once, not again
+                self.update(self.total)
             self.stream.write("\n")
             self.stream.flush()
 
