@@ -295,6 +295,29 @@ def test_the_cell_sort_chosen_changes_no_result(monkeypatch):
                 np.testing.assert_array_equal(a, b)
 
 
+def test_a_grid_too_large_for_composite_keys_sorts_by_cell_then_index(monkeypatch):
+    # 5e5 cells a side (addressable) and 200 points: cell key · n passes 2**62, so the
+    # small-cloud layout sorts the keys with numpy's stable sort; same order as the large
+    # path and as sorting by (cell, index) directly
+    import flankcam.recognize.neighbours as nb
+
+    rng = np.random.default_rng(5)
+    pts = rng.uniform(0.0, 5e5, (200, 3))
+    pts[rng.choice(200, 40, replace=False)] = pts[:40] + 0.25  # shared cells: ties by index
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    dims = (hi - lo).astype(np.int64) + 3
+    assert not nb._composite_fits(dims, len(pts)) and nb.grid_available(pts, 1.0)
+    cell = np.floor(pts - lo)
+    expected = np.lexsort((np.arange(len(pts)), cell[:, 2], cell[:, 1], cell[:, 0]))
+    small = Grid.build(pts, 1.0)
+    monkeypatch.setattr(nb, "PARALLEL_MIN", 0)
+    large = Grid.build(pts, 1.0)
+    np.testing.assert_array_equal(small.order, expected)
+    np.testing.assert_array_equal(large.order, expected)
+    np.testing.assert_array_equal(small.counts(), large.counts())
+    assert small.counts().max() >= 1  # the shared cells hold neighbours
+
+
 @pytest.mark.parametrize("n", [3000, 60000])
 def test_knee_crops_are_the_nearest_points_of_each_seed(n):
     # the candidates-by-threshold path (n > 16384) and the direct one give the brute force

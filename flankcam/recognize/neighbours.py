@@ -52,8 +52,22 @@ def _compiled(fn):
                                   fn.__defaults__, fn.__closure__)
         twin.__qualname__ = fn.__qualname__ + suffix
         twin.__doc__ = fn.__doc__
-        out.append(njit(cache=True, parallel=parallel)(twin))
+        out.append(njit(cache=True, parallel=parallel, nogil=True)(twin))
     return tuple(out)
+
+
+def _readonly(points):
+    """``points`` as the kernels take them: C-contiguous float64, read-only.
+
+    numba compiles a kernel once per argument type, and a read-only array (a Cloud's points)
+    is another type than a writable one (a sample or a crop): one type, one compile (~2 s
+    less on the first run of a fresh install). A view: nothing is copied.
+    """
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    if points.flags.writeable:
+        points = points.view()
+        points.flags.writeable = False
+    return points
 
 
 def grid_available(points, radius, bounds=None):
@@ -86,7 +100,7 @@ class Grid:
     """
 
     def __init__(self, points, radius, bounds=None, origin=None):
-        points = np.ascontiguousarray(points, dtype=np.float64)
+        points = _readonly(points)
         if len(points) >= 2**31:
             raise ValueError("the grid addresses at most 2**31 - 1 points")
         origin = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
@@ -123,7 +137,7 @@ class Grid:
         ``origin`` is subtracted from the coordinates the kernels compare (as if the grid
         were built on ``points − origin``).
         """
-        points = np.ascontiguousarray(points, dtype=np.float64)
+        points = _readonly(points)
         box = _bounds_of(points)
         if not grid_available(points, radius, box):
             return None
@@ -234,7 +248,7 @@ def _cell_keys_py(points, lo, inv_cell, dims):
     return keys
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _bounds(points):
     lo = np.empty(3)
     hi = np.empty(3)
@@ -272,7 +286,7 @@ def _bounds_par(points):
 
 def _bounds_of(points):
     """(lo, hi): the bounding box of ``points`` (n, 3), compiled (parallel for large n)."""
-    points = np.ascontiguousarray(points, dtype=np.float64)
+    points = _readonly(points)
     if len(points) >= PARALLEL_MIN:
         return _bounds_par(points)
     return _bounds(points)
@@ -352,7 +366,7 @@ def _composite_fits(dims, n):
     return float(np.prod(dims, dtype=np.float64)) * max(n, 1) < 2.0**62
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _composite(keys):
     n = len(keys)
     out = np.empty(n, dtype=np.int64)
@@ -478,7 +492,7 @@ def _dist2(xyz, j, x, y, z):
     return dx * dx + dy * dy + dz * dz
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _greedy(xyz, r2, runs, cell_of, visit):
     # Branch-free deletion: every point of the 9 runs within r of the kept centre is marked
     # (marking a point already deleted changes nothing), so the inner loop vectorises.
@@ -565,7 +579,7 @@ def _max_nearest_within(xyz, r2, runs, cell_of, alive):
     return m, lost
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _visit_order(sorted_counts):
     # sorted positions by decreasing count, ties by position (grid order): a stable
     # counting sort; the greedy then visits each count's points cell by cell (cache-friendly)
@@ -708,7 +722,7 @@ def nearest_points(points, seed_points, k, origin=None):
     -------
     list of (k,) int arrays
     """
-    points = np.ascontiguousarray(points, dtype=np.float64)
+    points = _readonly(points)
     origin = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
     seeds = np.ascontiguousarray(np.asarray(seed_points, dtype=np.float64).reshape(-1, 3))
     n = len(points)
@@ -717,7 +731,7 @@ def nearest_points(points, seed_points, k, origin=None):
     q = int(np.ceil(1.5 * k / step)) + 8
     found = None
     if step > 1 and q < len(points[::step]):
-        sub = np.ascontiguousarray(points[::step])
+        sub = _readonly(points[::step])
         thr = np.array([np.partition(squared_distances(sub, seed, origin), q)[q]
                         for seed in seeds])
         cap = 4 * q * step
@@ -751,61 +765,87 @@ def _run_steps(dims):
     return steps
 
 
-@njit(cache=True)
-def _serial_layout(points, lo, inv, dims, origin):
-    # Grid's layout of a small cloud in one compiled call: (order, xyz, start, cell_of,
-    # runs). Stable sorts only (a counting sort; quicksort of unique (key, index) values;
-    # mergesort), so the order is the one Grid's large-cloud path gives.
+@njit(cache=True, nogil=True)
+def _serial_keys(points, lo, inv, dims):
+    # the cell keys, and their order when a counting sort applies (else an empty order)
     n = len(points)
     keys = _cell_keys(points, lo, inv, dims)
-    n_keys = float(dims[0]) * float(dims[1]) * float(dims[2])
-    if n_keys <= 4 * n + 1024:
-        order = _counting_sort(keys, dims[0] * dims[1] * dims[2])
-    elif n_keys * max(n, 1) < 2.0**62:
-        order = np.argsort(_composite(keys))
-    else:
-        order = np.argsort(keys, kind="mergesort")
+    if float(dims[0]) * float(dims[1]) * float(dims[2]) <= 4 * n + 1024:
+        return keys, _counting_sort(keys, dims[0] * dims[1] * dims[2])
+    return keys, np.empty(0, dtype=np.int64)
+
+
+@njit(cache=True, nogil=True)
+def _serial_rest(points, order, keys, origin, dims):
     xyz, sorted_keys = _gather(points, order, keys, origin)
     cells, start, cell_of = _runs(sorted_keys)
     return order, xyz, start, cell_of, _run_table(cells, start, _run_steps(dims))
 
 
-@njit(cache=True)
-def _decimated_size(points, radius, r2):
-    # Grid(points, radius).decimate(), in one compiled call (same layout, counts, visit
-    # order and greedy loop); only the number of centres is kept
+def _serial_layout(points, lo, inv, dims, origin):
+    """Grid's layout of a small cloud in two compiled calls: (order, xyz, start, cell_of,
+    runs). Stable sorts only (a counting sort; numpy's sort of unique (key, index) values, or
+    its stable sort), so the order is the one Grid's large-cloud path gives.
+
+    numpy sorts between the two calls: numba's own sorts cost ~3 s of compiling on the first
+    run of a fresh install, and numpy's release the GIL as well.
+    """
+    keys, order = _serial_keys(points, lo, inv, dims)
+    if len(order) != len(keys):
+        if _composite_fits(dims, len(keys)):
+            order = np.argsort(_composite(keys))
+        else:
+            order = np.argsort(keys, kind="stable")
+    return _serial_rest(points, order, keys, origin, dims)
+
+
+def _decimated_size(points, radius):
+    # Grid(points, radius).decimate() with the serial kernels (same layout, counts, visit
+    # order and greedy loop); only the number of centres is kept. The kernels release the
+    # GIL, so two radii run side by side on two threads.
     lo, hi = _bounds(points)
     inv = 1.0 / radius
-    dims = np.empty(3, dtype=np.int64)
-    for a in range(3):
-        dims[a] = np.int64((hi[a] - lo[a]) * inv) + 3
+    dims = ((hi - lo) * inv).astype(np.int64) + 3
+    r2 = float(radius) ** 2
     _, xyz, start, cell_of, runs = _serial_layout(points, lo, inv, dims, np.zeros(3))
     counts = _count_cells(xyz, r2, start, runs)
     return len(_greedy(xyz, r2, runs, cell_of, _visit_order(counts)))
-
-
-@njit(cache=True, parallel=True)
-def _decimated_sizes(points, radii, radii2):
-    out = np.empty(len(radii), dtype=np.int64)
-    for i in prange(len(radii)):
-        out[i] = _decimated_size(points, radii[i], radii2[i])
-    return out
 
 
 def decimated_sizes(points, radii):
     """Centres the greedy decimation (:meth:`Grid.decimate`) keeps at each of ``radii``.
 
     Each radius on its own grid, as :meth:`Grid.decimate` would run it, the radii side by
-    side on the machine's threads (the loop itself is sequential). Every radius must be
-    addressable (:func:`grid_available`).
+    side on threads (the loop itself is sequential). Every radius must be addressable
+    (:func:`grid_available`).
+
+    Python threads over the grid's own compiled kernels, not one more compiled (``prange``)
+    kernel calling them: that one cost ~8 s of compiling on the first run of a fresh install
+    (numba re-optimises a kernel's whole call tree), for the same speed.
 
     Returns
     -------
     (k,) int
     """
-    points = np.ascontiguousarray(points, dtype=np.float64)
-    radii = np.asarray(radii, dtype=np.float64)
-    radii2 = np.array([float(r) ** 2 for r in radii])
+    points = _readonly(points)
+    radii = [float(r) for r in radii]
     if len(points) == 0:
         return np.zeros(len(radii), dtype=np.int64)
-    return _decimated_sizes(points, radii, radii2)
+    sizes = [None] * len(radii)
+
+    def run(i):
+        try:
+            sizes[i] = _decimated_size(points, radii[i])
+        except BaseException as exc:  # raised below, in the calling thread
+            sizes[i] = exc
+
+    helpers = [threading.Thread(target=run, args=(i,)) for i in range(1, len(radii))]
+    for t in helpers:
+        t.start()
+    run(0)
+    for t in helpers:
+        t.join()
+    for size in sizes:
+        if isinstance(size, BaseException):
+            raise size
+    return np.array(sizes, dtype=np.int64)
