@@ -579,9 +579,16 @@ def _run_plan(args):
     if (args.ball_radius or args.stepover) and args.fallback != "3axis":
         raise UsageError("--ball-radius and --stepover need --fallback 3axis")
     paths = output_paths(args.cloud, args.post, args.output, args.report_dir, args.cl)
-    # the files of a folder still to be created cannot exist, nor overwrite the input
-    in_new = {k for k, p in paths.items() if new_folders and p.parent == new_folders[-1]}
+    # the files of a folder still to be created cannot exist, nor overwrite the input; they
+    # may still collide with another output (`-o DIR/NAME.report.json`)
+    in_new = [k for k, p in paths.items() if new_folders and p.parent == new_folders[-1]]
     check_outputs({k: p for k, p in paths.items() if k not in in_new}, [args.cloud])
+    seen = {}
+    for k, p in paths.items():
+        r = p.resolve()
+        if r in seen and (k in in_new or seen[r] in in_new):
+            raise UsageError(f"{p}: used for both the {seen[r]} and the {k} output")
+        seen.setdefault(r, k)
     result = plan(
         args.cloud, args.tool_radius, flute_length=args.flute_length,
         tool_length=args.tool_length, strategy=args.strategy, post=args.post,

@@ -242,6 +242,14 @@ def test_plan_report_dir_that_cannot_be_created(tmp_path, capsys, cone, monkeypa
         assert list((tmp_path / "ro").iterdir()) == []
 
 
+def test_plan_outputs_in_a_report_dir_to_create_may_not_collide(tmp_path, capsys, cone):
+    target = tmp_path / "rep"
+    refused(capsys, tmp_path, plan_args(cone, "--report-dir", target,
+                                        "-o", target / "cone.report.json"), 2,
+            f"{target / 'cone.report.json'}: used for both the program and the report_json "
+            "output", [cone], plan_outputs(cone))
+
+
 # --------------------------------------------------------------------------- verify
 
 
