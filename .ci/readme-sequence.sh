@@ -13,12 +13,12 @@ repo="$(cd "$(dirname "$0")/.." && pwd)"
 order=("$@")
 [ ${#order[@]} -gt 0 ] || order=(1 2 1)
 
-readme_command() {  # the command lines of the README's ```sh block headed "# N. ..."
+readme_command() {  # the command lines of the clone's README ```sh block headed "# N. ..."
     awk -v n="$1" '
         /^```sh$/ { inblock = 1; first = 1; keep = 0; next }
         /^```$/   { inblock = 0; next }
         inblock && first { first = 0; keep = ($0 ~ ("^# " n "\\. ")); next }
-        inblock && keep && !/^#/ { print }' "$repo/README.md"
+        inblock && keep && !/^#/ { print }' README.md
 }
 
 work="$(mktemp -d)"
