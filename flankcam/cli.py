@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -279,6 +280,7 @@ def _run_recognize(args):
         format_rules,
         format_summary,
         recognition_to_dict,
+        tool_side_undetermined,
         write_mesh,
     )
     from flankcam.recognize.recognition import recognize
@@ -309,11 +311,16 @@ def _run_recognize(args):
         meta["filter"] = result.to_dict()
         filter_line = (f"filter       {n_in} -> {len(cloud)} points (sphere radius "
                        f"{result.radius:.4f} mm)")
-    # The tool side is needed for the JSON the later stages read; printing the verdicts
-    # does not depend on it, so it may stay undetermined there (and says so).
+    # Recognition does not need the tool side: an undetermined one is written as null (with
+    # its reason) and said on stderr; only `plan` (and `verify`) refuse without it.
     rec = recognize(cloud, method=args.method, viewpoint=args.viewpoint,
-                    require_tool_side=bool(args.json), seed=args.seed)
+                    require_tool_side=False, seed=args.seed)
     rec.meta.update(meta)
+    if why := tool_side_undetermined(rec.patches[0].statistics):
+        print(f"flankcam recognize: warning: tool side not determined ({why}); "
+              + ("tool_side_normal is null in the JSON; " if args.json else "")
+              + "`plan` needs --viewpoint X,Y,Z (a point on the tool side) or a scan with "
+              "normals", file=sys.stderr)
     _emit(args, format_summary(rec, args.cloud, filter_line))
     if args.rules:
         print(format_rules(rec.patches[0], args.rules))
@@ -413,8 +420,8 @@ def _add_plan(sub):
     p.add_argument("-o", "--output", metavar="PROGRAM", help="program file (default: next to "
                    "the cloud, extension by the post's dialect)")
     p.add_argument("--cl", metavar="OUT.apt", help="also write the CL path as APT CLDATA")
-    p.add_argument("--report-dir", metavar="DIR", help="folder of the report files (default: "
-                   "the cloud's folder)")
+    p.add_argument("--report-dir", metavar="DIR", help="folder of the report files, created "
+                   "if missing (default: the cloud's folder)")
     p.add_argument("--overcut-tol", type=_plan_nonneg("--overcut-tol"), default=0.01,
                    metavar="T", help="largest overcut allowed, mm (default 0.01)")
     p.add_argument("--undercut-tol", type=_plan_nonneg("--undercut-tol"),
@@ -503,6 +510,63 @@ def _plan_post_options(args):
     return opts
 
 
+def _report_folders_to_create(folder):
+    """The folders missing on the way to ``folder``, outermost first ([] when it exists).
+
+    A path that exists and is not a folder, or whose nearest existing parent is not a
+    writable folder, is refused now, before any work; nothing is created here.
+    """
+    import os
+
+    path = Path(folder)
+    if path.is_dir():
+        return []
+    if path.exists() or path.is_symlink():
+        raise UsageError(f"--report-dir {folder}: not a folder")
+    missing = []
+    while not path.exists():
+        if path.is_symlink():
+            raise UsageError(f"--report-dir {folder}: cannot create it: {path} is a broken "
+                             "symbolic link")
+        missing.append(path)
+        path = path.parent
+    if not path.is_dir():
+        raise UsageError(f"--report-dir {folder}: cannot create it: {path} is not a folder")
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise UsageError(f"--report-dir {folder}: cannot create it: {path} is not writable")
+    return missing[::-1]
+
+
+def _create_folders(folders, option):
+    from flankcam.errors import OutputError
+
+    for i, folder in enumerate(folders):
+        try:
+            folder.mkdir()
+        except FileExistsError:  # made by someone else meanwhile: fine if it is a folder
+            if not folder.is_dir():
+                _remove_created([], folders[:i])
+                raise OutputError(f"{option} {folders[-1]}: cannot create it: {folder} "
+                                  "is not a folder") from None
+        except OSError as exc:
+            _remove_created([], folders[:i])
+            raise OutputError(f"{option} {folders[-1]}: cannot create {folder}: "
+                              f"{exc.strerror or exc}") from exc
+
+
+def _remove_created(files, folders):
+    """Undo a failed write into folders this run created: its files, then the folders left
+    empty (innermost first)."""
+    import contextlib
+
+    for f in files:
+        with contextlib.suppress(OSError):
+            f.unlink()
+    for folder in reversed(folders):
+        with contextlib.suppress(OSError):
+            folder.rmdir()
+
+
 def _run_plan(args):
     from flankcam.pipeline import (
         check_outputs,
@@ -513,12 +577,20 @@ def _run_plan(args):
         write_plan,
     )
 
-    if args.report_dir and not Path(args.report_dir).is_dir():
-        raise UsageError(f"--report-dir {args.report_dir}: not a folder")
+    new_folders = _report_folders_to_create(args.report_dir) if args.report_dir else []
     if (args.ball_radius or args.stepover) and args.fallback != "3axis":
         raise UsageError("--ball-radius and --stepover need --fallback 3axis")
     paths = output_paths(args.cloud, args.post, args.output, args.report_dir, args.cl)
-    check_outputs(paths, [args.cloud])
+    # the files of a folder still to be created cannot exist, nor overwrite the input; they
+    # may still collide with another output (`-o DIR/NAME.report.json`)
+    in_new = [k for k, p in paths.items() if new_folders and p.parent == new_folders[-1]]
+    check_outputs({k: p for k, p in paths.items() if k not in in_new}, [args.cloud])
+    seen = {}
+    for k, p in paths.items():
+        r = p.resolve()
+        if r in seen and (k in in_new or seen[r] in in_new):
+            raise UsageError(f"{p}: used for both the {seen[r]} and the {k} output")
+        seen.setdefault(r, k)
     result = plan(
         args.cloud, args.tool_radius, flute_length=args.flute_length,
         tool_length=args.tool_length, strategy=args.strategy, post=args.post,
@@ -533,7 +605,13 @@ def _run_plan(args):
         post_options=_plan_post_options(args),
         progress=not (args.quiet or args.json) and sys.stderr.isatty(),
     )
-    write_plan(result, paths)
+    # the report folder is created only now, once there is something to write into it
+    _create_folders(new_folders, "--report-dir")
+    try:
+        write_plan(result, paths)
+    except BaseException:
+        _remove_created([paths[k] for k in in_new], new_folders)
+        raise
     if args.json:
         print(json.dumps(plan_summary_json(result.report), indent=2))
     else:
@@ -624,9 +702,38 @@ def build_parser():
     return parser
 
 
+#: The options that take a point X,Y,Z (mm). A value that starts with a minus sign, as
+#: `-100,0,50`, is not a plain negative number to argparse, which takes it for an option
+#: ("expected one argument"); main() attaches it to its option (`--viewpoint=-100,0,50`).
+VECTOR_OPTIONS = ("--viewpoint", "--origin")
+_NEGATIVE_START = re.compile(r"-[0-9.]")
+
+
+def attach_negative_vectors(argv):
+    """``argv`` with each value after a vector option (or a prefix of one, as argparse allows)
+    that starts like a negative number attached to it: ``--origin -5,0,0`` → ``--origin=-5,0,0``.
+    Tokens after ``--`` are left alone."""
+    out = []
+    i = 0
+    while i < len(argv):
+        token = argv[i]
+        if token == "--":
+            out.extend(argv[i:])
+            break
+        if (i + 1 < len(argv) and token.startswith("--") and len(token) > 2 and "=" not in token
+                and any(name.startswith(token) for name in VECTOR_OPTIONS)
+                and _NEGATIVE_START.match(argv[i + 1])):
+            out.append(f"{token}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(token)
+        i += 1
+    return out
+
+
 def main(argv=None):
     parser = build_parser()
-    argv = sys.argv[1:] if argv is None else list(argv)
+    argv = attach_negative_vectors(sys.argv[1:] if argv is None else list(argv))
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse printed its one-line usage error
