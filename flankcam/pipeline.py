@@ -605,6 +605,14 @@ def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timi
                      f"there is the controller's own, measured: deviation "
                      f"{singular['deviation_mm']:+.4f} mm within "
                      f"{singular['radius_mm']:.0f} mm of that pose")
+        way_out = pole_way_out(toolpath, post_def)
+        singular["suggested_setup"] = way_out
+        if way_out is not None:
+            notes.append(f"to keep the tool axis away from {singular['axis']}: fixture the part "
+                         f"turned {way_out['deg']:+g}° about the table's {way_out['about']} "
+                         f"axis; the planned axes then stay {way_out['closest_deg']:.1f}° or "
+                         f"more from {singular['axis']} within the rotary limits (suggested, "
+                         "not applied: this program is the refined one, measured above)")
     band_half = (tp_report.get("intervals") or {}).get("max_prediction_half_width_mm")
     if not headline["undercut_within_tolerance"] and chosen == "optimized" and band_half:
         notes.append(f"the optimized strategy offsets the tool by the measurement band (up to "
@@ -664,7 +672,8 @@ def link_moves(motion, points, clearance, gouge_tol):
     points of the part.
 
     Rapids along the tool axis (the last one down to the approach, the first one up from the
-    retract) may come as close as the cut itself but must not enter the part (``gouge_tol``,
+    retract) and the approach and retract feed moves themselves may come as close as the cut
+    but must not enter the part (``gouge_tol``,
     mm: the overcut tolerance plus 3 fit RMS of the scan); every other link move must stay
     ``clearance`` mm away. Returns a JSON-ready dict with ``gouge`` (bool) and ``notes``.
     """
@@ -674,34 +683,40 @@ def link_moves(motion, points, clearance, gouge_tol):
     blocks = np.asarray(motion.meta.get("blocks", np.arange(len(motion))))
     kinds = list(motion.kinds)
     axial = np.zeros(len(motion), bool)
+    rapid_block = {int(b): kinds[int(np.flatnonzero(blocks == b)[-1])] == "rapid"
+                   for b in np.unique(blocks)}
     for b in np.unique(blocks[1:]):
         idx = np.flatnonzero(blocks == b)
         i0 = idx[0] - 1
-        if kinds[idx[-1]] != "rapid":
-            continue
         d = motion.tips[idx[-1]] - motion.tips[i0]
         a = motion.axes[i0]
-        # along the axis to the program's precision (4 decimals: a few 1e-4 mm / 1e-6)
+        # the axis unchanged to the program's precision (4 decimals: ~1e-6)
         same_axis = float(np.max(np.abs(motion.axes[idx[-1]] - a))) < 1e-5
+        if kinds[idx[-1]] != "rapid":
+            # a feed move next to a rapid that keeps the axis: the approach into the cut or
+            # the retract out of it (down the axis, or in along the tool-side normal)
+            if same_axis and (rapid_block.get(int(b) - 1) or rapid_block.get(int(b) + 1)):
+                axial[idx] = True
+            continue
         off_axis = float(np.linalg.norm(d - (d @ a) * a))
         if same_axis and off_axis < 2e-3:
             axial[idx] = True
-    relabel = tuple("approach" if (k == "rapid" and axial[i]) else k
-                    for i, k in enumerate(kinds))
+    relabel = tuple("approach" if axial[i] else k for i, k in enumerate(kinds))
     tp = ToolPath(motion.tips, motion.axes, relabel, motion.feeds, motion.cutter)
     points = np.asarray(points, dtype=np.float64)
     out = {"points": int(len(points)), "clearance_mm": float(clearance),
            "gouge_tol_mm": _r6(gouge_tol), "closest_mm": None, "closest_block": None,
            "axial_closest_mm": None, "gouge": False, "notes": []}
-    for key, kind, mask in (("closest", "rapid", ~axial), ("axial_closest", "approach", axial)):
-        if not np.any(mask & np.array([k == "rapid" for k in kinds])):
+    for key, kind in (("closest", "rapid"), ("axial_closest", "approach")):
+        mask = np.array([k == kind for k in relabel])
+        if not np.any(mask):
             continue
         d = swept_distance(points, tp, kinds=(kind,))
         out[f"{key}_mm"] = _r6(float(d.min()))
         if key == "closest":
             # the dense station nearest the closest point names the program line
             p = points[int(np.argmin(d))]
-            cand = np.flatnonzero(mask & np.array([k == "rapid" for k in kinds]))
+            cand = np.flatnonzero(mask)
             near = cand[int(np.argmin(np.linalg.norm(motion.tips[cand] - p, axis=1)))]
             # the motion block (counted from the first full pose: the program's line numbers
             # move with its header comments, e.g. --stamp, and the report must not)
@@ -740,6 +755,53 @@ def singular_approach(parsed, motion, dev, post_def):
     return {"axis": post_def.chain[0], "closest_deg": _r6(math.degrees(float(ang[i]))),
             "block": int(motion.meta["blocks"][i]), "radius_mm": radius,
             "deviation_mm": _r6(worst)}
+
+
+#: The suggested setup keeps the tool axis at least this far from the primary axis (deg).
+POLE_MARGIN_DEG = 10.0
+
+
+def pole_way_out(toolpath, post_def, margin_deg=POLE_MARGIN_DEG):
+    """A part orientation on the table that keeps a path's cut axes away from the primary
+    rotary axis: the smallest turn (5° steps up to 45°) of the part about the machine's X or
+    Y axis after which every cut axis is at least ``margin_deg`` from the primary axis and
+    reachable within the rotary limits. None when no such turn exists or the path is already
+    clear. (A table-table machine's primary axis is fixed on the table; a head's moves with
+    it, and this is only a suggestion either way.)
+    """
+    from flankcam.post import Kinematics
+    from flankcam.post.kinematics import rotation
+
+    if post_def.dialect.kind == "apt":
+        return None
+    kin = Kinematics(post_def)
+    cut = np.array([k == "cut" for k in toolpath.kinds])
+    if not np.any(cut):
+        return None
+    axes = toolpath.axes[cut]
+    margin = math.radians(margin_deg)
+    if kin.singular_angle(axes).min() >= margin:
+        return None
+    limits = [post_def.rotaries[n] for n in post_def.chain]
+    for deg in range(5, 50, 5):
+        for about, vec in (("X", (1.0, 0.0, 0.0)), ("Y", (0.0, 1.0, 0.0))):
+            for sign in (1, -1):
+                rot = rotation(np.array(vec), math.radians(sign * deg))
+                turned = axes @ rot.T
+                closest = float(kin.singular_angle(turned).min())
+                if closest < margin:
+                    continue
+                sol, ok = kin.inverse(turned)
+                if not np.all(ok):
+                    continue
+                # the tilt (secondary) angle of either solution within its limits
+                tilt = np.degrees(sol[:, :, 1])
+                ax = limits[1]
+                if not np.all(np.any((tilt >= ax.min) & (tilt <= ax.max), axis=1)):
+                    continue
+                return {"about": about, "deg": sign * deg,
+                        "closest_deg": _r6(math.degrees(closest)), "applied": False}
+    return None
 
 
 def post_with_facts(toolpath, post_def, origin, popts, default_name):

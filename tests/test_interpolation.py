@@ -144,3 +144,30 @@ def test_the_retract_in_machine_coordinates_and_the_table_turn_are_measured():
     assert out["gouge"] and out["closest_mm"] < -1.0
     far = link_moves(mot, np.array([[500.0, 500.0, 500.0]]), 5.0, 0.01)
     assert not far["gouge"] and far["closest_mm"] > 400.0
+
+
+def test_a_path_near_the_c_axis_gets_a_setup_that_keeps_it_away():
+    """Axes that pass 1° from C on the table-table post: the suggested fixture turn keeps
+    every axis ≥ 10° from C (checked with scipy's rotation, not flankcam's), and a path far
+    from C gets no suggestion."""
+    from flankcam.model import ToolPath
+    from flankcam.pipeline import pole_way_out
+
+    phi = np.radians(np.linspace(-15.0, 15.0, 31))
+    lean = np.radians(1.0)
+    axes = np.stack([np.full_like(phi, np.sin(lean)), np.sin(phi), np.cos(phi)], axis=1)
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    tips = np.c_[np.linspace(-60, 60, 31), np.zeros(31), np.zeros(31)]
+    tp = ToolPath(tips, axes, ("rapid",) + ("cut",) * 30, np.r_[0.0, np.full(30, 800.0)],
+                  cutter())
+    post = load_post(LCNC)
+    got = pole_way_out(tp, post)
+    assert got is not None and got["applied"] is False
+    vec = {"X": [1.0, 0, 0], "Y": [0, 1.0, 0]}[got["about"]]
+    turned = Rotation.from_rotvec(np.radians(got["deg"]) * np.array(vec)).apply(axes[1:])
+    closest = np.degrees(np.arccos(np.abs(turned[:, 2]))).min()
+    assert closest >= 10.0
+    assert closest == pytest.approx(got["closest_deg"], abs=1e-6)
+    tilted = ToolPath(tips, Rotation.from_rotvec([0.6, 0, 0]).apply(axes), tp.kinds, tp.feeds,
+                      cutter())
+    assert pole_way_out(tilted, post) is None
