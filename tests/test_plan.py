@@ -490,13 +490,29 @@ def test_two_passes_on_the_twisted_wall_stay_within_the_machine(tmp_path, capsys
         assert np.all(parsed.angles_deg[:, j] <= ax.max + 1e-6), name
 
 
-def test_a_safe_height_over_the_z_travel_is_refused_with_the_remedy(tmp_path, capsys):
+def test_a_safe_height_over_the_z_travel_takes_lateral_links(tmp_path, capsys):
     """The twisted wall with a long tool: the rapids at the safe height need more Z travel
-    than the xyzac-trt has. One line, the joint and its limit, and what lowers the rapids."""
+    than the xyzac-trt has, so each pass is entered from the tool side at cutting depth; the
+    note names the joint and its limit, and no link move enters the part."""
+    import json
+
     copy_sample(tmp_path, "twisted_wall.xyz")
     code, _out, err = run_in(tmp_path, ["plan", "twisted_wall.xyz", "--tool-radius", "6",
                                         "--tool-length", "90", "--no-compare"], capsys)
-    assert code == 2 and len(err.strip().splitlines()) == 1, err
-    assert "joint Z would reach" in err and "outside the machine limits [-120, 120]" in err
-    assert "a smaller clearance or a shorter tool (gauge length) lowers them" in err
+    assert code == 0, err
+    report = json.loads((tmp_path / "twisted_wall.report.json").read_text())
+    note = [n for n in report["notes"] if n.startswith("links from the tool side")]
+    assert note and "joint Z would reach" in note[0] and "[-120, 120]" in note[0]
+    links = report["machining"]["links"]
+    assert links["gouge"] is False and links["axial_closest_mm"] > -links["gouge_tol_mm"]
+    assert report["max_overcut_mm"] <= 0.01
+
+
+def test_a_tool_too_long_for_any_link_is_refused_with_both_reasons(tmp_path, capsys):
+    copy_sample(tmp_path, "twisted_wall.xyz")
+    code, _out, err = run_in(tmp_path, ["plan", "twisted_wall.xyz", "--tool-radius", "6",
+                                        "--tool-length", "190", "--no-compare"], capsys)
+    assert code != 0 and len(err.strip().splitlines()) == 1, err
+    assert "no link fits the machine: from above" in err
+    assert "from the tool side at cutting depth" in err and "joint Z would reach" in err
     assert not (tmp_path / "twisted_wall.ngc").exists()

@@ -196,6 +196,8 @@ def render(lines, post, cutter, rpm, inches):
         "units_word": d.words["inch" if inches else "metric"],
         "units_name": "INCH" if inches else "MM",
         "safe_z": num(post.safe_z * scale, lin),
+        "park_x": num(post.park[0] * scale, lin),
+        "park_y": num(post.park[1] * scale, lin),
         "tool_radius": num(cutter.radius * scale, lin),
         "tool_length": num(cutter.gauge_length * scale, lin),
         "home_rotaries": " ".join(
@@ -713,16 +715,19 @@ def test_tcp_off_rapid_that_turns_a_rotary_stays_at_safe_height():
         for k, m in enumerate(op.moves)
         if k > 0 and m.rapid and np.any(m.angles != op.moves[k - 1].angles)
     ]
-    lowest = min(
-        float(kin.tips_from_machine(
-            m0.xyz[None] + SAMPLES[:, None] * (m1.xyz - m0.xyz)[None],
-            m0.angles[None] + SAMPLES[:, None] * (m1.angles - m0.angles)[None],
-            50.0,
-        )[:, 2].min()) + 40.0
-        for m0, m1 in turning
-    )
-    assert safe_z - 0.0101 <= lowest
-    assert len(turning) > 8  # the inter-pass rapid, split into pieces
+    # the passes are two operations now: the rotaries turn only in the pre-positioning,
+    # with the tool retracted and parked beside the table, never in a rapid near the part
+    assert turning == []
+    assert len(plan.operations) == 2
+    text0 = post_program(tp, "sinumerik-840d-traori", tcp=False, origin=(30, 0, 40))
+    parsed = parse_program(text0, "sinumerik-840d-traori", cutter=tp.cutter)
+    tr = parsed.trace
+    turn = [k for k in range(1, len(tr)) if np.any(np.abs(tr.angles[k] - tr.angles[k - 1]) >
+                                                     1e-9) and tr.rapid[k]]
+    assert turn, "no rotary pre-positioning between the passes"
+    parked = np.array(plan.post.park)
+    for k in turn:  # the machine X Y of the tool during the turn: the park position
+        assert np.allclose(tr.machine[k, :2] + plan.post.work_offset[:2], parked, atol=1e-6)
     assert rapid_path_violation(plan, kin, safe_z) is None
     text = post_program(tp, "sinumerik-840d-traori", tcp=False, origin=(30, 0, 40))
     assert len(parse_program(text, "sinumerik-840d-traori", cutter=tp.cutter).toolpath) == len(

@@ -3,8 +3,9 @@
 Steps (each documented where it is done):
 
 1. inverse kinematics at every station, both solutions (:mod:`flankcam.post.kinematics`);
-2. operations: a new one starts at the second rapid of every run of rapids after a cut (the
-   first leaves the cut and belongs to it); every operation starts with its full pose (X Y Z
+2. operations: a new one starts at every run of rapids after a cut (at its second rapid when
+   it has more: the first leaves the cut and belongs to it; never for the run that ends the
+   path); every operation starts with its full pose (X Y Z
    and both rotaries), pre-positioned with the tool retracted and parked;
 3. angle choice per operation: at its start, the solutions within the axis limits, then the
    ``preference`` of the axes, then the shortest move from the previous angles (looking ahead
@@ -340,12 +341,20 @@ def plan_toolpath(
         else np.asarray(previous_angles, dtype=np.float64)
     )
 
-    # A run of rapids after a cut: its first rapid leaves that cut (up the axis) and stays in
-    # its operation; the next one starts a new operation, which is pre-positioned with the
-    # tool parked. A pass's last rapid is never an operation of its own (that would park the
-    # tool and come back to the part for nothing).
-    starts = [0] + [i for i in range(2, n) if kinds[i] == "rapid" and kinds[i - 1] == "rapid"
-                    and kinds[i - 2] != "rapid"]
+    # A run of rapids after a cut starts a new operation, pre-positioned with the tool
+    # parked. When the run has two rapids or more, its first one leaves the cut (up the axis)
+    # and stays in the cut's operation; a run that ends the path stays there whole (parking
+    # the tool and coming back to the part for it would be for nothing).
+    starts = [0]
+    for i in range(1, n):
+        if kinds[i] != "rapid" or kinds[i - 1] == "rapid":
+            continue
+        j = i
+        while j + 1 < n and kinds[j + 1] == "rapid":
+            j += 1
+        if j == n - 1:
+            continue
+        starts.append(i + 1 if j > i else i)
     bounds = list(zip(starts, starts[1:] + [n], strict=True))
     operations = []
     report = {

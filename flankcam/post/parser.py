@@ -173,6 +173,7 @@ def parse_program(text, post, origin=None, cutter=None, source="<program>"):
             continue
         if any(r.match(line) for r in retract):
             xyz = [None, None, None]
+            _check_numbers(word_re.findall(line.upper()), source, lineno, raw)
             events.append(("machine", _machine_words(word_re, line), lineno))
             continue
         if any(r.match(line) for r in fixed):
