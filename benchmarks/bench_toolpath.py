@@ -162,8 +162,9 @@ def machine_motion():
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "samples"))
     import make_samples
 
-    print("\npole-crossing twisted wall (120 x 40 mm, 30° twist, mean rule along C, σ 3 µm), "
-          "R 6, flute 42, linuxcnc-xyzac-trt; overcut mm against the true surface")
+    print("\nend to end on linuxcnc-xyzac-trt, R 6: the pole-crossing twisted wall (120 x 40 mm, "
+          "30° twist, mean rule along C, σ 3 µm, flute 42; overcut mm against the true "
+          "surface), then blade flanks (cubic rails, σ 3 µm)")
     with tempfile.TemporaryDirectory() as tmp:
         scan = Path(tmp) / "pole.xyz"
         surface = make_samples.pole_wall_scan(scan)
@@ -179,6 +180,17 @@ def machine_motion():
             print(f"  {label:26s} blocks {len(parsed.toolpath):4d}  great-circle model "
                   f"{gc:.4f}  machine motion {mm:.4f}  report {r.report['max_overcut_mm']:.4f}"
                   f"  closest to C {sing['closest_deg']:.3f}°")
+        for height, flute in ((38.0, 45.0), (40.0, 45.0), (44.0, 48.0)):
+            scan = Path(tmp) / f"blade{height:g}.xyz"
+            make_samples.blade_scan(scan, height)
+            r = plan(scan, 6.0, flute_length=flute, compare=False)
+            links = r.report["machining"]["links"]
+            lateral = any(n.startswith("links from the tool side") for n in r.report["notes"])
+            print(f"  blade {height:g} mm tall, flute {flute:g}: exit {r.exit_code}, overcut "
+                  f"{r.report['max_overcut_mm']:.4f}, links "
+                  f"{'lateral' if lateral else 'from above'}, closest rapid "
+                  f"{links['closest_mm']:.2f} mm (clearance {links['clearance_mm']:g}), axial "
+                  f"{links['axial_closest_mm']:.3f} mm, gouge {links['gouge']}")
 
 
 def main():

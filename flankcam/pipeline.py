@@ -539,7 +539,10 @@ def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timi
             f"{rec.source}: --tool-radius {R:g} mm is larger than the part (the face is "
             f"{extent:.1f} mm across at most); choose a cutter that fits the face")
     origin = default_origin(patch) if params["origin"] is None else np.asarray(params["origin"])
-    safe_z = float(hi[2]) + params["clearance_mm"]
+    # the rapids' tip height: the part's top plus the clearance plus R, so that even the
+    # lowest edge of a tilted cutter's end face clears the top by the clearance
+    top = max(float(hi[2]), float(pts.points[:, 2].max()))
+    safe_z = top + params["clearance_mm"] + R
     common = dict(overcut_tol=params["overcut_tol_mm"], chord_tol=params["chord_tol_mm"],
                   stepdown=params["stepdown_mm"], stock=params["stock_mm"],
                   passes=params["passes"], feed=params["feed_mm_min"], rpm=params["rpm"],

@@ -76,6 +76,35 @@ def pole_wall_scan(path, sigma=0.003, seed=20093, **shape):
     return surface
 
 
+def blade(u, v, height=40.0, twist=1.6):
+    """Blade flank between two cubic Bézier rails (hub at z = 0, tip at z = ``height``) whose
+    stagger twists the rules (non-developable); machined from its +Y side, mm."""
+    hub = np.array([[0.0, 0.0, 0.0], [22.0, 9.0, 0.0], [48.0, 10.0, 0.0], [72.0, 0.0, 0.0]])
+    tip = np.array([[4.0, -5.0, 0.0], [25.0, 6.0, 0.0], [50.0, 9.0, 0.0], [70.0, 3.0, 0.0]])
+    tip = hub + twist * (tip - hub)
+    tip[:, 2] = height
+    uu = np.asarray(u, dtype=np.float64)[..., None]
+    basis = [(1 - uu) ** 3, 3 * uu * (1 - uu) ** 2, 3 * uu**2 * (1 - uu), uu**3]
+    a = sum(b * hub[k] for k, b in enumerate(basis))
+    b = sum(b * tip[k] for k, b in enumerate(basis))
+    return (1.0 - v)[..., None] * a + v[..., None] * b
+
+
+def blade_scan(path, height=40.0, sigma=0.003, seed=20094):
+    """Write a profile scan of :func:`blade` with normals (tool side +Y) to ``path``."""
+    rng = np.random.default_rng(seed)
+
+    def surface(u, v):
+        return blade(u, v, height=height)
+
+    pts, u, v = profile_scan(surface, int(height) + 1, 121, sigma, rng)
+    normals = surface_normals(surface, u, v, toward=(0.0, 1.0, 0.0))
+    write_xyz(path, np.hstack([pts, normals]),
+              [f"flankcam test part: twisted blade flank, cubic rails, {height:g} mm tall",
+               f"noise sigma {sigma} mm; x y z nx ny nz, normals to the tool side (+Y)"])
+    return surface
+
+
 def surface_normals(surface, u, v, toward, h=1e-6):
     """Unit normals S_u × S_v of ``surface`` at (u, v), flipped to the side of ``toward``."""
     su = (surface(u + h, v) - surface(u - h, v)) / (2 * h)

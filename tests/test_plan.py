@@ -516,3 +516,25 @@ def test_a_tool_too_long_for_any_link_is_refused_with_both_reasons(tmp_path, cap
     assert "no link fits the machine: from above" in err
     assert "from the tool side at cutting depth" in err and "joint Z would reach" in err
     assert not (tmp_path / "twisted_wall.ngc").exists()
+
+
+def test_a_45_mm_flute_on_a_40_mm_blade_fits_the_sample_machine(tmp_path):
+    """Issue 12's case: a twisted blade flank (cubic hub and tip rails), 40 mm tall, with a
+    45 mm flute on the LinuxCNC sample machine: planned within tolerance on the machine's own
+    motion, no link move into the part, and no rapid closer than the clearance."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "samples"))
+    import make_samples
+
+    from flankcam.pipeline import plan
+
+    scan = tmp_path / "blade.xyz"
+    make_samples.blade_scan(scan, 40.0)
+    result = plan(scan, 6.0, flute_length=45.0, compare=False)
+    assert result.exit_code == 0, result.report["notes"]
+    assert result.report["max_overcut_mm"] <= 0.01
+    links = result.report["machining"]["links"]
+    assert links["gouge"] is False
+    assert links["closest_mm"] >= links["clearance_mm"]
+    assert links["axial_closest_mm"] > -links["gouge_tol_mm"]
