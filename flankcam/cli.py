@@ -213,6 +213,15 @@ def _run_posts(args):
 # --------------------------------------------------------------------------- recognize
 
 
+def _fixture_turn(text):
+    m = re.fullmatch(r"\s*([XYxy])\s*,\s*([-+]?(?:\d+\.?\d*|\.\d+))\s*", text)
+    if not m or not -90.0 <= float(m.group(2)) <= 90.0:
+        raise argparse.ArgumentTypeError(
+            f"--fixture-turn must be X or Y and an angle in [-90, 90] degrees, e.g. Y,15; got "
+            f"{text!r}")
+    return m.group(1).upper(), float(m.group(2))
+
+
 def _viewpoint(text):
     parts = text.replace(" ", "").split(",")
     try:
@@ -438,6 +447,10 @@ def _add_plan(sub):
                    help="cutting feed, mm/min (default 1000)")
     p.add_argument("--rpm", type=_positive_float("--rpm"), default=10000.0, metavar="S",
                    help="spindle speed, rev/min (default 10000)")
+    p.add_argument("--fixture-turn", type=_fixture_turn, metavar="AXIS,DEG",
+                   help="plan for the part fixtured turned DEG degrees about the machine's X or "
+                   "Y axis (through the bottom centre of the scan), e.g. Y,15: the way out of a "
+                   "path near the C axis that the report suggests")
     p.add_argument("--stepdown", type=_positive_float("--stepdown"), metavar="D",
                    help="axial depth per level, mm (needed when a rule is longer than the flute)")
     p.add_argument("--stock", type=_plan_nonneg("--stock"), default=0.0, metavar="S",
@@ -601,6 +614,7 @@ def _run_plan(args):
         use_filter=not args.no_filter, accuracy=args.accuracy, method=args.method,
         sample=args.sample, seed=args.seed, compare=not args.no_compare,
         fallback=args.fallback, ball_radius=args.ball_radius, stepover=args.stepover,
+        fixture_turn=args.fixture_turn,
         warn=lambda line: print(f"flankcam plan: warning: {line}", file=sys.stderr),
         post_options=_plan_post_options(args),
         progress=not (args.quiet or args.json) and sys.stderr.isatty(),

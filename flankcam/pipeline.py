@@ -333,7 +333,7 @@ def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="a
          passes=1, origin=None,
          clearance=5.0, use_filter=True, accuracy=None, method="auto", sample=None, seed=0,
          compare=True, fallback=None, ball_radius=None, stepover=None, post_options=None,
-         progress=False, warn=None):
+         progress=False, warn=None, fixture_turn=None):
     """Plan one face end to end: scan → filtered cloud → ruled patch → CL path → program.
 
     ``warn`` (a callable taking one line) hears the plausibility warnings as soon as they
@@ -383,6 +383,10 @@ def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="a
         ``modal``, ``program_name`` of :func:`flankcam.post.post_program`.
     progress : bool
         Progress bars on stderr.
+    fixture_turn : (str, float), optional
+        ("X" or "Y", degrees): plan for the part fixtured turned by that angle about the
+        machine's X or Y axis, through the bottom centre of the scan's bounding box — the way
+        out of a path near the primary rotary axis that the report suggests.
 
     Returns
     -------
@@ -413,6 +417,9 @@ def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="a
     timings["read_s"] = time.perf_counter() - t
     from flankcam.plausibility import check_spread, pieces_warning, scale_warning
 
+    turn_info = None
+    if fixture_turn is not None:
+        raw, viewpoint, turn_info = turn_fixture(raw, viewpoint, fixture_turn)
     check_spread(raw)
     warnings = []
 
@@ -444,6 +451,11 @@ def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="a
     bar.close()
     timings["recognize_s"] = time.perf_counter() - t
     notes = list(warnings)
+    if turn_info is not None:
+        notes.append(f"planned for the part fixtured turned {turn_info['deg']:+g}° about the "
+                     f"machine's {turn_info['about']} axis through the scan point "
+                     f"{', '.join(f'{c:.3f}' for c in turn_info['through'])} (all outputs are in "
+                     "the turned frame)")
     patch = rec.patches[0]
     # A face that is not ruled is refused as such (exit 5) whatever its side: the side of a
     # ruled fit to it may be undecidable, and no --viewpoint would make it millable. The
@@ -467,7 +479,7 @@ def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="a
         "origin": None if origin is None else [float(c) for c in origin],
         "filter": bool(use_filter), "accuracy_mm": accuracy, "method": method, "sample": sample,
         "seed": seed, "compare": bool(compare), "fallback": fallback,
-        "ball_radius_mm": ball_radius, "stepover_mm": stepover,
+        "ball_radius_mm": ball_radius, "stepover_mm": stepover, "fixture_turn": turn_info,
         # the --stamp time goes into the program only: the report JSON stays reproducible
         "post_options": {k: popts[k] for k in sorted(popts) if k != "stamp"},
     }
@@ -615,7 +627,9 @@ def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timi
                          f"turned {way_out['deg']:+g}° about the table's {way_out['about']} "
                          f"axis; the planned axes then stay {way_out['closest_deg']:.1f}° or "
                          f"more from {singular['axis']} within the rotary limits (suggested, "
-                         "not applied: this program is the refined one, measured above)")
+                         "not applied: this program is the refined one, measured above; "
+                         f"plan with --fixture-turn {way_out['about']},{way_out['deg']:g} "
+                         "for it)")
     band_half = (tp_report.get("intervals") or {}).get("max_prediction_half_width_mm")
     if not headline["undercut_within_tolerance"] and chosen == "optimized" and band_half:
         notes.append(f"the optimized strategy offsets the tool by the measurement band (up to "
@@ -758,6 +772,30 @@ def singular_approach(parsed, motion, dev, post_def):
     return {"axis": post_def.chain[0], "closest_deg": _r6(math.degrees(float(ang[i]))),
             "block": int(motion.meta["blocks"][i]), "radius_mm": radius,
             "deviation_mm": _r6(worst)}
+
+
+def turn_fixture(cloud, viewpoint, fixture_turn):
+    """The cloud (and viewpoint) turned about the machine's X or Y axis through the bottom
+    centre of the cloud's bounding box; returns (cloud, viewpoint, JSON-ready facts)."""
+    from flankcam.model import Cloud
+    from flankcam.post.kinematics import rotation
+
+    about, deg = fixture_turn
+    if about not in ("X", "Y") or isinstance(deg, bool) or not isinstance(deg, int | float) \
+            or not -90.0 <= deg <= 90.0:
+        raise UsageError(f"`fixture_turn` must be (X or Y, degrees in [-90, 90]), got "
+                         f"{fixture_turn!r}")
+    vec = np.array([1.0, 0.0, 0.0]) if about == "X" else np.array([0.0, 1.0, 0.0])
+    rot = rotation(vec, math.radians(float(deg)))
+    lo, hi = cloud.points.min(axis=0), cloud.points.max(axis=0)
+    through = np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), lo[2]])
+    pts = (cloud.points - through) @ rot.T + through
+    normals = None if cloud.normals is None else cloud.normals @ rot.T
+    if viewpoint is not None:
+        viewpoint = (np.asarray(viewpoint, dtype=np.float64) - through) @ rot.T + through
+    turned = Cloud(pts, normals, cloud.source)
+    return turned, viewpoint, {"about": about, "deg": float(deg),
+                               "through": [_r6(c) for c in through]}
 
 
 #: The suggested setup keeps the tool axis at least this far from the primary axis (deg).

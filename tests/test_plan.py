@@ -538,3 +538,37 @@ def test_a_45_mm_flute_on_a_40_mm_blade_fits_the_sample_machine(tmp_path):
     assert links["gouge"] is False
     assert links["closest_mm"] >= links["clearance_mm"]
     assert links["axial_closest_mm"] > -links["gouge_tol_mm"]
+
+
+def test_the_suggested_fixture_turn_takes_the_path_away_from_the_c_axis(tmp_path, capsys):
+    """The pole-crossing wall: the report suggests a fixture turn; planned with it, every A
+    word of the program (the angle of the tool axis from C on xyzac-trt) is ≥ 10°."""
+    import re
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "samples"))
+    import make_samples
+
+    make_samples.pole_wall_scan(tmp_path / "pole.xyz")
+    base = ["plan", "pole.xyz", "--tool-radius", "6", "--flute-length", "42", "--tool-length",
+            "62", "--no-compare"]
+    code, _out, err = run_in(tmp_path, base, capsys)
+    assert code == 0, err
+    report = json.loads((tmp_path / "pole.report.json").read_text())
+    sing = report["machining"]["singular_axis"]
+    assert sing["closest_deg"] < 2.0
+    turn = sing["suggested_setup"]
+    assert turn["applied"] is False
+    code, _out, err = run_in(tmp_path, base + ["--fixture-turn", f"{turn['about']},"
+                                                               f"{turn['deg']:g}"], capsys)
+    assert code == 0, err
+    text = (tmp_path / "pole.ngc").read_text()
+    a_words = [abs(float(v)) for ln in text.splitlines() if ln.startswith(("G1", "G93"))
+               for v in re.findall(r"A(-?[\d.]+)", ln)]
+    assert a_words and min(a_words) >= 10.0
+    report = json.loads((tmp_path / "pole.report.json").read_text())
+    assert report["parameters"]["fixture_turn"]["deg"] == turn["deg"]
+    assert report["max_overcut_mm"] <= 0.01
+    code, _out, err = run_in(tmp_path, base + ["--fixture-turn", "Z,10"], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert "--fixture-turn must be X or Y" in err
