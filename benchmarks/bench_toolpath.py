@@ -134,7 +134,7 @@ def machine_motion():
     import tempfile
     from pathlib import Path
 
-    from flankcam.pipeline import plan
+    from flankcam.pipeline import default_origin, plan
     from flankcam.post import parse_program, post_program
     from flankcam.toolpath.deviation import envelope_deviation, swept_distance
 
@@ -143,17 +143,23 @@ def machine_motion():
     print("\n== 6. deviation on the machine's motion (optimized, overcut mm: great-circle model of "
           "the blocks / controller's motion)")
     print(f"{'case':28s} " + " ".join(f"{p[:22]:>22s}" for p in posts))
+    import re
+
     for patch in cases():
+        g = np.linspace(0.0, 1.0, 41)
+        top = float(patch.point(g[:, None], g[None, :])[..., 2].max())
+        # links as plan makes them: the part's top + clearance (5) + R
         tp, _ = plan_toolpath(patch, CUTTER, "optimized", overcut_tol=OVERCUT_TOL,
-                              chord_tol=CHORD_TOL, samples=SAMPLES)
+                              chord_tol=CHORD_TOL, samples=SAMPLES, safe_z=top + 5.0 + R)
         cells = []
         for post in posts:
             try:
-                text = post_program(tp, post)
+                text = post_program(tp, post, origin=default_origin(patch))
             except Exception as exc:  # noqa: BLE001 - the table names what did not fit
-                cells.append(f"{'refused: ' + type(exc).__name__:>22s}")
+                joint = re.search(r"joint (\w) would reach", str(exc))
+                cells.append(f"{'refused: joint ' + joint.group(1) if joint else 'refused':>22s}")
                 continue
-            parsed = parse_program(text, post, cutter=CUTTER)
+            parsed = parse_program(text, post, origin=default_origin(patch), cutter=CUTTER)
             gc = envelope_deviation(patch, parsed.toolpath, nu=SAMPLES[0], nv=SAMPLES[1])
             mm = envelope_deviation(patch, parsed.motion(), nu=SAMPLES[0], nv=SAMPLES[1])
             cells.append(f"{gc.max_overcut:10.4f} / {mm.max_overcut:9.4f}")

@@ -96,6 +96,9 @@ class Operation:
     reason: str = "start"
     notes: tuple = ()
     stop: bool = False
+    #: machine Z of the retract after this operation (mm, joint): the post's ``safe_z``, or
+    #: the joint Z the operation ends at when that is higher — a retract never moves down
+    retract_z: float | None = None
 
 
 @dataclass
@@ -477,6 +480,10 @@ def plan_toolpath(
     if check_limits:
         for op in operations:
             _check_joint_limits(kin, post, op, tcp, gauge)
+    for op in operations:
+        last = op.moves[-1]
+        end_z = float(kin.joints(last.tip[None], last.angles[None], gauge)[0, 2])
+        op.retract_z = max(float(post.safe_z), end_z)
     plan = Plan(
         post,
         operations,

@@ -94,6 +94,7 @@ class _Writer:
         self.motion = None
         self.feed_mode = None
         self.names = self.post.chain
+        self.retract_z = float(self.post.safe_z)
 
     # ---------------------------------------------------------------- words
 
@@ -138,7 +139,9 @@ class _Writer:
             "rpm": format_number(self.plan.rpm, 0),
             "units_word": self.d.words["inch"] if self.plan.inches else self.d.words["metric"],
             "units_name": "INCH" if self.plan.inches else "MM",
-            "safe_z": self.num(self.post.safe_z * self.scale, self.lin_dec),
+            # rounded up: the retract never ends below the joint Z it starts from
+            "safe_z": self.num(math.ceil(self.retract_z * self.scale * 10**self.lin_dec - 1e-6)
+                               / 10**self.lin_dec, self.lin_dec),
             "park_x": self.num(self.post.park[0] * self.scale, self.lin_dec),
             "park_y": self.num(self.post.park[1] * self.scale, self.lin_dec),
             "tool_radius": self.num(c.radius * self.scale, self.lin_dec),
@@ -198,11 +201,20 @@ class _Writer:
             self.move(m)
         return bool(self.plan.tcp)
 
+    def _retract_after(self, op):
+        if op.retract_z is not None:
+            self.retract_z = max(float(self.post.safe_z), float(op.retract_z))
+        self.template(self.d.retract)
+        self.retract_z = float(self.post.safe_z)
+
     def finish(self, tcp_active):
         """TCP off, retract, footer: the end of every program."""
         if tcp_active:
             self.template(self.d.tcp_off)
-        self.template(self.d.retract)
+        if self.plan.operations:
+            self._retract_after(self.plan.operations[-1])
+        else:
+            self.template(self.d.retract)
         self.template(self.d.footer)
 
     def notes(self, op):
@@ -279,7 +291,7 @@ class GcodeWriter(_Writer):
                 self.template(self.d.tcp_off)
                 tcp_active = False
             if k > 0:
-                self.template(self.d.retract)
+                self._retract_after(self.plan.operations[k - 1])
             if self.d.rotary_preposition:
                 self.preposition(first)
             self.motion = None
@@ -316,7 +328,7 @@ class HeidenhainWriter(_Writer):
                 self.template(self.d.tcp_off)
                 tcp_active = False
             if k > 0:
-                self.template(self.d.retract)
+                self._retract_after(self.plan.operations[k - 1])
             if self.d.rotary_preposition:
                 words = ["L"] + [
                     self.word(n, self.num(self.angle_value(n, a), self.d.angle_decimals))
