@@ -171,3 +171,30 @@ def test_a_path_near_the_c_axis_gets_a_setup_that_keeps_it_away():
     tilted = ToolPath(tips, Rotation.from_rotvec([0.6, 0, 0]).apply(axes), tp.kinds, tp.feeds,
                       cutter())
     assert pole_way_out(tilted, post) is None
+
+
+def test_a_retract_in_machine_z_never_moves_down():
+    """Regression (found by the motion measure): a long tool whose pass ends above the post's
+    safe_z (joint Z 100) was 'retracted' by G53 G0 Z100 — down, 6 mm into the part. The
+    retract now goes to the joint Z it starts from when that is higher."""
+    from flankcam.model import Cutter
+    from flankcam.pipeline import default_origin
+    from flankcam.toolpath import envelope_deviation, shapes
+    from flankcam.toolpath.path import plan_toolpath
+
+    patch = shapes.cubic_blade(height=25.0, twist=1.0)
+    cut = Cutter(6.0, 50.0)
+    tp, _ = plan_toolpath(patch, cut, "spo", chord_tol=0.01, safe_z=36.0, on_overcut="report")
+    origin = default_origin(patch)
+    text = post_program(tp, LCNC, origin=origin)
+    parsed = parse_program(text, LCNC, origin=origin, cutter=cut)
+    tr = parsed.trace
+    kin = parsed.kinematics
+    for k in np.flatnonzero(tr.machine_coords):
+        z_before = kin.joints(tr.tips[[k - 1]] - origin, tr.angles[[k - 1]], cut.gauge_length)[0, 2]
+        z_after = kin.joints(tr.tips[[k]] - origin, tr.angles[[k]], cut.gauge_length)[0, 2]
+        assert z_after >= z_before - 1e-6
+    assert any(float(ln.split("Z")[1]) > 100.0 for ln in text.splitlines()
+               if ln.startswith("G53 G0 Z"))
+    dev = envelope_deviation(patch, parsed.motion(), nu=101, nv=11)
+    assert dev.max_overcut < 0.05
