@@ -551,10 +551,14 @@ def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timi
             f"{rec.source}: --tool-radius {R:g} mm is larger than the part (the face is "
             f"{extent:.1f} mm across at most); choose a cutter that fits the face")
     origin = default_origin(patch) if params["origin"] is None else np.asarray(params["origin"])
-    # the rapids' tip height: the part's top plus the clearance plus R, so that even the
-    # lowest edge of a tilted cutter's end face clears the top by the clearance
+    # the rapids' tip height: the part's top plus the clearance plus how far the end face of
+    # a cutter tilted like the steepest rule reaches below its tip (R·sin tilt, +10 % and
+    # 0.1 mm for the optimiser's turn of the axis), so that its lowest edge clears the top
     top = max(float(hi[2]), float(pts.points[:, 2].max()))
-    safe_z = top + params["clearance_mm"] + R
+    ra, rb = patch.rule(np.linspace(0.0, 1.0, 201))
+    d = (rb - ra) / np.linalg.norm(rb - ra, axis=1, keepdims=True)
+    sin_tilt = float(np.sqrt(np.maximum(1.0 - d[:, 2] ** 2, 0.0)).max())
+    safe_z = top + params["clearance_mm"] + R * min(1.0, 1.1 * sin_tilt) + 0.1
     common = dict(overcut_tol=params["overcut_tol_mm"], chord_tol=params["chord_tol_mm"],
                   stepdown=params["stepdown_mm"], stock=params["stock_mm"],
                   passes=params["passes"], feed=params["feed_mm_min"], rpm=params["rpm"],
