@@ -139,9 +139,7 @@ class _Writer:
             "rpm": format_number(self.plan.rpm, 0),
             "units_word": self.d.words["inch"] if self.plan.inches else self.d.words["metric"],
             "units_name": "INCH" if self.plan.inches else "MM",
-            # rounded up: the retract never ends below the joint Z it starts from
-            "safe_z": self.num(math.ceil(self.retract_z * self.scale * 10**self.lin_dec - 1e-6)
-                               / 10**self.lin_dec, self.lin_dec),
+            "safe_z": self._retract_word(),
             "park_x": self.num(self.post.park[0] * self.scale, self.lin_dec),
             "park_y": self.num(self.post.park[1] * self.scale, self.lin_dec),
             "tool_radius": self.num(c.radius * self.scale, self.lin_dec),
@@ -200,6 +198,14 @@ class _Writer:
         for m in op.moves[1:]:
             self.move(m)
         return bool(self.plan.tcp)
+
+    def _retract_word(self):
+        if self.retract_z <= float(self.post.safe_z) + 1e-9:
+            return self.num(self.post.safe_z * self.scale, self.lin_dec)
+        # above safe_z: rounded up, the retract never ends below the joint Z it starts from
+        unit = 10.0**self.lin_dec
+        return self.num(math.ceil(self.retract_z * self.scale * unit - 1e-6) / unit,
+                        self.lin_dec)
 
     def _retract_after(self, op):
         if op.retract_z is not None:
