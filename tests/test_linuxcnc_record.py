@@ -6,27 +6,14 @@ In CI (``CI=1`` or ``FLANKCAM_REQUIRE_LINUXCNC=1``) a missing LinuxCNC is a fail
 this skips with a message. Setup: ``.ci/linuxcnc-setup.sh`` (package + non-root user).
 """
 
-import os
 import re
 
 import numpy as np
 import pytest
+from test_linuxcnc import need
 
 from flankcam.post import Kinematics, load_post
 from flankcam.post import linuxcnc as lc
-
-REQUIRED = os.environ.get("CI") not in (None, "", "0", "false") or os.environ.get(
-    "FLANKCAM_REQUIRE_LINUXCNC"
-) not in (None, "", "0")
-
-
-def need(ok, reason):
-    if ok:
-        return
-    if REQUIRED:
-        pytest.fail(f"LinuxCNC is required here (CI): {reason}")
-    pytest.skip(reason)
-
 
 # tool 1 of the simulation's table is 46 mm long; A and C change in every G1 block
 PROGRAM = """G21 G90 G94 G17 G40 G49 G80 G61

@@ -33,6 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flankcam.toolpath.deviation import interpolate_axes
+
 MODES = ("rotary-linear", "great-circle", "joint-linear")
 TCP_MODES = ("rotary-linear", "great-circle")
 
@@ -42,23 +44,9 @@ DENSE_TOL = 1e-4
 
 
 def slerp(a0, a1, f):
-    """Unit vectors on the great circle from a0 to a1 at fractions f (constant angular rate).
-
-    Parameters
-    ----------
-    a0, a1 : (m, 3) float
-        Unit vectors.
-    f : (m,) float
-    """
-    f = np.asarray(f, dtype=np.float64)[:, None]
-    cos = np.clip(np.einsum("ij,ij->i", a0, a1), -1.0, 1.0)[:, None]
-    ang = np.arccos(cos)
-    small = ang < 1e-9
-    sin = np.where(small, 1.0, np.sin(ang))
-    w0 = np.where(small, 1.0 - f, np.sin((1.0 - f) * ang) / sin)
-    w1 = np.where(small, f, np.sin(f * ang) / sin)
-    out = w0 * a0 + w1 * a1
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
+    """Unit vectors on the great circle from a0 (m, 3) to a1 (m, 3) at fractions f (m,),
+    turning at a constant rate (the deviation measure's own interpolation of the axis)."""
+    return interpolate_axes(a0, a1, f, "slerp")
 
 
 @dataclass(frozen=True)

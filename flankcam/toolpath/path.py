@@ -115,6 +115,19 @@ def _perp_unit(vec, axes):
     return v / np.linalg.norm(v, axis=1, keepdims=True)
 
 
+def _linked_pass(tips, axes, u, lead, leave, feed, plunge):
+    """A pass with its links: rapids through the points ``lead`` (2, 3), approach (feed) to
+    the first station, the cut, retract (feed) to ``leave[0]``, rapid to ``leave[1]``; every
+    link point keeps its end station's axis. Returns (tips, axes, kinds, feeds, u)."""
+    t = np.vstack([lead, tips, leave])
+    a = np.vstack([axes[0], axes[0], axes, axes[-1], axes[-1]])
+    n = len(tips)
+    kinds = ["rapid", "rapid", "approach"] + ["cut"] * (n - 1) + ["retract", "rapid"]
+    feeds = np.concatenate([[0.0, 0.0, plunge], np.full(n - 1, feed), [feed, 0.0]])
+    uu = np.concatenate([[np.nan, np.nan], u, [np.nan, np.nan]])
+    return t, a, kinds, feeds, uu
+
+
 def _pass_moves(tips, axes, u, clearance, safe_z, feed, plunge):
     """One pass as explicit elements: (tips, axes, kinds, feeds, u).
 
@@ -126,13 +139,8 @@ def _pass_moves(tips, axes, u, clearance, safe_z, feed, plunge):
     last_clear = tips[-1] + clearance * axes[-1]
     above_first = first_clear + (safe_z - first_clear[2]) / axes[0, 2] * axes[0]
     above_last = last_clear + (safe_z - last_clear[2]) / axes[-1, 2] * axes[-1]
-    t = np.vstack([above_first, first_clear, tips, last_clear, above_last])
-    a = np.vstack([axes[0], axes[0], axes, axes[-1], axes[-1]])
-    n = len(tips)
-    kinds = ["rapid", "rapid", "approach"] + ["cut"] * (n - 1) + ["retract", "rapid"]
-    feeds = np.concatenate([[0.0, 0.0, plunge], np.full(n - 1, feed), [feed, 0.0]])
-    uu = np.concatenate([[np.nan, np.nan], u, [np.nan, np.nan]])
-    return t, a, kinds, feeds, uu
+    return _linked_pass(tips, axes, u, [above_first, first_clear], [last_clear, above_last],
+                        feed, plunge)
 
 
 def _lateral_pass_moves(tips, axes, u, clearance, side, feed, plunge):
@@ -145,14 +153,8 @@ def _lateral_pass_moves(tips, axes, u, clearance, side, feed, plunge):
     """
     first_side = tips[0] + clearance * side[0]
     last_side = tips[-1] + clearance * side[-1]
-    t = np.vstack([first_side + clearance * axes[0], first_side, tips, last_side,
-                   last_side + clearance * axes[-1]])
-    a = np.vstack([axes[0], axes[0], axes, axes[-1], axes[-1]])
-    n = len(tips)
-    kinds = ["rapid", "rapid", "approach"] + ["cut"] * (n - 1) + ["retract", "rapid"]
-    feeds = np.concatenate([[0.0, 0.0, plunge], np.full(n - 1, feed), [feed, 0.0]])
-    uu = np.concatenate([[np.nan, np.nan], u, [np.nan, np.nan]])
-    return t, a, kinds, feeds, uu
+    return _linked_pass(tips, axes, u, [first_side + clearance * axes[0], first_side],
+                        [last_side, last_side + clearance * axes[-1]], feed, plunge)
 
 
 def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol=0.005,
