@@ -589,8 +589,9 @@ def _plan_flank(raw, pts, rec, patch, params, notes, post_def, post, popts, timi
     except PostError as above:
         # the links from above do not fit the machine (a joint past its travel at the safe
         # height): enter and leave each pass from the tool side at cutting depth
-        toolpath, tp_report = plan_toolpath(patch, cutter, strategy,
-                                            **dict(common, link="lateral"))
+        from flankcam.toolpath.path import relink_lateral
+
+        toolpath = relink_lateral(toolpath, patch, params["clearance_mm"])
         try:
             text, facts = post_with_facts(toolpath, post_def, origin, popts,
                                           _program_name(rec.source))

@@ -157,6 +157,36 @@ def _lateral_pass_moves(tips, axes, u, clearance, side, feed, plunge):
                         [last_side, last_side + clearance * axes[-1]], feed, plunge)
 
 
+def relink_lateral(toolpath, patch, clearance):
+    """The same passes with lateral links (:func:`_lateral_pass_moves`) instead of links from
+    above: each pass's stations (its approach target to its last cut) are kept as they are,
+    only the rapids, approach and retract around them are rebuilt. Returns a ToolPath."""
+    kinds = toolpath.kinds
+    n = len(kinds)
+    segs = []
+    i = 0
+    while i < n:
+        if kinds[i] != "approach":
+            i += 1
+            continue
+        j = i
+        while j + 1 < n and kinds[j + 1] == "cut":
+            j += 1
+        tips, axes, u = toolpath.tips[i:j + 1], toolpath.axes[i:j + 1], toolpath.u[i:j + 1]
+        side = _perp_unit(patch.normal(np.clip(u, 0.0, 1.0), 0.5), axes)
+        feed = float(toolpath.feeds[i + 1]) if j > i else float(toolpath.feeds[i])
+        segs.append(_lateral_pass_moves(tips, axes, u, clearance, side, feed,
+                                        float(toolpath.feeds[i])))
+        i = j + 1
+    if not segs:
+        raise ToolpathError("the tool path has no pass to relink")
+    meta = dict(toolpath.meta, link="lateral", safe_z_mm=None)
+    return ToolPath(np.vstack([g[0] for g in segs]), np.vstack([g[1] for g in segs]),
+                    [k for g in segs for k in g[2]], np.concatenate([g[3] for g in segs]),
+                    toolpath.cutter, toolpath.rpm, np.concatenate([g[4] for g in segs]),
+                    toolpath.strategy, meta)
+
+
 def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol=0.005,
                   overtravel=None, tip_offset=0.0, stepdown=None, stock=0.0, passes=1,
                   feed=1000.0, plunge_feed=None, rpm=10000.0, safe_z=None, clearance=5.0,
