@@ -705,24 +705,25 @@ def link_moves(motion, points, clearance, gouge_tol):
     blocks = np.asarray(motion.meta.get("blocks", np.arange(len(motion))))
     kinds = list(motion.kinds)
     axial = np.zeros(len(motion), bool)
-    rapid_block = {int(b): kinds[int(np.flatnonzero(blocks == b)[-1])] == "rapid"
-                   for b in np.unique(blocks)}
-    for b in np.unique(blocks[1:]):
-        idx = np.flatnonzero(blocks == b)
-        i0 = idx[0] - 1
-        d = motion.tips[idx[-1]] - motion.tips[i0]
+    # the dense stations of one block are consecutive (blocks never decrease): its slice
+    first = np.r_[0, np.flatnonzero(np.diff(blocks)) + 1]
+    last = np.r_[first[1:] - 1, len(blocks) - 1]
+    rapid_block = [kinds[j] == "rapid" for j in last]
+    for k in range(1, len(first)):
+        i0, j = first[k] - 1, last[k]
+        d = motion.tips[j] - motion.tips[i0]
         a = motion.axes[i0]
         # the axis unchanged to the program's precision (4 decimals: ~1e-6)
-        same_axis = float(np.max(np.abs(motion.axes[idx[-1]] - a))) < 1e-5
-        if kinds[idx[-1]] != "rapid":
+        same_axis = float(np.max(np.abs(motion.axes[j] - a))) < 1e-5
+        if not rapid_block[k]:
             # a feed move next to a rapid that keeps the axis: the approach into the cut or
             # the retract out of it (down the axis, or in along the tool-side normal)
-            if same_axis and (rapid_block.get(int(b) - 1) or rapid_block.get(int(b) + 1)):
-                axial[idx] = True
+            if same_axis and (rapid_block[k - 1] or (k + 1 < len(first) and rapid_block[k + 1])):
+                axial[first[k]:j + 1] = True
             continue
         off_axis = float(np.linalg.norm(d - (d @ a) * a))
         if same_axis and off_axis < 2e-3:
-            axial[idx] = True
+            axial[first[k]:j + 1] = True
     relabel = tuple("approach" if axial[i] else k for i, k in enumerate(kinds))
     tp = ToolPath(motion.tips, motion.axes, relabel, motion.feeds, motion.cutter)
     points = np.asarray(points, dtype=np.float64)
