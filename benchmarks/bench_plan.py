@@ -32,7 +32,7 @@ sys.path.insert(0, str(ROOT))
 
 from make_samples import add_outliers, profile_scan, twisted_wall, write_xyz  # noqa: E402
 
-from flankcam import pipeline  # noqa: E402
+from flankcam import plan as planning  # noqa: E402
 
 
 def cli(args, cwd):
@@ -45,9 +45,9 @@ def cli(args, cwd):
 def stage_times(cloud, extra):
     """One in-process plan + write: the seconds per stage."""
     t0 = time.perf_counter()
-    result = pipeline.plan(cloud, 6.0, **extra)
+    result = planning.plan(cloud, tool_radius=6.0, **extra)
     t1 = time.perf_counter()
-    pipeline.write_plan(result, pipeline.output_paths(cloud, pipeline.DEFAULT_POST))
+    planning.write_plan(result, planning.output_paths(cloud, planning.DEFAULT_POST))
     t2 = time.perf_counter()
     times = {k[:-2]: v for k, v in result.timings.items() if k != "total_s"}
     times["report+write"] = t2 - t1
@@ -72,7 +72,7 @@ def bench_file(path, repeat, cli_extra=(), lib_extra=None):
     first_prog = (folder / f"{path.stem}.ngc").read_bytes()
     report = json.loads(first_json)
     result, times = stage_times(path, lib_extra or {})
-    dt, vproc = cli(["verify", f"{path.stem}.ngc", "--post", pipeline.DEFAULT_POST,
+    dt, vproc = cli(["verify", f"{path.stem}.ngc", "--post", planning.DEFAULT_POST,
                      "--surface", f"{path.stem}.surface.json", "--tool-radius", "6", "--json"],
                     folder)
     ver = json.loads(vproc.stdout)

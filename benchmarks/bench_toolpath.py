@@ -134,7 +134,7 @@ def machine_motion():
     import tempfile
     from pathlib import Path
 
-    from flankcam.pipeline import default_origin, plan
+    from flankcam.plan import default_origin, plan
     from flankcam.post import parse_program, post_program
     from flankcam.toolpath.deviation import envelope_deviation, swept_distance
 
@@ -177,7 +177,7 @@ def machine_motion():
         u, v = np.meshgrid(np.linspace(0, 1, 241), np.linspace(0, 1, 41), indexing="ij")
         true = surface(u.ravel(), v.ravel())
         for label, lin_tol in (("unrefined blocks", 1e3), ("refined (lin_tol 0.002)", 0.002)):
-            r = plan(scan, 6.0, flute_length=42.0, tool_length=62.0, compare=False,
+            r = plan(scan, tool_radius=6.0, flute_length=42.0, tool_length=62.0, compare=False,
                      post_options={"lin_tol": lin_tol})
             parsed = parse_program(r.program, "linuxcnc-xyzac-trt", cutter=r.toolpath.cutter)
             gc = -min(0.0, float(swept_distance(true, parsed.toolpath).min()))
@@ -189,7 +189,7 @@ def machine_motion():
         for height, flute in ((38.0, 45.0), (40.0, 45.0), (44.0, 48.0)):
             scan = Path(tmp) / f"blade{height:g}.xyz"
             make_samples.blade_scan(scan, height)
-            r = plan(scan, 6.0, flute_length=flute, compare=False)
+            r = plan(scan, tool_radius=6.0, flute_length=flute, compare=False)
             links = r.report["machining"]["links"]
             lateral = any(n.startswith("links from the tool side") for n in r.report["notes"])
             print(f"  blade {height:g} mm tall, flute {flute:g}: exit {r.exit_code}, overcut "

@@ -15,11 +15,17 @@ from pathlib import Path
 
 from flankcam import __version__
 from flankcam.errors import FlankcamError, UsageError
+from flankcam.model import RECOGNITION_METHODS
+from flankcam.plan.options import DEFAULT_UNDERCUT_TOL
 
 UNITS_NOTE = "All lengths are millimetres (mm), feeds mm/min."
 
+#: Exit code of an internal error (a bug), as an uncaught Python exception exits.
+EXIT_INTERNAL = 1
+
 EXIT_CODES = """exit codes:
   0    success
+  1    internal error: a bug in flankcam (--debug shows the traceback; please report it)
   2    usage or input error (bad option, unreadable or malformed file, unwritable output)
   3    a stage could not complete (too few points left after filtering, fit failure)
   130  interrupted (Ctrl-C)"""
@@ -39,6 +45,11 @@ def _positive_float(name):
         return value
 
     return parse
+
+
+def _warner(command):
+    """A ``warn`` callable printing ``flankcam COMMAND: warning: …`` on stderr."""
+    return lambda line: print(f"flankcam {command}: warning: {line}", file=sys.stderr)
 
 
 def _emit(args, text):
@@ -98,7 +109,7 @@ def _run_filter(args):
     from flankcam.atomic import check_output_path
     from flankcam.errors import OutputError
     from flankcam.io import SUPPORTED_WRITE, read_cloud, write_cloud
-    from flankcam.recognize.filtering import filter_cloud
+    from flankcam.recognize.filtering import screen_and_filter
 
     if Path(args.output).suffix.lower() not in SUPPORTED_WRITE:
         raise OutputError(
@@ -108,21 +119,9 @@ def _run_filter(args):
     if args.json:
         check_output_path(args.json, [args.cloud, args.output])
     cloud = read_cloud(args.cloud, sample=args.sample, seed=args.seed)
-    from flankcam.plausibility import check_spread, pieces_warning, scale_warning
-
-    check_spread(cloud)
-    if warning := scale_warning(cloud):
-        print(f"flankcam filter: warning: {warning}", file=sys.stderr)
-    result = filter_cloud(
-        cloud,
-        accuracy=args.accuracy,
-        noise_multiple=args.noise_multiple,
-        radius=args.radius,
-        seed=args.seed,
-        progress=not args.quiet,
-    )
-    if warning := pieces_warning(result):
-        print(f"flankcam filter: warning: {warning}", file=sys.stderr)
+    result = screen_and_filter(cloud, accuracy=args.accuracy, noise_multiple=args.noise_multiple,
+                               radius=args.radius, seed=args.seed, progress=not args.quiet,
+                               warn=_warner("filter"))
     report = result.to_dict()
     report["input"] = str(args.cloud)
     report["output"] = str(args.output)
@@ -247,7 +246,6 @@ def _positive_int(name):
     return parse
 
 
-RECOGNIZE_METHODS = ("auto", "profiles", "unorganised", "delaunay", "hull")  # = recognition.METHODS
 
 
 def _add_recognize(sub):
@@ -269,7 +267,7 @@ def _add_recognize(sub):
     p.add_argument("--rules", type=_positive_int("--rules"), metavar="N",
                    help="print N rules in the paper's Fig. 4 style")
     p.add_argument("--mesh", metavar="OUT.stl|.ply", help="write the rebuilt surface (trimesh)")
-    p.add_argument("--method", choices=RECOGNIZE_METHODS, default="auto",
+    p.add_argument("--method", choices=RECOGNITION_METHODS, default="auto",
                    help="profiles (scan profiles, any orientation), unorganised, delaunay "
                    "(paper §4.1) or hull (paper §4.2); auto (default) picks the general ones")
     p.add_argument("--viewpoint", type=_viewpoint, metavar="X,Y,Z",
@@ -285,6 +283,7 @@ def _add_recognize(sub):
 def _run_recognize(args):
     from flankcam.atomic import check_output_path
     from flankcam.io import read_cloud
+    from flankcam.recognize.filtering import screen_and_filter
     from flankcam.recognize.output import (
         format_rules,
         format_summary,
@@ -301,21 +300,13 @@ def _run_recognize(args):
         if not args.mesh.lower().endswith((".stl", ".ply")):
             raise UsageError(f"--mesh must end in .stl or .ply, got {args.mesh!r}")
     cloud = read_cloud(args.cloud, sample=args.sample, seed=args.seed)
-    from flankcam.plausibility import check_spread, pieces_warning, scale_warning
-
-    check_spread(cloud)
-    if warning := scale_warning(cloud):
-        print(f"flankcam recognize: warning: {warning}", file=sys.stderr)
     filter_line = None
     meta = {}
-    if not args.no_filter:
-        from flankcam.recognize.filtering import filter_cloud
-
-        n_in = len(cloud)
-        result = filter_cloud(cloud, accuracy=args.accuracy, seed=args.seed,
-                              progress=not args.quiet)
-        if warning := pieces_warning(result):
-            print(f"flankcam recognize: warning: {warning}", file=sys.stderr)
+    n_in = len(cloud)
+    result = screen_and_filter(cloud, use_filter=not args.no_filter, accuracy=args.accuracy,
+                               seed=args.seed, progress=not args.quiet,
+                               warn=_warner("recognize"))
+    if result is not None:
         cloud = result.cloud
         meta["filter"] = result.to_dict()
         filter_line = (f"filter       {n_in} -> {len(cloud)} points (sphere radius "
@@ -346,6 +337,7 @@ def _run_recognize(args):
 
 PLAN_EXIT_CODES = """exit codes:
   0    planned (or verified) within the tolerances (overcut and undercut)
+  1    internal error: a bug in flankcam (--debug shows the traceback; please report it)
   2    usage or input error (bad option, unreadable or malformed file, unwritable output)
   3    a stage could not complete (too few points after filtering, fit or positioning failure)
   4    planned (files written) but the overcut or the undercut exceeds its tolerance; the
@@ -389,19 +381,68 @@ def _plan_point(name):
     return parse
 
 
-# Choices spelled out so that building the parser (and --help) imports no library module;
-# tests/test_plan.py checks them against flankcam.toolpath.STRATEGIES and flankcam.pipeline.
-PLAN_STRATEGIES = ("auto", "developable", "spo", "dpo", "rails", "optimized")
-PLAN_DEFAULT_POST = "linuxcnc-xyzac-trt"
-PLAN_FALLBACKS = ("3axis",)
-PLAN_DEFAULT_UNDERCUT_TOL = 0.2
-UNDERCUT_TOL_HELP = ("largest undercut (material left on the wall) allowed, mm (default 0.2: "
-                     "room for the measurement band the optimized strategy leaves; a path that "
-                     "misses the face fails; not moved by --stock, the last pass finishes)")
+def _option_type(flag, kind):
+    """The argparse reading of a :class:`~flankcam.plan.options.PlanOptions` field's kind."""
+    return {"positive": _positive_float(flag), "nonneg": _plan_nonneg(flag),
+            "count": _positive_int(flag), "int": int, "point": _plan_point(flag),
+            "turn": _fixture_turn, "text": str}[kind]
+
+
+def add_options(parser, cls):
+    """One argument per field of an options dataclass (its ``metadata["cli"]``), in its groups;
+    the defaults are the fields' own."""
+    from flankcam.plan.options import cli_fields
+
+    groups = {}
+    for name, default, cli in cli_fields(cls):
+        group = parser
+        if cli["group"]:
+            if cli["group"] not in groups:
+                groups[cli["group"]] = parser.add_argument_group(cli["group"])
+            group = groups[cli["group"]]
+        kind = cli["kind"]
+        kw = {"dest": name, "help": cli["help"], "default": default}
+        if kind == "switch":
+            kw["action"] = "store_true"
+        elif kind == "off":
+            kw["action"] = "store_false"
+        elif kind == "stamp":
+            kw.update(action="store_const", const="now")
+        elif kind == "on-off":
+            kw["choices"] = ("on", "off")
+        elif kind == "choice":
+            kw["choices"] = cli["choices"]
+        else:
+            kw["type"] = _option_type(cli["flag"], kind)
+        if cli["metavar"]:
+            kw["metavar"] = cli["metavar"]
+        if cli.get("required"):
+            kw["required"] = True
+            del kw["default"]
+        group.add_argument(cli["flag"], **kw)
+
+
+def options_from_args(args):
+    """The :class:`~flankcam.plan.options.PlanOptions` of parsed ``plan`` arguments (checked:
+    a bad combination is a UsageError)."""
+    import datetime
+
+    from flankcam.plan.options import PlanOptions, PostOptions, cli_fields
+
+    post = {name: getattr(args, name) for name, _d, _c in cli_fields(PostOptions)}
+    values = {name: getattr(args, name) for name, _d, _c in cli_fields(PlanOptions)
+              if name not in post}
+    if post["tcp"] is not None:
+        post["tcp"] = post["tcp"] == "on"
+    if post["stamp"] == "now":
+        now = datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0)
+        post["stamp"] = now.strftime("%Y-%m-%dT%H:%M:%SZ")
+    return PlanOptions(**values, post_options=PostOptions(**post))
 
 
 def _add_plan(sub):
-    DEFAULT_POST, FALLBACKS, STRATEGIES = PLAN_DEFAULT_POST, PLAN_FALLBACKS, PLAN_STRATEGIES
+    from flankcam.plan.options import PlanOptions
+
     p = sub.add_parser(
         "plan",
         help="scan to 5-axis flank-milling program + overcut report, in one command",
@@ -416,111 +457,13 @@ def _add_plan(sub):
     )
     _one_line_errors(p)
     p.add_argument("cloud", help="raw scan (.xyz .txt .asc .csv .pts .ply .pcd .stl .obj)")
-    p.add_argument("--tool-radius", type=_positive_float("--tool-radius"), required=True,
-                   metavar="R", help="cutter radius R, mm")
-    p.add_argument("--flute-length", type=_positive_float("--flute-length"), metavar="L",
-                   help="cutting length, mm (default: just long enough for the longest rule)")
-    p.add_argument("--tool-length", type=_positive_float("--tool-length"), metavar="G",
-                   help="gauge length tip to spindle, mm (default flute + 2R + 20)")
-    p.add_argument("--strategy", choices=STRATEGIES, default="auto",
-                   help="positioning (default auto: developable offset or optimized)")
-    p.add_argument("--post", default=DEFAULT_POST, metavar="NAME|FILE",
-                   help=f"post-processor (default {DEFAULT_POST}; `flankcam posts` lists them)")
     p.add_argument("-o", "--output", metavar="PROGRAM", help="program file (default: next to "
                    "the cloud, extension by the post's dialect)")
     p.add_argument("--cl", metavar="OUT.apt", help="also write the CL path as APT CLDATA")
     p.add_argument("--report-dir", metavar="DIR", help="folder of the report files, created "
                    "if missing (default: the cloud's folder)")
-    p.add_argument("--overcut-tol", type=_plan_nonneg("--overcut-tol"), default=0.01,
-                   metavar="T", help="largest overcut allowed, mm (default 0.01)")
-    p.add_argument("--undercut-tol", type=_plan_nonneg("--undercut-tol"),
-                   default=PLAN_DEFAULT_UNDERCUT_TOL,
-                   metavar="U", help=UNDERCUT_TOL_HELP)
-    p.add_argument("--chord-tol", type=_positive_float("--chord-tol"), default=0.005,
-                   metavar="T", help="interpolation (chord) tolerance, mm (default 0.005)")
-    p.add_argument("--confidence", type=_positive_float("--confidence"), default=0.95,
-                   metavar="C", help="level of the per-rule regression intervals (default 0.95)")
-    p.add_argument("--viewpoint", type=_viewpoint, metavar="X,Y,Z",
-                   help="a point on the tool side, mm (default: normals, the +Z view, else the "
-                   "side is assumed and reported)")
-    p.add_argument("--feed", type=_positive_float("--feed"), default=1000.0, metavar="F",
-                   help="cutting feed, mm/min (default 1000)")
-    p.add_argument("--rpm", type=_positive_float("--rpm"), default=10000.0, metavar="S",
-                   help="spindle speed, rev/min (default 10000)")
-    p.add_argument("--fixture-turn", type=_fixture_turn, metavar="AXIS,DEG",
-                   help="plan for the part fixtured turned DEG degrees about the machine's X or "
-                   "Y axis (through the bottom centre of the scan), e.g. Y,15: the way out of a "
-                   "path near the C axis that the report suggests")
-    p.add_argument("--stepdown", type=_positive_float("--stepdown"), metavar="D",
-                   help="axial depth per level, mm (needed when a rule is longer than the flute)")
-    p.add_argument("--stock", type=_plan_nonneg("--stock"), default=0.0, metavar="S",
-                   help="radial stock removed in --passes passes, mm (default 0)")
-    p.add_argument("--passes", type=_positive_int("--passes"), default=1, metavar="N",
-                   help="radial passes, the last the finish pass (default 1)")
-    p.add_argument("--origin", type=_plan_point("--origin"), metavar="X,Y,Z",
-                   help="cloud point that becomes program zero, mm (default: bottom centre of "
-                   "the face)")
-    p.add_argument("--clearance", type=_positive_float("--clearance"), default=5.0, metavar="C",
-                   help="approach/retract distance and height above the face, mm (default 5)")
-    p.add_argument("--no-compare", action="store_true",
-                   help="skip the strategy comparison table (faster)")
-    p.add_argument("--fallback", choices=FALLBACKS,
-                   help="3axis: a ball-end 3-axis finishing path when the face is not ruled")
-    p.add_argument("--ball-radius", type=_positive_float("--ball-radius"), metavar="R",
-                   help="--fallback 3axis: ball radius, mm (default --tool-radius)")
-    p.add_argument("--stepover", type=_positive_float("--stepover"), metavar="S",
-                   help="--fallback 3axis: distance between passes, mm (default ball radius / 4)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
-    g = p.add_argument_group("post flags")
-    g.add_argument("--tcp", choices=("on", "off"), help="TCP on/off (default: the post's)")
-    g.add_argument("--lin-tol", type=_positive_float("--lin-tol"), metavar="T",
-                   help="largest distance of the controller's motion from the planned one, at the "
-                        "tip and the flute end, mm (default 0.002; blocks are split until it "
-                        "holds)")
-    g.add_argument("--inches", action="store_true", help="program in inches (angles unscaled)")
-    g.add_argument("--precision", type=int, metavar="N", help="decimals of lengths (0-8)")
-    g.add_argument("--line-numbers", action="store_true", help="N words")
-    g.add_argument("--modal", action="store_true", help="suppress repeated words")
-    g.add_argument("--no-comments", action="store_true", help="no comments in the program")
-    g.add_argument("--stamp", action="store_true",
-                   help="write the UTC date and time in the program header (off by default, so "
-                   "the same input gives a byte-identical program)")
-    g.add_argument("--program-name", metavar="NAME", help="program name (default: cloud name)")
-    f = p.add_argument_group("filter and recognition")
-    f.add_argument("--no-filter", action="store_true", help="skip the §3 filter")
-    f.add_argument("--accuracy", type=_positive_float("--accuracy"), metavar="P",
-                   help="filter: digitiser accuracy p, mm (default: estimated)")
-    f.add_argument("--method", choices=RECOGNIZE_METHODS, default="auto",
-                   help="recognition method")
-    f.add_argument("--sample", type=int, default=None, metavar="N",
-                   help="for .stl/.obj meshes: sample N points on the surface")
-    f.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-
-
-def _plan_post_options(args):
-    opts = {}
-    if args.stamp:
-        import datetime
-
-        now = datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0)
-        opts["stamp"] = now.strftime("%Y-%m-%dT%H:%M:%SZ")
-    if args.tcp is not None:
-        opts["tcp"] = args.tcp == "on"
-    if args.lin_tol is not None:
-        opts["lin_tol"] = args.lin_tol
-    if args.inches:
-        opts["inches"] = True
-    if args.precision is not None:
-        opts["precision"] = args.precision
-    if args.line_numbers:
-        opts["line_numbers"] = True
-    if args.modal:
-        opts["modal"] = True
-    if args.no_comments:
-        opts["comments"] = False
-    if args.program_name is not None:
-        opts["program_name"] = args.program_name
-    return opts
+    add_options(p, PlanOptions)
 
 
 def _report_folders_to_create(folder):
@@ -581,7 +524,7 @@ def _remove_created(files, folders):
 
 
 def _run_plan(args):
-    from flankcam.pipeline import (
+    from flankcam.plan import (
         check_outputs,
         format_plan_summary,
         output_paths,
@@ -590,9 +533,8 @@ def _run_plan(args):
         write_plan,
     )
 
+    options = options_from_args(args)
     new_folders = _report_folders_to_create(args.report_dir) if args.report_dir else []
-    if (args.ball_radius or args.stepover) and args.fallback != "3axis":
-        raise UsageError("--ball-radius and --stepover need --fallback 3axis")
     paths = output_paths(args.cloud, args.post, args.output, args.report_dir, args.cl)
     # the files of a folder still to be created cannot exist, nor overwrite the input; they
     # may still collide with another output (`-o DIR/NAME.report.json`)
@@ -605,18 +547,8 @@ def _run_plan(args):
             raise UsageError(f"{p}: used for both the {seen[r]} and the {k} output")
         seen.setdefault(r, k)
     result = plan(
-        args.cloud, args.tool_radius, flute_length=args.flute_length,
-        tool_length=args.tool_length, strategy=args.strategy, post=args.post,
-        overcut_tol=args.overcut_tol, undercut_tol=args.undercut_tol,
-        chord_tol=args.chord_tol, confidence=args.confidence,
-        viewpoint=args.viewpoint, feed=args.feed, rpm=args.rpm, stepdown=args.stepdown,
-        stock=args.stock, passes=args.passes, origin=args.origin, clearance=args.clearance,
-        use_filter=not args.no_filter, accuracy=args.accuracy, method=args.method,
-        sample=args.sample, seed=args.seed, compare=not args.no_compare,
-        fallback=args.fallback, ball_radius=args.ball_radius, stepover=args.stepover,
-        fixture_turn=args.fixture_turn,
-        warn=lambda line: print(f"flankcam plan: warning: {line}", file=sys.stderr),
-        post_options=_plan_post_options(args),
+        args.cloud, options,
+        warn=_warner("plan"),
         progress=not (args.quiet or args.json) and sys.stderr.isatty(),
     )
     # the report folder is created only now, once there is something to write into it
@@ -658,7 +590,7 @@ def _add_verify(sub):
     p.add_argument("--overcut-tol", type=_plan_nonneg("--overcut-tol"), default=0.01,
                    metavar="T", help="largest overcut allowed, mm (default 0.01)")
     p.add_argument("--undercut-tol", type=_plan_nonneg("--undercut-tol"),
-                   default=PLAN_DEFAULT_UNDERCUT_TOL, metavar="U",
+                   default=DEFAULT_UNDERCUT_TOL, metavar="U",
                    help="largest undercut (material left on the wall) allowed, mm (default 0.2, "
                    "as plan)")
     p.add_argument("--origin", type=_plan_point("--origin"), metavar="X,Y,Z",
@@ -668,7 +600,7 @@ def _add_verify(sub):
 
 
 def _run_verify(args):
-    from flankcam.pipeline import format_verify_summary, verify
+    from flankcam.plan import format_verify_summary, verify
 
     result = verify(args.program, args.post, args.surface, args.tool_radius,
                     flute_length=args.flute_length, tool_length=args.tool_length,
@@ -771,11 +703,12 @@ def main(argv=None):
             raise
         print(f"flankcam {args.command}: error: out of memory", file=sys.stderr)
         return 3
-    except ValueError as exc:  # a library check on a user value that the CLI did not catch
+    except Exception as exc:  # not an error a user can cause: a bug, and shown as one
         if args.debug:
             raise
-        print(f"flankcam {args.command}: error: {exc}", file=sys.stderr)
-        return UsageError.exit_code
+        print(f"flankcam {args.command}: internal error (a bug in flankcam {__version__}; "
+              f"--debug shows the traceback): {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 if __name__ == "__main__":

@@ -17,6 +17,11 @@ from math import comb
 
 import numpy as np
 
+#: The cutter positioning strategies of the toolpath stage (docs/toolpath.md).
+STRATEGIES = ("developable", "spo", "dpo", "rails", "optimized")
+#: The recognition methods (``auto`` picks the general ones; docs/recognition.md).
+RECOGNITION_METHODS = ("auto", "profiles", "unorganised", "delaunay", "hull")
+
 
 def _frozen_array(a, shape_tail=None, name="array", dtype=np.float64):
     arr = np.array(a, dtype=dtype, copy=True)

@@ -6,6 +6,7 @@ redrawing one line belong on a screen, and stderr then holds only warnings and e
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 
@@ -73,3 +74,15 @@ class Progress:
 class NullProgress(Progress):
     def __init__(self, *args, **kwargs):
         super().__init__("", 1, enabled=False)
+
+
+@contextlib.contextmanager
+def stage(label, enabled):
+    """A one-step bar around a stage that reports no progress of its own: drawn at the start,
+    full when the stage ends."""
+    bar = Progress(label, 1, enabled=enabled)
+    bar.update(0)
+    try:
+        yield bar
+    finally:
+        bar.close()

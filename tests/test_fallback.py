@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 from clirun import run_in
 
-from flankcam import fallback, pipeline
+from flankcam import plan as planning
 from flankcam.errors import MissingDependencyError
 from flankcam.model import Cutter
 from flankcam.post import linuxcnc as lc
+from flankcam.toolpath import three_axis
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "samples"))
@@ -42,7 +43,7 @@ def dome_dir(tmp_path_factory):
 
 def test_not_ruled_face_is_refused_with_its_own_exit_code(dome_dir, capsys):
     code, out, err = run_in(dome_dir, ["plan", "dome.xyz", "--tool-radius", "3"], capsys)
-    assert code == pipeline.EXIT_NOT_RULED == 5
+    assert code == planning.EXIT_NOT_RULED == 5
     lines = err.strip().splitlines()
     assert len(lines) == 1 and "not a ruled surface" in lines[0]
     assert "--fallback 3axis" in lines[0]
@@ -56,7 +57,7 @@ def test_fallback_3axis_plans_a_ball_end_path(dome_dir, capsys):
     argv = ["plan", "dome.xyz", "--tool-radius", "3", "--fallback", "3axis", "--stepover", "2",
             "--json"]
     code, out, err = run_in(dome_dir, argv, capsys)
-    assert code == pipeline.EXIT_OUT_OF_TOLERANCE and json.loads(out)["within_tolerance"] is False
+    assert code == planning.EXIT_OUT_OF_TOLERANCE and json.loads(out)["within_tolerance"] is False
     code, out, err = run_in(dome_dir, argv + ["--undercut-tol", "0.4"], capsys)
     assert code == 0, err
     s = json.loads(out)
@@ -90,14 +91,14 @@ def test_plane_mesh_and_ball_deviation_are_exact():
     rng = np.random.default_rng(0)
     pts = np.column_stack([rng.uniform(0, 30, 2000), rng.uniform(0, 20, 2000),
                            np.full(2000, 2.0)])
-    v, f, shape = fallback.height_field_mesh(pts, 1e-3, spacing=1.0)
+    v, f, shape = three_axis.height_field_mesh(pts, 1e-3, spacing=1.0)
     assert np.allclose(v[:, 2], 2.0, atol=1e-6)
-    lines = fallback.drop_lines(v, f, 2.0, 1.0, 0.5, 10.0)
+    lines = three_axis.drop_lines(v, f, 2.0, 1.0, 0.5, 10.0)
     assert all(np.allclose(cl[:, 2], 2.0, atol=1e-6) for cl in lines)
-    lines = [fallback.thin_line(cl, 0.005) for cl in lines]
+    lines = [three_axis.thin_line(cl, 0.005) for cl in lines]
     assert all(len(cl) == 2 for cl in lines)  # a straight line needs its two ends only
-    tp = fallback.build_toolpath(lines, Cutter(2.0, 10.0), 800.0, 9000.0, 10.0, 5.0)
-    dev = fallback.ball_deviation(v, shape, tp, 2.0, spacing=0.02)
+    tp = three_axis.build_toolpath(lines, Cutter(2.0, 10.0), 800.0, 9000.0, 10.0, 5.0)
+    dev = three_axis.ball_deviation(v, shape, tp, 2.0, spacing=0.02)
     assert dev.max_overcut < 1e-9
     ys = np.array([cl[0, 1] for cl in lines])
     s = float(np.diff(ys).mean())
@@ -109,7 +110,7 @@ def test_plane_mesh_and_ball_deviation_are_exact():
 def test_thin_line_keeps_the_points_a_chord_would_miss():
     x = np.linspace(0, 10, 101)
     cl = np.column_stack([x, np.zeros_like(x), 0.01 * (x - 5) ** 2])
-    kept = fallback.thin_line(cl, 0.005)
+    kept = three_axis.thin_line(cl, 0.005)
     assert 2 < len(kept) < len(cl)
     # every dropped point lies within the tolerance of the polyline of the kept points
     from scipy.interpolate import interp1d
@@ -122,7 +123,7 @@ def test_missing_opencamlib_is_a_clear_error(monkeypatch):
     monkeypatch.setitem(sys.modules, "opencamlib", None)
     monkeypatch.setitem(sys.modules, "ocl", None)
     with pytest.raises(MissingDependencyError, match="opencamlib"):
-        fallback._ocl()
+        three_axis.load_opencamlib("--fallback 3axis")
 
 
 def test_fallback_side_comes_from_the_cloud_not_from_a_ruled_fit(tmp_path, capsys):
@@ -139,7 +140,7 @@ def test_fallback_side_comes_from_the_cloud_not_from_a_ruled_fit(tmp_path, capsy
     write_xyz(tmp_path / "cap.xyz", pts, ["sphere R 25 mm over a disc of radius 18 mm"])
     argv = ["plan", "cap.xyz", "--tool-radius", "3", "--fallback", "3axis", "--json"]
     code, out, err = run_in(tmp_path, argv, capsys)
-    assert code in (pipeline.EXIT_OK, pipeline.EXIT_OUT_OF_TOLERANCE), err
+    assert code in (planning.EXIT_OK, planning.EXIT_OUT_OF_TOLERANCE), err
     assert json.loads(out)["max_overcut_mm"] <= 0.01
     assert (tmp_path / "cap.ngc").exists()
 

@@ -16,7 +16,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from test_post import cutter
 
 from flankcam.errors import PostError
-from flankcam.pipeline import link_moves
+from flankcam.plan import link_moves
 from flankcam.post import Kinematics, load_post, parse_post, parse_program, post_program
 from flankcam.post.interpolation import block_poses
 
@@ -151,7 +151,7 @@ def test_a_path_near_the_c_axis_gets_a_setup_that_keeps_it_away():
     every axis ≥ 10° from C (checked with scipy's rotation, not flankcam's), and a path far
     from C gets no suggestion."""
     from flankcam.model import ToolPath
-    from flankcam.pipeline import pole_way_out
+    from flankcam.plan import pole_way_out
 
     phi = np.radians(np.linspace(-15.0, 15.0, 31))
     lean = np.radians(1.0)
@@ -178,7 +178,7 @@ def test_a_retract_in_machine_z_never_moves_down():
     safe_z (joint Z 100) was 'retracted' by G53 G0 Z100 — down, 6 mm into the part. The
     retract now goes to the joint Z it starts from when that is higher."""
     from flankcam.model import Cutter
-    from flankcam.pipeline import default_origin
+    from flankcam.plan import default_origin
     from flankcam.toolpath import envelope_deviation, shapes
     from flankcam.toolpath.path import plan_toolpath
 

@@ -188,11 +188,11 @@ def pole_plan(tmp_path_factory):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "samples"))
     import make_samples
 
-    from flankcam.pipeline import plan
+    from flankcam.plan import plan
 
     scan = tmp_path_factory.mktemp("pole") / "pole.xyz"
     make_samples.pole_wall_scan(scan)
-    result = plan(scan, 6.0, flute_length=42.0, tool_length=62.0, compare=False)
+    result = plan(scan, tool_radius=6.0, flute_length=42.0, tool_length=62.0, compare=False)
     rec = lc.record_motion(result.program, timeout=120.0)
     return result, rec
 
@@ -259,7 +259,7 @@ def test_flankcam_motion_model_agrees_with_the_recorded_motion(pole_plan):
 def test_deviation_of_the_recorded_motion_agrees_with_the_report(pole_plan):
     """The report's max overcut / undercut, against the brute-force swept cylinder over the
     recorded servo samples (from the first block flankcam measures on), within 2 µm."""
-    from flankcam.pipeline import DEVIATION_SAMPLES
+    from flankcam.plan import DEVIATION_SAMPLES
     from flankcam.post import load_post, parse_program
 
     result, rec = pole_plan

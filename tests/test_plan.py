@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 from clirun import run_in
 
-from flankcam import pipeline
+from flankcam import plan as planning
 from flankcam.cli import main
+from flankcam.errors import UsageError
 from flankcam.post import linuxcnc as lc
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,9 +41,9 @@ def planned(tmp_path_factory):
         old = os.getcwd()
         os.chdir(folder)
         try:
-            result = pipeline.plan(name, 6.0)
-            paths = pipeline.output_paths(name, pipeline.DEFAULT_POST)
-            pipeline.write_plan(result, paths)
+            result = planning.plan(name, tool_radius=6.0)
+            paths = planning.output_paths(name, planning.DEFAULT_POST)
+            planning.write_plan(result, paths)
         finally:
             os.chdir(old)
         out[src.stem] = (folder, result)
@@ -217,14 +218,14 @@ def test_cli_plan_is_byte_identical_to_the_library_run(planned, tmp_path, capsys
 def test_failed_write_leaves_no_program(planned, tmp_path, monkeypatch):
     _, result = planned["twisted_wall"]
     copy_sample(tmp_path, "twisted_wall.xyz")
-    paths = pipeline.output_paths(tmp_path / "twisted_wall.xyz", pipeline.DEFAULT_POST)
+    paths = planning.output_paths(tmp_path / "twisted_wall.xyz", planning.DEFAULT_POST)
 
     def broken(*_a, **_k):
         raise OSError("disk full")
 
-    monkeypatch.setattr("flankcam.report.render_html", broken)
+    monkeypatch.setattr("flankcam.plan.outputs.render_html", broken)
     with pytest.raises(OSError):
-        pipeline.write_plan(result, paths)
+        planning.write_plan(result, paths)
     assert not paths["program"].exists()
     assert not list(tmp_path.glob(".*.tmp"))
 
@@ -238,7 +239,7 @@ def test_out_of_tolerance_other_post_report_dir_and_cl(tmp_path, capsys):
         "plan", "drafted_cone.xyz", "--tool-radius", "6", "--overcut-tol", "0.001",
         "--post", "fanuc-30i-ac-trt", "--report-dir", "rep", "--cl", "cone.apt",
         "--no-compare", "--json"], capsys)
-    assert code == pipeline.EXIT_OUT_OF_TOLERANCE == 4, err
+    assert code == planning.EXIT_OUT_OF_TOLERANCE == 4, err
     s = json.loads(out)
     assert s["within_tolerance"] is False and s["max_overcut_mm"] > 0.001
     assert (tmp_path / "drafted_cone.nc").is_file()
@@ -285,13 +286,26 @@ def test_usage_and_input_errors_are_one_line_exit_2(tmp_path, capsys, argv, word
     assert not (tmp_path / "twisted_wall.ngc").exists()
 
 
-def test_cli_choices_match_the_library():
+def test_the_command_line_is_built_from_the_plan_options():
+    """No copied constant: the parser's defaults and choices are PlanOptions' own, and every
+    option it offers reaches the options (a changed flag changes exactly that field)."""
     from flankcam import cli
+    from flankcam.plan.options import PLAN_STRATEGIES, PlanOptions, PostOptions
     from flankcam.toolpath import STRATEGIES
 
-    assert cli.PLAN_STRATEGIES == ("auto",) + tuple(STRATEGIES)
-    assert cli.PLAN_DEFAULT_POST == pipeline.DEFAULT_POST
-    assert cli.PLAN_FALLBACKS == pipeline.FALLBACKS
+    parser = cli.build_parser()
+    base = ["plan", "scan.xyz", "--tool-radius", "6"]
+    assert cli.options_from_args(parser.parse_args(base)) == PlanOptions(tool_radius=6.0)
+    assert set(PLAN_STRATEGIES) == {"auto", *STRATEGIES}
+    changed = cli.options_from_args(parser.parse_args(
+        base + ["--strategy", "spo", "--no-compare", "--undercut-tol", "0.05", "--tcp", "off",
+                "--no-comments", "--fixture-turn", "y,10", "--origin=-5,0,1"]))
+    assert changed == PlanOptions(
+        tool_radius=6.0, strategy="spo", compare=False, undercut_tol=0.05,
+        fixture_turn=("Y", 10.0), origin=(-5.0, 0.0, 1.0),
+        post_options=PostOptions(tcp=False, comments=False))
+    with pytest.raises(SystemExit):
+        parser.parse_args(base + ["--strategy", "nearest"])
 
 
 def test_plan_says_when_the_cloud_looks_like_metres(tmp_path, capsys):
@@ -329,7 +343,7 @@ def test_stamp_puts_the_time_in_the_program_only(tmp_path, capsys):
 def test_bundled_samples_are_within_both_bounds_by_default(planned, stem):
     folder, result = planned[stem]
     r = report_of(folder, stem)
-    assert r["undercut_tol_mm"] == pipeline.DEFAULT_UNDERCUT_TOL == 0.2
+    assert r["undercut_tol_mm"] == planning.DEFAULT_UNDERCUT_TOL == 0.2
     assert r["parameters"]["undercut_tol_mm"] == 0.2
     d = r["deviation"]
     assert d["overcut_within_tolerance"] and d["undercut_within_tolerance"]
@@ -337,10 +351,19 @@ def test_bundled_samples_are_within_both_bounds_by_default(planned, stem):
     assert d["thickest_undercut"]["deviation_mm"] == r["max_undercut_mm"]
 
 
-def test_cli_default_undercut_tol_is_the_library_one():
-    from flankcam import cli
+def test_plan_options_refuse_bad_values_in_one_place():
+    from flankcam.plan.options import PlanOptions
 
-    assert cli.PLAN_DEFAULT_UNDERCUT_TOL == pipeline.DEFAULT_UNDERCUT_TOL
+    for bad, match in (({"tool_radius": 0}, "`tool_radius` must be > 0 mm"),
+                       ({"undercut_tol": -1.0}, r"`undercut_tol` must be a number in \[0, 1000\]"),
+                       ({"stepover": 1.0}, "--ball-radius and --stepover need --fallback 3axis"),
+                       ({"fallback": "3axis", "stepover": 13.0}, "must be ≤ the ball diameter"),
+                       ({"fixture_turn": ("Z", 10)}, "`fixture_turn` must be"),
+                       ({"confidence": 1.5}, r"`confidence` must be in \(0, 1\)"),
+                       ({"post_options": {"precison": 3}}, "unknown post option"),
+                       ({"post_options": {"precision": 9}}, r"--precision must be an integer")):
+        with pytest.raises(UsageError, match=match):
+            PlanOptions(**{"tool_radius": 6.0, **bad})
 
 
 def test_tight_undercut_tol_makes_the_twisted_wall_out_of_tolerance(planned, tmp_path, capsys):
@@ -352,7 +375,7 @@ def test_tight_undercut_tol_makes_the_twisted_wall_out_of_tolerance(planned, tmp
     argv = ["plan", "twisted_wall.xyz", "--tool-radius", "6", "--undercut-tol", "0.05",
             "--no-compare"]
     code, out, err = run_in(tmp_path, argv, capsys)
-    assert code == pipeline.EXIT_OUT_OF_TOLERANCE == 4, err
+    assert code == planning.EXIT_OUT_OF_TOLERANCE == 4, err
     assert "undercut beyond the tolerance" in out.splitlines()[0]
     r = report_of(tmp_path, "twisted_wall")
     assert r["undercut_tol_mm"] == 0.05 and r["within_tolerance"] is False
@@ -370,7 +393,7 @@ def test_tight_undercut_tol_makes_the_twisted_wall_out_of_tolerance(planned, tmp
     assert (tmp_path / "twisted_wall.ngc").is_file()  # planned: the files are written
     # same geometry as the default plan: only the verdict moved
     assert r["max_undercut_mm"] == report_of(folder, "twisted_wall")["max_undercut_mm"]
-    verify = ["verify", "twisted_wall.ngc", "--post", pipeline.DEFAULT_POST, "--surface",
+    verify = ["verify", "twisted_wall.ngc", "--post", planning.DEFAULT_POST, "--surface",
               "twisted_wall.surface.json", "--json"]
     code, out, _ = run_in(tmp_path, verify + ["--undercut-tol", "0.05"], capsys)
     assert code == 4 and json.loads(out)["within_tolerance"] is False
@@ -388,7 +411,7 @@ def test_stock_does_not_move_the_undercut_bound(tmp_path, capsys):
                                        "--json"], capsys)
     assert code == 0, err
     s = json.loads(out)
-    assert s["max_undercut_mm"] < 0.01 and s["undercut_tol_mm"] == pipeline.DEFAULT_UNDERCUT_TOL
+    assert s["max_undercut_mm"] < 0.01 and s["undercut_tol_mm"] == planning.DEFAULT_UNDERCUT_TOL
     r = report_of(tmp_path, "drafted_cone")
     assert [p["radial_offset_mm"] for p in r["machining"]["passes"]] == [0.25, 0.0]
 
@@ -426,7 +449,7 @@ def test_strategy_table_is_on_one_basis(planned):
         assert row["band_in_positioning"] is (name == "optimized")
         assert row["within_tolerance"] is (env.max_overcut <= 0.01 + 1e-9
                                            and env.max_undercut
-                                           <= pipeline.DEFAULT_UNDERCUT_TOL + 1e-9)
+                                           <= planning.DEFAULT_UNDERCUT_TOL + 1e-9)
     # the chosen row's band overcut is the one plan_toolpath measured itself: the same band
     # (the table's from the report's rows, rounded to 0.1 µm)
     assert rows["optimized"]["max_overcut_with_band_mm"] == pytest.approx(
@@ -527,11 +550,11 @@ def test_a_45_mm_flute_on_a_40_mm_blade_fits_the_sample_machine(tmp_path):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "samples"))
     import make_samples
 
-    from flankcam.pipeline import plan
+    from flankcam.plan import plan
 
     scan = tmp_path / "blade.xyz"
     make_samples.blade_scan(scan, 40.0)
-    result = plan(scan, 6.0, flute_length=45.0, compare=False)
+    result = plan(scan, tool_radius=6.0, flute_length=45.0, compare=False)
     assert result.exit_code == 0, result.report["notes"]
     assert result.report["max_overcut_mm"] <= 0.01
     links = result.report["machining"]["links"]

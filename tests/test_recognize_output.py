@@ -121,13 +121,6 @@ def test_cli_recognize(tmp_path, capsys):
     assert n[2] > 0.1 and np.hypot(n[0], n[1]) > 0.9
 
 
-def test_cli_methods_match_the_library():
-    from flankcam.cli import RECOGNIZE_METHODS
-    from flankcam.recognize.recognition import METHODS
-
-    assert RECOGNIZE_METHODS == METHODS
-
-
 def test_cli_recognize_errors(tmp_path, capsys):
     rng = np.random.default_rng(2)
     wall = S.sample_unorganised(S.twisted_wall(), 1500, 0.01, rng)

@@ -27,7 +27,7 @@ from test_reliability import (
 )
 from test_reliability import run as run_cli
 
-from flankcam import pipeline
+from flankcam import plan as planning
 from flankcam.post import load_post
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -218,7 +218,7 @@ def test_plan_report_dir_is_removed_when_the_write_fails(tmp_path, capsys, cone,
     def broken(*args, **kwargs):
         raise OutputError("rep/cone.report.html: cannot write: No space left on device")
 
-    monkeypatch.setattr("flankcam.report.render_html", broken)
+    monkeypatch.setattr("flankcam.plan.outputs.render_html", broken)
     refused(capsys, tmp_path, plan_args(cone, "--report-dir", tmp_path / "rep"), 2,
             "rep/cone.report.html: cannot write: No space left on device", [cone],
             plan_outputs(cone))
@@ -259,9 +259,9 @@ def planned(tmp_path_factory):
     folder = tmp_path_factory.mktemp("planned")
     src = folder / "cone.xyz"
     shutil.copy(CONE, src)
-    result = pipeline.plan(src, 6.0, compare=False)
-    paths = pipeline.output_paths(src, pipeline.DEFAULT_POST)
-    pipeline.write_plan(result, paths)
+    result = planning.plan(src, tool_radius=6.0, compare=False)
+    paths = planning.output_paths(src, planning.DEFAULT_POST)
+    planning.write_plan(result, paths)
     return result, paths
 
 
@@ -275,7 +275,7 @@ def files(planned, tmp_path):
     return prog, surf
 
 
-def verify_args(prog, surf, *extra, post=pipeline.DEFAULT_POST):
+def verify_args(prog, surf, *extra, post=planning.DEFAULT_POST):
     return ["verify", prog, "--post", post, "--surface", surf, *extra]
 
 
@@ -300,7 +300,7 @@ def test_verify_wrong_dialect_without_header_is_a_parse_error(planned, tmp_path,
     """No flankcam header (--no-comments): the parser itself refuses the foreign blocks."""
     result, _paths = planned
     _prog, surf = files
-    text, _ = pipeline.post_with_facts(result.toolpath, load_post("heidenhain-tnc640-tcpm"),
+    text, _ = planning.post_with_facts(result.toolpath, load_post("heidenhain-tnc640-tcpm"),
                                        result.report["post"]["origin"], {"comments": False},
                                        "CONE")
     prog = tmp_path / "cone.h"

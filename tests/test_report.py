@@ -8,13 +8,14 @@ import os
 import re
 import shutil
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from flankcam import pipeline
+from flankcam import plan as planning
 from flankcam.report import figures, render_html
 from flankcam.toolpath import DeviationMap
 
@@ -31,9 +32,9 @@ def wall(tmp_path_factory):
     folder = tmp_path_factory.mktemp("report")
     src = folder / "twisted_wall.xyz"
     shutil.copy(ROOT / "samples" / "twisted_wall.xyz", src)
-    result = pipeline.plan(src, 6.0, compare=False)
-    paths = pipeline.output_paths(src, pipeline.DEFAULT_POST)
-    pipeline.write_plan(result, paths, date="2026-01-02")
+    result = planning.plan(src, tool_radius=6.0, compare=False)
+    paths = planning.output_paths(src, planning.DEFAULT_POST)
+    planning.write_plan(result, paths, date="2026-01-02")
     return folder, result, paths
 
 
@@ -43,14 +44,51 @@ def png_pixels(data):
     return imread(io.BytesIO(data), format="png")
 
 
-def test_json_headline_keys_are_positive_mm(wall):
+def cylinder_gap(points, tips, axes, radius, flute):
+    """Signed distance of each point to the union of flat-end cylinders (tip, axis) minus R,
+    written here from the geometry alone: the side of each cylinder, its end face ignored."""
+    best = np.full(len(points), np.inf)
+    for k in range(0, len(tips), 200):
+        t, a = tips[k:k + 200], axes[k:k + 200]
+        d = points[:, None, :] - t[None]
+        s = np.clip(np.einsum("pkj,kj->pk", d, a), 0.0, flute)
+        gap = np.linalg.norm(d - s[..., None] * a[None], axis=2) - radius
+        best = np.minimum(best, gap.min(axis=1))
+    return best
+
+
+def test_json_headline_is_the_gap_to_the_true_wall(wall):
+    """The headline overcut / undercut (mm, positive) against an oracle written in this test:
+    the sample's exact wall (make_samples.twisted_wall) against the cutter at the program's
+    block ends read by the parser, interpolated 20 steps per block with the axis normalised
+    — it differs from the report by the rebuilt surface's fit (σ 0.02 mm scan) only."""
+    sys.path.insert(0, str(ROOT / "samples"))
+    from make_samples import twisted_wall
+
+    from flankcam.model import Cutter
+    from flankcam.post import parse_program
+
     _, _, paths = wall
     r = json.loads(paths["report_json"].read_text())
-    for key in ("max_overcut_mm", "max_undercut_mm"):
-        assert isinstance(r[key], float) and r[key] >= 0.0
     assert r["units"] == "mm"
-    assert r["deviation"]["worst"]["deviation_mm"] in (r["max_undercut_mm"],
-                                                       -r["max_overcut_mm"])
+    tool = r["tool"]
+    cutter = Cutter(tool["radius_mm"], tool["flute_length_mm"], tool["gauge_length_mm"])
+    tp = parse_program(paths["program"].read_text(), r["post"]["name"], cutter=cutter).toolpath
+    tips, axes = [], []
+    f = np.linspace(0.0, 1.0, 21)[:, None]
+    for i in range(1, len(tp)):
+        if tp.kinds[i] == "cut" and tp.kinds[i - 1] == "cut":
+            tips.append(tp.tips[i - 1] * (1 - f) + tp.tips[i] * f)
+            a = tp.axes[i - 1] * (1 - f) + tp.axes[i] * f
+            axes.append(a / np.linalg.norm(a, axis=1, keepdims=True))
+    u, v = np.meshgrid(np.linspace(0, 1, 97), np.linspace(0, 1, 25), indexing="ij")
+    gap = cylinder_gap(twisted_wall(u.ravel(), v.ravel()), np.vstack(tips), np.vstack(axes),
+                       cutter.radius, cutter.flute_length)
+    over, under = max(0.0, -float(gap.min())), max(0.0, float(gap.max()))
+    assert under > 0.05  # the optimized path stands off by the measurement band
+    assert r["max_undercut_mm"] == pytest.approx(under, abs=0.01)
+    assert r["max_overcut_mm"] == pytest.approx(over, abs=0.01)
+    assert r["max_overcut_mm"] <= r["overcut_tol_mm"] and r["exit_code"] == 0
 
 
 def test_html_is_offline_and_embeds_three_pictures(wall):
@@ -154,16 +192,16 @@ def test_report_renders_in_headless_chromium(wall, tmp_path):
 
 
 def test_html_of_an_undercut_out_of_tolerance_report_names_the_side(wall):
-    """The same plan judged with a 0.05 mm undercut bound (it leaves ~0.078 mm): the verdict,
-    the headline table and the notes name the undercut and its point."""
-    from flankcam.report.build import verdict_text
-
-    _, result, _ = wall
+    """The same wall planned with a 0.05 mm undercut bound (it leaves ~0.086 mm): exit 4, and
+    the verdict, the headline table and the notes name the undercut and its point."""
+    folder, _, _ = wall
+    result = planning.plan(folder / "twisted_wall.xyz", tool_radius=6.0, compare=False,
+                           undercut_tol=0.05)
+    assert result.exit_code == planning.EXIT_OUT_OF_TOLERANCE
     rep = json.loads(json.dumps(result.report))
-    d = pipeline._deviation_summary(result.deviation, 0.01, 0.05)
+    d = rep["deviation"]
     assert d["overcut_within_tolerance"] and not d["undercut_within_tolerance"]
-    rep.update(deviation=d, within_tolerance=False, undercut_tol_mm=0.05, exit_code=4,
-               verdict=verdict_text(4, d), notes=pipeline.tolerance_notes(d))
+    assert rep["within_tolerance"] is False and rep["undercut_tol_mm"] == 0.05
     html = render_html(rep, {}, date="2026-01-02")
     assert "class='verdict bad'" in html
     assert "planned, OUT OF TOLERANCE (undercut beyond the tolerance)" in html
@@ -173,7 +211,8 @@ def test_html_of_an_undercut_out_of_tolerance_report_names_the_side(wall):
     assert f"u={t['u']:.4f}, v={t['v']:.4f}" in html
     assert f"u={t['u']:.3f}, v={t['v']:.3f}" in html  # the note
     both = dict(d, overcut_within_tolerance=False)
-    assert verdict_text(4, both).endswith("(overcut and undercut beyond the tolerance)")
+    assert planning.Verdict(both, 4, ()).text.endswith(
+        "(overcut and undercut beyond the tolerance)")
 
 
 def test_pictures_mark_the_undercut_tolerance_when_it_matters():

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 from clirun import run_in
 
-from flankcam import pipeline
+from flankcam import plan as planning
 from flankcam.post import list_posts, load_post
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -19,9 +19,9 @@ def cone(tmp_path_factory):
     folder = tmp_path_factory.mktemp("verify")
     src = folder / "drafted_cone.xyz"
     shutil.copy(ROOT / "samples" / "drafted_cone.xyz", src)
-    result = pipeline.plan(src, 6.0, compare=False)
-    paths = pipeline.output_paths(src, pipeline.DEFAULT_POST)
-    pipeline.write_plan(result, paths)
+    result = planning.plan(src, tool_radius=6.0, compare=False)
+    paths = planning.output_paths(src, planning.DEFAULT_POST)
+    planning.write_plan(result, paths)
     return folder, result, paths
 
 
@@ -34,16 +34,16 @@ def test_every_post_verifies_to_the_plan(cone, name):
     folder, result, paths = cone
     post = load_post(name)
     origin = result.report["post"]["origin"]
-    text, _facts = pipeline.post_with_facts(result.toolpath, post, origin, {}, "CONE")
+    text, _facts = planning.post_with_facts(result.toolpath, post, origin, {}, "CONE")
     prog = folder / f"cone_{name}{post.dialect.extension}"
     prog.write_text(text)
     flute = result.report["tool"]["flute_length_mm"]
-    v = pipeline.verify(prog, name, paths["surface"], 6.0, flute_length=flute,
+    v = planning.verify(prog, name, paths["surface"], 6.0, flute_length=flute,
                         origin=None if post.dialect.kind != "apt" else origin)
     assert result.report["max_overcut_mm"] > 0.001  # a real overcut to agree on
     assert abs(v.report["max_overcut_mm"] - result.report["max_overcut_mm"]) <= 1e-3
     assert abs(v.report["max_undercut_mm"] - result.report["max_undercut_mm"]) <= 1e-3
-    if name == pipeline.DEFAULT_POST:  # the plan measured this very program: exact
+    if name == planning.DEFAULT_POST:  # the plan measured this very program: exact
         assert v.report["max_overcut_mm"] == result.report["max_overcut_mm"]
         assert v.report["max_undercut_mm"] == result.report["max_undercut_mm"]
     assert v.exit_code == 0
@@ -52,7 +52,7 @@ def test_every_post_verifies_to_the_plan(cone, name):
 def test_verify_tolerance_sets_the_exit_code(cone, capsys):
     folder, result, paths = cone
     over = result.report["max_overcut_mm"]
-    base = ["verify", paths["program"].name, "--post", pipeline.DEFAULT_POST, "--surface",
+    base = ["verify", paths["program"].name, "--post", planning.DEFAULT_POST, "--surface",
             paths["surface"].name, "--json"]
     code, out, _ = run_in(folder, base + ["--overcut-tol", f"{over * 1.5:.6f}"], capsys)
     assert code == 0 and json.loads(out)["within_tolerance"] is True
@@ -91,17 +91,17 @@ def test_a_program_that_misses_the_face_is_out_of_tolerance(cone, tmp_path, caps
     an overcut-only verdict passed it (exit 0); the undercut bound fails it, naming the side."""
     folder, result, paths = cone
     origin = result.report["post"]["origin"]
-    text, _ = pipeline.post_with_facts(result.toolpath, load_post("fanuc-30i-ac-trt"), origin,
+    text, _ = planning.post_with_facts(result.toolpath, load_post("fanuc-30i-ac-trt"), origin,
                                        {"comments": False}, "CONE")
     (tmp_path / "bare.nc").write_text(text)
     shutil.copy(paths["surface"], tmp_path / "s.json")
     base = ["verify", "bare.nc", "--post", "linuxcnc-xyzac-trt", "--surface", "s.json",
             "--tool-radius", "6"]
     code, out, err = run_in(tmp_path, base + ["--json"], capsys)
-    assert code == pipeline.EXIT_OUT_OF_TOLERANCE == 4, err
+    assert code == planning.EXIT_OUT_OF_TOLERANCE == 4, err
     v = json.loads(out)
     assert v["max_overcut_mm"] <= v["overcut_tol_mm"]  # the overcut side alone would pass
-    assert v["max_undercut_mm"] > 60.0 and v["undercut_tol_mm"] == pipeline.DEFAULT_UNDERCUT_TOL
+    assert v["max_undercut_mm"] > 60.0 and v["undercut_tol_mm"] == planning.DEFAULT_UNDERCUT_TOL
     assert v["within_tolerance"] is False
     assert v["deviation"]["undercut_within_tolerance"] is False
     assert v["deviation"]["overcut_within_tolerance"] is True
@@ -129,7 +129,7 @@ def test_a_program_moved_off_the_face_is_out_of_tolerance(cone, capsys):
     n = result.report["recognition"]["tool_side"]["tool_side_normal"]
     shifted = ",".join(f"{c + 3.0 * k:.4f}" for c, k in zip(o, n, strict=True))
     code, out, _ = run_in(folder, ["verify", paths["program"].name, "--post",
-                                   pipeline.DEFAULT_POST, "--surface", paths["surface"].name,
+                                   planning.DEFAULT_POST, "--surface", paths["surface"].name,
                                    f"--origin={shifted}", "--json"], capsys)
     v = json.loads(out)
     assert code == 4 and v["within_tolerance"] is False
@@ -140,7 +140,7 @@ def test_a_program_moved_off_the_face_is_out_of_tolerance(cone, capsys):
 def test_verify_json_carries_both_bounds(cone, capsys):
     folder, result, paths = cone
     code, out, _ = run_in(folder, ["verify", paths["program"].name, "--post",
-                                   pipeline.DEFAULT_POST, "--surface", paths["surface"].name,
+                                   planning.DEFAULT_POST, "--surface", paths["surface"].name,
                                    "--undercut-tol", "0.05", "--json"], capsys)
     v = json.loads(out)
     assert code == 0 and v["undercut_tol_mm"] == 0.05 and v["overcut_tol_mm"] == 0.01

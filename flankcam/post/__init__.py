@@ -19,14 +19,16 @@ import numpy as np
 from flankcam.errors import PostError
 from flankcam.post.kinematics import Kinematics
 from flankcam.post.loader import PostDefinition, list_posts, load_post, parse_post
-from flankcam.post.motion import LIN_TOL, Move, Operation, Plan, plan_toolpath
-from flankcam.post.parser import ParsedProgram, parse_program
+from flankcam.post.motion import LIN_TOL, Move, Operation, Plan, block_time, plan_toolpath
+from flankcam.post.parser import ParsedProgram, parse_program, program_header
 from flankcam.post.writer import WriteOptions, format_number, write_program
 
 __all__ = [
     "LIN_TOL",
+    "block_time",
     "Kinematics",
     "ParsedProgram",
+    "program_header",
     "Plan",
     "PostDefinition",
     "WriteOptions",

@@ -660,6 +660,15 @@ def _where(m):
     return f"inserted {m.label} move"
 
 
+def block_time(prev, move, rates):
+    """Time of the feed move from ``prev`` to ``move``, min: the tip's length at the move's
+    feed, never shorter than its rotaries' turns at their ``rates`` (max_rate, deg/min, in the
+    chain's order); and the rotaries' time alone. Returns (minutes, rotary minutes)."""
+    t_feed = float(np.linalg.norm(move.tip - prev.tip)) / move.feed
+    t_rot = float(np.max(np.abs(np.degrees(move.angles - prev.angles)) / rates))
+    return max(t_feed, t_rot), t_rot
+
+
 def _assign_feeds(plan):
     """F words: tip feed (G94) or inverse time (G93), angular rate capped per block."""
     post = plan.post
@@ -673,13 +682,10 @@ def _assign_feeds(plan):
             if m.rapid or k == 0 or prev is None:
                 prev = m
                 continue
-            L_tip = float(np.linalg.norm(m.tip - prev.tip))
             L_prog = float(np.linalg.norm(m.xyz - prev.xyz)) * scale
             dtheta = np.abs(np.degrees(m.angles - prev.angles))
-            T = L_tip / m.feed  # min
-            T_rot = float(np.max(dtheta / rates))
-            if T_rot > T:
-                T = T_rot
+            T, T_rot = block_time(prev, m, rates)
+            if T_rot > float(np.linalg.norm(m.tip - prev.tip)) / m.feed:
                 report["rate_capped_blocks"] += 1
             rotary = bool(np.any(dtheta > 1e-9))
             if rotary and post.feed_rotary == "inverse_time":

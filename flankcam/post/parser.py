@@ -84,6 +84,34 @@ def _check_numbers(words, source, lineno, raw):
                             f"(±{_MAX_VALUE:g}) in {raw.strip()[:60]!r}")
 
 
+#: The header comments of flankcam's programs (:mod:`flankcam.post.writer`) that say where
+#: program zero is in the cloud, which tool cuts and which post wrote it.
+ORIGIN_COMMENT = re.compile(
+    r"program zero G54 = cloud point X(" + _NUM + ") Y(" + _NUM + ") Z(" + _NUM + ")")
+TOOL_COMMENT = re.compile(
+    r"tool T(\d+): flat end mill D([0-9.]+) flute ([0-9.]+) gauge ([0-9.]+) mm")
+POST_COMMENT = re.compile(r"flankcam \d[^\s)]* post ([A-Za-z0-9_.+-]+)")
+#: The header is read from the first this many characters of a program.
+HEADER_CHARS = 4000
+
+
+def program_header(text):
+    """What a flankcam program's header comments say: ``{"post": name, "tool": {"number",
+    "radius", "flute", "gauge"}, "origin": (3,) array}``, each None when the header does not
+    say (a program written by another system)."""
+    head = text[:HEADER_CHARS]
+    post = POST_COMMENT.search(head)
+    tool = TOOL_COMMENT.search(head)
+    origin = ORIGIN_COMMENT.search(head)
+    return {
+        "post": post.group(1) if post else None,
+        "tool": None if tool is None else {
+            "number": int(tool.group(1)), "radius": float(tool.group(2)) / 2.0,
+            "flute": float(tool.group(3)), "gauge": float(tool.group(4))},
+        "origin": None if origin is None else np.array([float(g) for g in origin.groups()]),
+    }
+
+
 def parse_program(text, post, origin=None, cutter=None, source="<program>"):
     """Read a program written for ``post`` back into a ToolPath.
 
@@ -149,9 +177,7 @@ def parse_program(text, post, origin=None, cutter=None, source="<program>"):
     events = []  # every motion block, in order, for the machine trace
     for lineno, raw in enumerate(text.splitlines(), start=1):
         line = raw.strip()
-        m = re.search(
-            r"program zero G54 = cloud point X(" + _NUM + ") Y(" + _NUM + ") Z(" + _NUM + ")", line
-        )
+        m = ORIGIN_COMMENT.search(line)
         if m:
             origin_found = np.array([float(g) for g in m.groups()])
         # comments

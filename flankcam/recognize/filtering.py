@@ -540,3 +540,24 @@ def filter_cloud(
         chain_sizes=sizes,
         timings=timings,
     )
+
+
+def screen_and_filter(cloud, *, use_filter=True, warn=None, accuracy=None, noise_multiple=None,
+                      radius=None, seed=0, progress=False):
+    """A read cloud checked and filtered as every command does it: refused when its points
+    coincide or lie on a line (:func:`~flankcam.plausibility.check_spread`), a warning when
+    it does not look like millimetres, the §3 filter (unless ``use_filter`` is False), and a
+    warning when the filter dropped whole faces. ``warn`` (a callable taking one line) hears
+    the warnings. Returns the :class:`FilterResult`, or None without the filter."""
+    from flankcam.plausibility import check_spread, pieces_warning, scale_warning
+
+    check_spread(cloud)
+    if (line := scale_warning(cloud)) and warn is not None:
+        warn(line)
+    if not use_filter:
+        return None
+    result = filter_cloud(cloud, accuracy=accuracy, noise_multiple=noise_multiple,
+                          radius=radius, seed=seed, progress=progress)
+    if (line := pieces_warning(result)) and warn is not None:
+        warn(line)
+    return result

@@ -23,7 +23,7 @@ import time
 import numpy as np
 
 from flankcam.errors import InputError, RecognitionError, TooFewPointsError, UsageError
-from flankcam.model import Cloud, Recognition, RuledPatch
+from flankcam.model import RECOGNITION_METHODS, Cloud, Recognition, RuledPatch
 from flankcam.recognize.developable import (
     family_as_ruled,
     family_basis,
@@ -54,7 +54,7 @@ from flankcam.recognize.unorganised import (
 )
 from flankcam.recognize.verdicts import developable_test, family_test, fit_free, ruled_test
 
-METHODS = ("auto", "profiles", "unorganised", "delaunay", "hull")
+METHODS = RECOGNITION_METHODS
 MIN_POINTS = 40
 # The default viewpoint is "far above +Z": it decides the side when the patch faces one way,
 # every normal on one side of horizontal (or within this angle of it) and some clearly beyond

@@ -12,20 +12,6 @@ import numpy as np
 
 from flankcam import __version__
 
-VERDICTS = {
-    0: "planned within tolerance",
-    4: "planned, OUT OF TOLERANCE",
-}
-
-
-def verdict_text(exit_code, headline):
-    """The verdict line; out of tolerance, it names the side(s): overcut, undercut or both."""
-    text = VERDICTS.get(exit_code, str(exit_code))
-    sides = [s for s in ("overcut", "undercut") if not headline.get(f"{s}_within_tolerance", True)]
-    if exit_code == 4 and sides:
-        text += f" ({' and '.join(sides)} beyond the tolerance)"
-    return text
-
 
 def _r6(x):
     return None if x is None or not np.isfinite(x) else round(float(x), 6)
@@ -89,8 +75,13 @@ def grid(dev):
 
 
 def build_report(*, source, raw_points, fitted_points, rec, patch, params, tool, post_def,
-                 origin, headline, machining, deviation, notes, exit_code):
-    """The report dict (see docs/report.md for the keys)."""
+                 origin, verdict, machining, deviation, notes):
+    """The report dict (see docs/report.md for the keys).
+
+    ``verdict``: the plan's verdict (:class:`flankcam.plan.verdict.Verdict`: ``summary``, the
+    deviation headline; ``exit_code``; ``text``).
+    """
+    headline, exit_code = verdict.summary, verdict.exit_code
     st = _clean(patch.statistics) if patch is not None else {}
     rt = st.get("ruled_test", {})
     dt = st.get("developable_test", {})
@@ -124,14 +115,13 @@ def build_report(*, source, raw_points, fitted_points, rec, patch, params, tool,
         "tcp": machining.get("program", {}).get("tcp"),
         "origin": [_r6(c) for c in origin],
     }
-    verdict = verdict_text(exit_code, headline)
     report = {
         "report": "flankcam overcut report",
         "flankcam_version": __version__,
         "units": "mm",
         "part": {"cloud": str(source), "name": Path(str(source)).stem,
                  "points_read": int(raw_points), "points_fitted": int(fitted_points)},
-        "verdict": verdict,
+        "verdict": verdict.text,
         "exit_code": int(exit_code),
         "max_overcut_mm": headline["max_overcut_mm"],
         "max_undercut_mm": headline["max_undercut_mm"],

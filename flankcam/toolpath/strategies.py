@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flankcam.errors import ToolpathError, UsageError
+from flankcam.model import STRATEGIES
 
-STRATEGIES = ("developable", "spo", "dpo", "rails", "optimized")
 ALGORITHMS = ("LD_SLSQP", "LD_MMA", "LN_COBYLA")
 
 

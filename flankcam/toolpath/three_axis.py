@@ -24,12 +24,10 @@ held).
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
-from flankcam.errors import ToolpathError, UsageError
-from flankcam.model import Cutter, ToolPath
+from flankcam.errors import ToolpathError
+from flankcam.model import ToolPath
 from flankcam.toolpath.gouge import load_opencamlib
 
 
@@ -77,7 +75,7 @@ def height_field_mesh(points, noise_sigma=None, spacing=0.5, margin=0.01):
     return vertices, faces, (nx, ny)
 
 
-def _steep_fraction(vertices, faces, max_deg=75.0):
+def steep_fraction(vertices, faces, max_deg=75.0):
     p = vertices[faces]
     n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
@@ -221,99 +219,3 @@ def ball_deviation(vertices, shape, toolpath, ball_radius, spacing=None, step=No
     d, _ = cKDTree(c).query(pts.reshape(-1, 3), workers=-1)
     dev = (d - ball_radius).reshape(nu, nv)
     return DeviationMap(uu, vv, dev, pts, "3-axis ball envelope")
-
-
-def plan_3axis(raw, pts, rec, patch, tool_radius, *, params, notes, post_def, post, popts,
-               timings, evidence, progress, t_start):
-    """The ``plan --fallback 3axis`` branch of :func:`flankcam.pipeline.plan`."""
-    import trimesh
-
-    from flankcam.pipeline import (
-        EXIT_OK,
-        EXIT_OUT_OF_TOLERANCE,
-        PlanResult,
-        _deviation_summary,
-        _program_name,
-        _stage,
-        post_with_facts,
-    )
-    from flankcam.report import build_report
-
-    r = float(params["ball_radius_mm"] or tool_radius)
-    stepover = float(params["stepover_mm"] or r / 4.0)
-    if stepover > 2.0 * r:
-        raise UsageError(f"--stepover ({stepover} mm) must be ≤ the ball diameter ({2 * r} mm)")
-    chord = float(params["chord_tol_mm"])
-    notes.append(f"the face is not ruled ({evidence}): machined with the 3-axis fallback, a "
-                 f"ball-end R {r:g} mm finishing path over the rebuilt mesh, stepover "
-                 f"{stepover:g} mm (opencamlib drop cutter)")
-    t = time.perf_counter()
-    bar = _stage("3-axis path", progress)
-    sigma = patch.statistics.get("ruled_test", {}).get("noise_sigma")
-    # Triangles of r/3: the linear mesh stays within ~(r/3)²/(8ρ) of the spline (2 µm for
-    # r = 3 mm on a 80 mm radius); finer meshes cost opencamlib time ∝ triangles under the ball.
-    vertices, faces, shape = height_field_mesh(pts.points, sigma, spacing=max(0.25, r / 3.0))
-    steep = _steep_fraction(vertices, faces)
-    if steep > 0.05:
-        raise ToolpathError(f"3-axis fallback: {100 * steep:.0f} % of the face is steeper than "
-                            "75° from +Z (not a height field a ball end reaches from above)")
-    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
-    flute = float(params["flute_length_mm"] or max(2.0 * r, float(hi[2] - lo[2]) + r))
-    try:
-        cutter = Cutter(r, flute, params["tool_length_mm"])
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    lines = drop_lines(vertices, faces, r, stepover, min(0.25, r / 8.0), flute)
-    lines = [thin_line(cl, chord) for cl in lines]
-    safe_z = float(hi[2]) + params["clearance_mm"]
-    toolpath = build_toolpath(lines, cutter, params["feed_mm_min"], params["rpm"], safe_z,
-                              params["clearance_mm"])
-    bar.close()
-    timings["toolpath_s"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    origin = (np.round(np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), lo[2]]), 3)
-              if params["origin"] is None else np.asarray(params["origin"]))
-    text, facts = post_with_facts(toolpath, post_def, origin, popts, _program_name(rec.source))
-    timings["post_s"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    dev = ball_deviation(vertices, shape, toolpath, r)
-    timings["deviation_s"] = time.perf_counter() - t
-    tol = params["overcut_tol_mm"]
-    headline = _deviation_summary(dev, tol)
-    within = headline["within_tolerance"]
-    if not within:
-        notes.append(f"OUT OF TOLERANCE: overcut {headline['max_overcut_mm']:.4f} mm > {tol} mm")
-    machining = {
-        "kind": "3-axis ball-end fallback",
-        "strategy": "3axis-ball (opencamlib BatchDropCutter, zig-zag in X)",
-        "comparison": [],
-        "stations": int(sum(len(cl) for cl in lines)),
-        "path_points": int(len(toolpath)),
-        "passes": [{"pass": k, "y_mm": round(float(cl[0, 1]), 6), "cut_points": int(len(cl))}
-                   for k, cl in enumerate(lines)],
-        "stepover_mm": stepover,
-        "ball_radius_mm": r,
-        "mesh": {"vertices": int(len(vertices)), "faces": int(len(faces)),
-                 "grid": [int(shape[0]), int(shape[1])], "noise_sigma_mm": sigma},
-        "program": facts,
-        "deviation_note": "signed distance of samples of the rebuilt mesh (R/8 apart) to the "
-                          "swept ball; the flank-milling verify does not apply",
-    }
-    tool = {"ball_radius_mm": r, "radius_mm": r, "diameter_mm": 2 * r, "flute_length_mm": flute,
-            "flute_assumed": params["flute_length_mm"] is None,
-            "flute_note": "the face's height range + R, at least 2R",
-            "gauge_length_mm": float(cutter.gauge_length), "number": int(cutter.number)}
-    code = EXIT_OK if within else EXIT_OUT_OF_TOLERANCE
-    report = build_report(
-        source=rec.source, raw_points=len(raw), fitted_points=len(pts), rec=rec, patch=patch,
-        params=params, tool=tool, post_def=post_def, origin=origin, headline=headline,
-        machining=machining, deviation=dev, notes=notes, exit_code=code)
-    report["deviation_measured_on"] = ("the rebuilt mesh of the measured face against the "
-                                       "swept ball of the 3-axis path (negative = overcut, "
-                                       "positive = undercut); u, v are X, Y normalised")
-    timings["total_s"] = time.perf_counter() - t_start
-    mesh = trimesh.Trimesh(vertices, faces, process=False)
-    return PlanResult(report, text, toolpath, patch, rec, pts, dev, code, timings=timings,
-                      mesh=mesh)
