@@ -56,11 +56,35 @@ def report_of(folder, stem):
 
 @pytest.mark.parametrize("stem", ["twisted_wall", "drafted_cone"])
 def test_every_output_is_written_next_to_the_input(planned, stem):
+    """Each file is there, in its format, and holds this plan: the program text, the report,
+    the surface JSON that reads back to the same rails, an STL whose vertices lie on the
+    rebuilt surface and span it, the deviation picture."""
+    import trimesh
+    from matplotlib.image import imread
+    from scipy.spatial import cKDTree
+
+    from flankcam.recognize.output import read_patch
+
     folder, result = planned[stem]
-    for suffix in (".ngc", ".report.html", ".report.json", ".deviation.png", ".surface.stl",
-                   ".surface.json"):
-        f = folder / f"{stem}{suffix}"
-        assert f.is_file() and f.stat().st_size > 100, f
+    f = {s: folder / f"{stem}{s}" for s in (".ngc", ".report.html", ".report.json",
+                                            ".deviation.png", ".surface.stl", ".surface.json")}
+    assert f[".ngc"].read_text() == result.program and "M30" in result.program
+    report = json.loads(f[".report.json"].read_text())
+    assert report == json.loads(json.dumps(result.report))
+    assert report["part"]["cloud"] == f"{stem}.xyz"
+    assert f"{report['max_undercut_mm']:.4f}" in f[".report.html"].read_text()
+    patch = read_patch(f[".surface.json"])
+    for ra, rb in zip(patch.rails, result.patch.rails, strict=True):
+        assert np.allclose(ra.control_points, rb.control_points, atol=1e-9)
+    mesh = trimesh.load(f[".surface.stl"], file_type="stl")
+    g = np.linspace(0.0, 1.0, 401)
+    dense = result.patch.point(*np.meshgrid(g, g, indexing="ij")).reshape(-1, 3)
+    near, _ = cKDTree(dense).query(mesh.vertices)
+    assert near.max() < 0.2  # on the surface (to the dense grid's spacing)
+    span = dense.max(axis=0) - dense.min(axis=0)
+    assert np.allclose(mesh.vertices.max(axis=0) - mesh.vertices.min(axis=0), span, atol=0.2)
+    picture = imread(f[".deviation.png"], format="png")
+    assert picture.ndim == 3 and min(picture.shape[:2]) > 100 and picture.std() > 0.01
     assert not list(folder.glob(".*.tmp"))  # no temporary file left behind
     assert result.exit_code == 0
 

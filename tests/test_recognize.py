@@ -329,9 +329,16 @@ def test_bad_input_is_one_clear_error():
         recognize(flat, method="profiles", require_tool_side=False)
 
 
-def test_same_input_same_output():
+def test_same_input_same_output_and_the_part_moved_moves_the_rails():
+    """Deterministic (the same cloud twice: identical rails), and the rails belong to this
+    cloud: the part moved by a known translation gives the rails moved by it (1e-6 mm)."""
     _, cloud = _cloud(FACES["cubic-rail blade"], "unorganised", SIGMA, 2000, 2)
     a = recognize(cloud, require_tool_side=False, seed=3).patches[0]
     b = recognize(cloud, require_tool_side=False, seed=3).patches[0]
     for ra, rb in zip(a.rails, b.rails, strict=True):
         assert np.array_equal(ra.control_points, rb.control_points)
+    shift = np.array([10.0, -5.0, 3.0])
+    moved = Cloud(cloud.points + shift, cloud.normals, cloud.source)
+    c = recognize(moved, require_tool_side=False, seed=3).patches[0]
+    for ra, rc in zip(a.rails, c.rails, strict=True):
+        assert np.max(np.abs(rc.control_points - (ra.control_points + shift))) < 1e-6

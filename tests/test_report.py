@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from oracles import gap_to_surface
 
 from flankcam import plan as planning
 from flankcam.report import figures, render_html
@@ -44,19 +45,6 @@ def png_pixels(data):
     return imread(io.BytesIO(data), format="png")
 
 
-def cylinder_gap(points, tips, axes, radius, flute):
-    """Signed distance of each point to the union of flat-end cylinders (tip, axis) minus R,
-    written here from the geometry alone: the side of each cylinder, its end face ignored."""
-    best = np.full(len(points), np.inf)
-    for k in range(0, len(tips), 200):
-        t, a = tips[k:k + 200], axes[k:k + 200]
-        d = points[:, None, :] - t[None]
-        s = np.clip(np.einsum("pkj,kj->pk", d, a), 0.0, flute)
-        gap = np.linalg.norm(d - s[..., None] * a[None], axis=2) - radius
-        best = np.minimum(best, gap.min(axis=1))
-    return best
-
-
 def test_json_headline_is_the_gap_to_the_true_wall(wall):
     """The headline overcut / undercut (mm, positive) against an oracle written in this test:
     the sample's exact wall (make_samples.twisted_wall) against the cutter at the program's
@@ -74,17 +62,7 @@ def test_json_headline_is_the_gap_to_the_true_wall(wall):
     tool = r["tool"]
     cutter = Cutter(tool["radius_mm"], tool["flute_length_mm"], tool["gauge_length_mm"])
     tp = parse_program(paths["program"].read_text(), r["post"]["name"], cutter=cutter).toolpath
-    tips, axes = [], []
-    f = np.linspace(0.0, 1.0, 21)[:, None]
-    for i in range(1, len(tp)):
-        if tp.kinds[i] == "cut" and tp.kinds[i - 1] == "cut":
-            tips.append(tp.tips[i - 1] * (1 - f) + tp.tips[i] * f)
-            a = tp.axes[i - 1] * (1 - f) + tp.axes[i] * f
-            axes.append(a / np.linalg.norm(a, axis=1, keepdims=True))
-    u, v = np.meshgrid(np.linspace(0, 1, 97), np.linspace(0, 1, 25), indexing="ij")
-    gap = cylinder_gap(twisted_wall(u.ravel(), v.ravel()), np.vstack(tips), np.vstack(axes),
-                       cutter.radius, cutter.flute_length)
-    over, under = max(0.0, -float(gap.min())), max(0.0, float(gap.max()))
+    over, under = gap_to_surface(twisted_wall, tp, cutter)
     assert under > 0.05  # the optimized path stands off by the measurement band
     assert r["max_undercut_mm"] == pytest.approx(under, abs=0.01)
     assert r["max_overcut_mm"] == pytest.approx(over, abs=0.01)

@@ -3,6 +3,7 @@ plan's deviation (within the program's decimals); bad inputs are one-line errors
 
 import json
 import shutil
+import sys
 from pathlib import Path
 
 import pytest
@@ -12,6 +13,9 @@ from flankcam import plan as planning
 from flankcam.post import list_posts, load_post
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "samples"))
+from make_samples import drafted_cone  # noqa: E402
+from oracles import gap_to_surface  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -43,9 +47,12 @@ def test_every_post_verifies_to_the_plan(cone, name):
     assert result.report["max_overcut_mm"] > 0.001  # a real overcut to agree on
     assert abs(v.report["max_overcut_mm"] - result.report["max_overcut_mm"]) <= 1e-3
     assert abs(v.report["max_undercut_mm"] - result.report["max_undercut_mm"]) <= 1e-3
-    if name == planning.DEFAULT_POST:  # the plan measured this very program: exact
-        assert v.report["max_overcut_mm"] == result.report["max_overcut_mm"]
-        assert v.report["max_undercut_mm"] == result.report["max_undercut_mm"]
+    # and both against an oracle written from the geometry: the exact cone of the sample
+    # against the cutter along the program read back (differs by the rebuilt surface's fit
+    # to a σ 0.01 mm scan)
+    over, under = gap_to_surface(drafted_cone, v.toolpath, result.toolpath.cutter)
+    assert v.report["max_overcut_mm"] == pytest.approx(over, abs=0.005)
+    assert v.report["max_undercut_mm"] == pytest.approx(under, abs=0.005)
     assert v.exit_code == 0
 
 

@@ -1,0 +1,40 @@
+"""Oracles written from the geometry alone, independent of flankcam's deviation measure."""
+
+import numpy as np
+
+
+def cylinder_gap(points, tips, axes, radius, flute):
+    """Signed distance of each point to the union of flat-end cylinders (tip, unit axis) minus
+    R, mm (negative = inside a cutter: overcut): the side of each cylinder, its end face
+    ignored."""
+    best = np.full(len(points), np.inf)
+    for k in range(0, len(tips), 200):
+        t, a = tips[k:k + 200], axes[k:k + 200]
+        d = points[:, None, :] - t[None]
+        s = np.clip(np.einsum("pkj,kj->pk", d, a), 0.0, flute)
+        gap = np.linalg.norm(d - s[..., None] * a[None], axis=2) - radius
+        best = np.minimum(best, gap.min(axis=1))
+    return best
+
+
+def cut_motion(toolpath, steps=20):
+    """The cut moves of a ToolPath, each block in ``steps`` steps: the tip straight, the axis
+    interpolated linearly and normalised. Returns (tips, axes)."""
+    tips, axes = [], []
+    f = np.linspace(0.0, 1.0, steps + 1)[:, None]
+    for i in range(1, len(toolpath)):
+        if toolpath.kinds[i] == "cut" and toolpath.kinds[i - 1] == "cut":
+            tips.append(toolpath.tips[i - 1] * (1 - f) + toolpath.tips[i] * f)
+            a = toolpath.axes[i - 1] * (1 - f) + toolpath.axes[i] * f
+            axes.append(a / np.linalg.norm(a, axis=1, keepdims=True))
+    return np.vstack(tips), np.vstack(axes)
+
+
+def gap_to_surface(surface, toolpath, cutter, nu=97, nv=25):
+    """(max overcut, max undercut), mm ≥ 0, of an exact surface S(u, v) against the cutter
+    along the cut moves of ``toolpath``."""
+    u, v = np.meshgrid(np.linspace(0, 1, nu), np.linspace(0, 1, nv), indexing="ij")
+    tips, axes = cut_motion(toolpath)
+    gap = cylinder_gap(surface(u.ravel(), v.ravel()), tips, axes, cutter.radius,
+                       cutter.flute_length)
+    return max(0.0, -float(gap.min())), max(0.0, float(gap.max()))
