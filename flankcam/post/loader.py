@@ -142,10 +142,6 @@ class PostDefinition:
     dialect: Dialect
     meta: dict = field(default_factory=dict)
 
-    @property
-    def rotary_names(self):
-        return tuple(self.chain)
-
 
 # --------------------------------------------------------------------------- checking helpers
 

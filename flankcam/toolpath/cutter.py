@@ -33,11 +33,6 @@ class CylinderProfile:
     radius: float
     length: float
 
-    def radius_at(self, h):
-        """Cutting radius at height h above the tip (NaN outside the flutes); mm."""
-        h = np.asarray(h, dtype=np.float64)
-        return np.where((h >= 0.0) & (h <= self.length), self.radius, np.nan)
-
     def signed_distance(self, rho, h):
         """Signed flank distance of tool-frame points (rho, h) to the fluted solid, mm.
 

@@ -586,11 +586,3 @@ def _jumps(patch, u, points, directions):
         out[i] = best
     return out
 
-
-def axis_lines(patch, u, radius, strategy, **options):
-    """Dispatch by strategy name (see :data:`STRATEGIES`)."""
-    if strategy not in STRATEGIES:
-        raise UsageError(f"`strategy` must be one of {STRATEGIES + ('auto',)}, got {strategy!r}")
-    if strategy == "optimized":
-        return optimized_lines(patch, u, radius, **options)
-    return ANALYTIC[strategy](patch, u, radius)
