@@ -227,7 +227,12 @@ def family_as_ruled(fam, ruled, points, tol=1e-3):
     -------
     RuledFit
     """
-    from flankcam.recognize.ruled import RuledFit, _distances, fit_rail_samples, project_points
+    from flankcam.recognize.ruled import (
+        RuledFit,
+        fit_rail_samples,
+        project_points,
+        signed_distances,
+    )
 
     ba, bb = ruled.basis_a, ruled.basis_b
     k = 8 * max(ba.size, bb.size) + 48
@@ -250,5 +255,5 @@ def family_as_ruled(fam, ruled, points, tol=1e-3):
     (ba, ca) = fit_rail_samples(us, ends_a, ba, tol)
     (bb, cb) = fit_rail_samples(us, ends_b, bb, tol)
     u, v = project_points(points, ba, bb, ca, cb, ruled.u, ruled.v, steps=6)
-    d, _ = _distances(points, ba, bb, ca, cb, u, v)
+    d, _ = signed_distances(points, ba, bb, ca, cb, u, v)
     return RuledFit(ba, bb, ca, cb, u, v, d, fam.iterations, fam.converged, [fam.rms])

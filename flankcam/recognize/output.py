@@ -32,6 +32,26 @@ from flankcam.model import Rail, Recognition, RuledPatch
 DEFAULT_JSON_RULES = 21
 
 
+def json_ready(obj):
+    """``obj`` with numpy scalars and arrays turned into Python ones, tuples into lists, keys
+    into strings and non-finite floats into None: what :func:`json.dumps` writes as is (the
+    statistics of a :class:`~flankcam.model.RuledPatch` and the meta of a Recognition)."""
+    if isinstance(obj, dict):
+        return {str(k): json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_ready(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_ready(obj.tolist())
+    if isinstance(obj, np.bool_ | bool):
+        return bool(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating | float):
+        v = float(obj)
+        return v if np.isfinite(v) else None
+    return obj
+
+
 def rules_table(patch, n):
     """The n rules at u = i/(n − 1): point a(u), unit direction, length, twist, λ."""
     from flankcam.recognize.rails import RailBasis

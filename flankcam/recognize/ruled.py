@@ -113,7 +113,10 @@ class _RailMatrices:
         return np.hstack([(1.0 - v)[:, None] * self.a[0], v[:, None] * self.b[0]])
 
 
-def _design(basis_a, basis_b, u, v):
+def design_matrix(basis_a, basis_b, u, v):
+    """Design matrix G (m, size_a + size_b) of the ruled surface at fixed parameters: row i
+    gives S(u_i, v_i) = (1 − v_i)·a(u_i) + v_i·b(u_i) = G_i · [c_a; c_b] (control points of
+    rail a stacked over those of rail b)."""
     return np.hstack([(1.0 - v)[:, None] * basis_a(u), v[:, None] * basis_b(u)])
 
 
@@ -195,7 +198,8 @@ def effective_params(g, normals, damping=1e-7):
 def ruled_effective_params(points, fit):
     """:func:`effective_params` of a ruled fit at its foot points."""
     _, su, sv = surface_terms(fit.basis_a, fit.basis_b, fit.ca, fit.cb, fit.u, fit.v)
-    return effective_params(_design(fit.basis_a, fit.basis_b, fit.u, fit.v), unit_normals(su, sv))
+    g = design_matrix(fit.basis_a, fit.basis_b, fit.u, fit.v)
+    return effective_params(g, unit_normals(su, sv))
 
 
 class Residuals:
@@ -249,12 +253,19 @@ class RuledFit(Residuals):
         return self.basis_a.rail(self.ca), self.basis_b.rail(self.cb)
 
 
-def _distances(points, basis_a, basis_b, ca, cb, u, v, with_rule=False):
+def signed_distances(points, basis_a, basis_b, ca, cb, u, v):
+    """Signed distances of ``points`` (m, 3) along the unit normal at their parameters (u, v)
+    of the ruled surface with rails ``basis_a``·``ca`` and ``basis_b``·``cb``; also the normals.
+
+    Returns
+    -------
+    d : (m,) float
+        (p − S(u, v))·n, mm (positive on the side of n = S_u × S_v).
+    n : (m, 3) float
+    """
     s, su, sv = surface_terms(basis_a, basis_b, ca, cb, u, v)
     n = unit_normals(su, sv)
     d = np.einsum("ij,ij->i", points - s, n)
-    if with_rule:
-        return d, n, sv / np.maximum(np.linalg.norm(sv, axis=1, keepdims=True), 1e-300)
     return d, n
 
 
@@ -306,7 +317,7 @@ def fit_ruled(points, u, v, basis_a, basis_b, iterations=40, tol=1e-7, mu=1e-5, 
     ka = basis_a.size
     weights = None
     if ca is None or cb is None:
-        c = solve_control_points(points, _design(basis_a, basis_b, u, v))
+        c = solve_control_points(points, design_matrix(basis_a, basis_b, u, v))
         ca, cb = c[:ka], c[ka:]
     u, v = project_points(points, basis_a, basis_b, ca, cb, u, v)
     mats = _RailMatrices(basis_a, basis_b, u)
@@ -597,7 +608,7 @@ def trim_to_points(fit, points, tol=1e-4, max_degree=12):
     (ba, ca), (bb, cb) = out
     vt = (fit.v - np.interp(un, s, v_lo)) / np.maximum(np.interp(un, s, v_hi - v_lo), 1e-12)
     u, v = project_points(points, ba, bb, ca, cb, un, vt, steps=3)
-    d, _ = _distances(points, ba, bb, ca, cb, u, v)
+    d, _ = signed_distances(points, ba, bb, ca, cb, u, v)
     return RuledFit(ba, bb, ca, cb, u, v, d, fit.iterations, fit.converged, list(fit.history))
 
 

@@ -26,8 +26,10 @@ import numpy as np
 from flankcam.errors import RecognitionError
 from flankcam.model import RuledPatch
 from flankcam.recognize.developable import fit_family
+from flankcam.recognize.output import json_ready
 from flankcam.recognize.rails import RailBasis, fit_curve, fit_curve_with_degree
-from flankcam.recognize.ruled import RuledFit, _distances, project_points
+from flankcam.recognize.ruled import RuledFit, project_points, signed_distances
+from flankcam.recognize.toolside import tool_side
 from flankcam.recognize.unorganised import principal_frame
 from flankcam.recognize.verdicts import fit_free, ruled_test
 
@@ -89,7 +91,6 @@ def seed_method(method, points, offset, cloud, viewpoint, require_side, alpha, r
     """Run §4.1 or §4.2 on centred ``points``; RuledPatch with the same statistics keys."""
     from scipy.spatial import cKDTree
 
-    from flankcam.recognize.recognition import _json_ready, tool_side
     from flankcam.recognize.verdicts import developable_test
 
     spacing = float(np.median(cKDTree(points[sub]).query(points[sub], k=2)[0][:, 1]))
@@ -138,7 +139,7 @@ def seed_method(method, points, offset, cloud, viewpoint, require_side, alpha, r
         v0 = np.einsum("ij,ij->i", points - mid_a[j], e) / np.maximum(
             np.einsum("ij,ij->i", e, e), 1e-300)
         u, v = project_points(points, basis_a, basis_b, ca, cb_pts, u0, v0, steps=8)
-        dist, _ = _distances(points, basis_a, basis_b, ca, cb_pts, u, v)
+        dist, _ = signed_distances(points, basis_a, basis_b, ca, cb_pts, u, v)
         fit = RuledFit(basis_a, basis_b, ca, cb_pts, u, v, dist, 0, True, [])
         extra = {"boundary_degrees": degrees, "straight_boundaries": straight,
                  "limit": "boundary only, convex outline; ruled only with a straight boundary"}
@@ -171,4 +172,4 @@ def seed_method(method, points, offset, cloud, viewpoint, require_side, alpha, r
         "seed_method": extra,
         "tool_side": side,
     }
-    return RuledPatch(rails, sign, ruled, developable, _json_ready(statistics), cloud.source)
+    return RuledPatch(rails, sign, ruled, developable, json_ready(statistics), cloud.source)

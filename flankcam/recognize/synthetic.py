@@ -360,7 +360,7 @@ def rule_direction_bound(face, n_points, sigma, degree=3, n_rules=21, draws=4000
         ``median_max`` / ``p90_max`` the median / 90th percentile of the worst rule's angle.
     """
     from flankcam.recognize.rails import RailBasis
-    from flankcam.recognize.ruled import _design, fit_ruled, surface_terms, unit_normals
+    from flankcam.recognize.ruled import design_matrix, fit_ruled, surface_terms, unit_normals
 
     rng = np.random.default_rng(seed)
     m_rep = 8000
@@ -378,7 +378,7 @@ def rule_direction_bound(face, n_points, sigma, degree=3, n_rules=21, draws=4000
     ca, cb = fit.ca, fit.cb
     _, su, sv = surface_terms(basis, basis, ca, cb, fit.u, fit.v)
     nrm = unit_normals(su, sv)
-    g = _design(basis, basis, fit.u, fit.v)
+    g = design_matrix(basis, basis, fit.u, fit.v)
     k = basis.size
     m = 2 * k
     jac = (g[:, :, None] * nrm[:, None, :]).reshape(m_rep, 3 * m)
