@@ -118,16 +118,16 @@ def test_bad_arguments_are_usage_errors():
 
 @pytest.mark.parametrize("mode", ["slerp", "nlerp"])
 def test_compiled_kernels_match_the_profile_and_the_motion(mode):
-    """flankcam.toolpath._swept restates CylinderProfile.signed_distance and the motion of
+    """flankcam.toolpath.swept restates CylinderProfile.signed_distance and the motion of
     interpolate_motion in compiled form: the two must give the same numbers."""
-    from flankcam.toolpath import _swept
+    from flankcam.toolpath import swept
     from flankcam.toolpath.deviation import interpolate_motion
 
     rng = np.random.default_rng(9)
     prof = CylinderProfile(3.0, 20.0)
     rho, h = rng.uniform(0, 8, 500), rng.uniform(-5, 25, 500)
     want = prof.signed_distance(rho, h)
-    got = np.array([_swept._signed(r, z, 3.0, 20.0) for r, z in zip(rho, h, strict=True)])
+    got = np.array([swept._signed(r, z, 3.0, 20.0) for r, z in zip(rho, h, strict=True)])
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
 
     tips = rng.uniform(-10, 10, (6, 3))
@@ -141,6 +141,6 @@ def test_compiled_kernels_match_the_profile_and_the_motion(mode):
     w = p - tp
     hh = np.einsum("ij,ij->i", w, ax)
     want = prof.signed_distance(np.sqrt(np.maximum(np.einsum("ij,ij->i", w, w) - hh**2, 0)), hh)
-    got = np.array([_swept._gap_at(*q, s, tips, axes, angles, mode == "slerp", 3.0, 20.0)
+    got = np.array([swept._gap_at(*q, s, tips, axes, angles, mode == "slerp", 3.0, 20.0)
                     for q, s in zip(p, t, strict=True)])
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-10)

@@ -167,7 +167,7 @@ def swept_distance(points, toolpath, kinds=None, interpolation="slerp", step=Non
     The motion is sampled coarsely (no flute point moves more than ``step`` between samples,
     default R/2), the best sample is found for every point, then a golden-section search on the
     continuous path parameter around it finds the closest approach (both compiled:
-    :mod:`flankcam.toolpath._swept`). Outside the cutter this is
+    :mod:`flankcam.toolpath.swept`). Outside the cutter this is
     the exact distance to the union; inside it is the deepest penetration into any one position.
 
     Parameters
@@ -201,11 +201,11 @@ def swept_distance(points, toolpath, kinds=None, interpolation="slerp", step=Non
     tau, seg = _motion_taus(toolpath, include, step)
     ptips, paxes = interpolate_motion(toolpath.tips, toolpath.axes, tau, interpolation)
 
-    from flankcam.toolpath import _swept  # compiled kernels (numba), loaded on first use
+    from flankcam.toolpath import swept  # compiled kernels (numba), loaded on first use
 
     p = len(tau)
-    best, arg = _swept.coarse(points, np.ascontiguousarray(ptips), np.ascontiguousarray(paxes),
-                              profile.radius, profile.length)
+    best, arg = swept.coarse(points, np.ascontiguousarray(ptips), np.ascontiguousarray(paxes),
+                             profile.radius, profile.length)
     if not refine or p < 2:
         return best
 
@@ -221,9 +221,9 @@ def swept_distance(points, toolpath, kinds=None, interpolation="slerp", step=Non
 
     lo = np.where(usable(lo, mid), lo, mid)
     hi = np.where(usable(mid, hi), hi, mid)
-    near = _swept.golden(points, lo, hi, np.ascontiguousarray(toolpath.tips, dtype=np.float64),
-                         np.ascontiguousarray(toolpath.axes, dtype=np.float64),
-                         interpolation == "slerp", profile.radius, profile.length, _GOLDEN)
+    near = swept.golden(points, lo, hi, np.ascontiguousarray(toolpath.tips, dtype=np.float64),
+                        np.ascontiguousarray(toolpath.axes, dtype=np.float64),
+                        interpolation == "slerp", profile.radius, profile.length, _GOLDEN)
     return np.minimum(best, near)
 
 

@@ -19,7 +19,7 @@ from flankcam.toolpath.deviation import envelope_deviation, per_position_deviati
 from flankcam.toolpath.strategies import (
     ANALYTIC,
     STRATEGIES,
-    _foot,
+    line_foot,
     line_gap,
     optimized_lines,
 )
@@ -359,7 +359,7 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
         u = lines.u
         d = lines.directions * up
         low = patch.rule(u)[0 if up > 0 else 1]
-        tips = _foot(low, lines.points, d) + tip_offset * d
+        tips = line_foot(low, lines.points, d) + tip_offset * d
         ctips, caxes, cu = tips, d, u
         # Radial offset direction per CL point: the mid-rule normal made perpendicular to the axis.
         radial = _perp_unit(patch.normal(np.clip(u, 0.0, 1.0), 0.5), caxes)

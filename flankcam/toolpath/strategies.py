@@ -373,7 +373,9 @@ def _interp_line(p0, d0, p1, d1, f):
     return (p[0], d[0]) if single else (p, d)
 
 
-def _foot(point, lp, ld):
+def line_foot(point, lp, ld):
+    """Foot of the perpendicular from ``point`` on the line through ``lp`` along the unit vector
+    ``ld``: lp + ((point − lp)·ld)·ld; arguments (3,) or (m, 3) (broadcast), result alike."""
     return lp + np.sum((point - lp) * ld, axis=-1, keepdims=True) * ld
 
 
@@ -384,8 +386,9 @@ def line_gap(ends, p0, d0, p1, d1, f, pm, dm):
     ``ends`` = (a, mid, b) rule points at the middle station; all arguments (3,) or (m, 3).
     """
     a, mid, b = ends
-    pi, di = _interp_line(_foot(a, p0, d0), d0, _foot(a, p1, d1), d1, f)
-    gaps = [np.linalg.norm(_foot(q, pi, di) - _foot(q, pm, dm), axis=-1) for q in (a, mid, b)]
+    pi, di = _interp_line(line_foot(a, p0, d0), d0, line_foot(a, p1, d1), d1, f)
+    gaps = [np.linalg.norm(line_foot(q, pi, di) - line_foot(q, pm, dm), axis=-1)
+            for q in (a, mid, b)]
     return np.max(np.stack(gaps), axis=0)
 
 
@@ -489,8 +492,8 @@ def optimized_lines(patch, u, radius, overcut_tol, band=None, *, algorithm="LD_S
             for i in flagged:
                 f = (u[i] - u[i - 1]) / (u[i + 1] - u[i - 1])
                 a = patch.rule(u[i : i + 1])[0][0]
-                pa0 = _foot(a, lines_p[i - 1], lines_d[i - 1])
-                pa1 = _foot(a, lines_p[i + 1], lines_d[i + 1])
+                pa0 = line_foot(a, lines_p[i - 1], lines_d[i - 1])
+                pa1 = line_foot(a, lines_p[i + 1], lines_d[i + 1])
                 pi, di = _interp_line(pa0, lines_d[i - 1], pa1, lines_d[i + 1], f)
                 x_ref = probs[i].to_x(pi, di)
                 c, d, res = run(i, probs[i], [("reference", x_ref)], x_ref, tols[i], i)
@@ -513,8 +516,8 @@ def optimized_lines(patch, u, radius, overcut_tol, band=None, *, algorithm="LD_S
             split = np.zeros(len(ks), dtype=bool)
             new_p, new_d, new_r = [], [], []
             for q, (k, p) in enumerate(zip(ks, mprobs, strict=True)):
-                pa0 = _foot(a_m[q], lines_p[k], lines_d[k])
-                pa1 = _foot(a_m[q], lines_p[k + 1], lines_d[k + 1])
+                pa0 = line_foot(a_m[q], lines_p[k], lines_d[k])
+                pa1 = line_foot(a_m[q], lines_p[k + 1], lines_d[k + 1])
                 pi, di = _interp_line(pa0, lines_d[k], pa1, lines_d[k + 1], 0.5)
                 x_ref = p.to_x(pi, di)
                 c, d, res = run(k, p, [("reference", x_ref)], x_ref, mtol[q], f"{k}+½")
@@ -579,10 +582,10 @@ def _jumps(patch, u, points, directions):
         f = (u[i] - u[i - 1]) / (u[i + 1] - u[i - 1])
         best = 0.0
         for q in (a[i], b[i]):
-            f0 = _foot(q, points[i - 1], directions[i - 1])
-            f1 = _foot(q, points[i + 1], directions[i + 1])
-            best = max(best, float(np.linalg.norm(_foot(q, points[i], directions[i])
-                                                  - ((1 - f) * f0 + f * f1))))
+            f0 = line_foot(q, points[i - 1], directions[i - 1])
+            f1 = line_foot(q, points[i + 1], directions[i + 1])
+            best = max(best, float(np.linalg.norm(line_foot(q, points[i], directions[i])
+                                                      - ((1 - f) * f0 + f * f1))))
         out[i] = best
     return out
 
