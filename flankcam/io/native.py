@@ -45,7 +45,7 @@ def parser():
         if not _state["tried"]:
             _state["tried"] = True
             try:
-                from flankcam.io._kernel import parse_rows as kernel
+                from flankcam.io.kernels import parse_rows as kernel
 
                 _state["fn"] = kernel
             except ImportError as exc:

@@ -55,7 +55,7 @@ def _header(path, data):
 def _lzf_decompress(path, src, size):
     """LZF (liblzf) decompression, as PCL writes ``binary_compressed``."""
     if native.parser() is not None:  # the compiled kernels are available
-        from flankcam.io._kernel import lzf_decompress
+        from flankcam.io.kernels import lzf_decompress
 
         out = np.empty(size, dtype=np.uint8)
         op = lzf_decompress(np.frombuffer(src, dtype=np.uint8), out)
