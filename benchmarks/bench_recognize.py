@@ -6,7 +6,7 @@
     python benchmarks/bench_recognize.py --only-1m  # the 1M-point timing alone
     python benchmarks/bench_recognize.py --only-part1 --points 200000   # scan density
 
-Part 1 — every ground-truth face of ``flankcam.recognize.synthetic`` sampled three ways
+Part 1 — every ground-truth face of ``tests/synthetic.py`` sampled three ways
 (unorganised + random rotation/translation; axis-aligned scan profiles z = c; angled profiles
 + random rotation/translation), Gaussian noise σ per axis. Columns: points, method used,
 verdicts (truth in brackets), rebuilt-vs-true surface RMS and max in units of σ (targets
@@ -24,15 +24,19 @@ Part 3 — a 1M-point unorganised scan of a twisted wall: filter (paper §3) + r
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 # isort: off
 import flankcam  # noqa: F401  (first: one BLAS thread, flankcam/__init__.py, before numpy loads)
 # isort: on
 import numpy as np
 
-from flankcam.recognize import synthetic as S
 from flankcam.recognize.recognition import recognize
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+import synthetic as S  # noqa: E402  (tests/synthetic.py: the ground-truth faces)
 
 
 def sample(face, mode, sigma, n, rng):

@@ -16,15 +16,19 @@ Prints, for analytic patches (no recognition involved):
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 
 from flankcam.model import Cutter
-from flankcam.toolpath import shapes
 from flankcam.toolpath.path import plan_toolpath
 from flankcam.toolpath.strategies import optimized_lines
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+import shapes  # noqa: E402  (tests/shapes.py: the analytic patches)
 
 R = 6.0
 CUTTER = Cutter(R, 50.0)
@@ -130,9 +134,7 @@ def speed():
 
 
 def machine_motion():
-    import sys
     import tempfile
-    from pathlib import Path
 
     from flankcam.pipeline import default_origin, plan
     from flankcam.post import parse_program, post_program

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
+import shapes
 
 from flankcam.errors import InputError
 from flankcam.model import Cutter, ToolPath
-from flankcam.toolpath import shapes
 from flankcam.toolpath.apt import format_apt, parse_apt, read_apt, write_apt
 from flankcam.toolpath.path import plan_toolpath
 

@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
+import shapes
 from scipy.optimize import minimize_scalar
 
 from flankcam.errors import UsageError
 from flankcam.model import Cutter, ToolPath
-from flankcam.toolpath import shapes
 from flankcam.toolpath.cutter import CylinderProfile
 from flankcam.toolpath.deviation import (
     envelope_deviation,

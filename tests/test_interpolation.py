@@ -177,9 +177,11 @@ def test_a_retract_in_machine_z_never_moves_down():
     """Regression (found by the motion measure): a long tool whose pass ends above the post's
     safe_z (joint Z 100) was 'retracted' by G53 G0 Z100 — down, 6 mm into the part. The
     retract now goes to the joint Z it starts from when that is higher."""
+    import shapes
+
     from flankcam.model import Cutter
     from flankcam.pipeline import default_origin
-    from flankcam.toolpath import envelope_deviation, shapes
+    from flankcam.toolpath import envelope_deviation
     from flankcam.toolpath.path import plan_toolpath
 
     patch = shapes.cubic_blade(height=25.0, twist=1.0)

@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
+import shapes
 from scipy.stats import t as student_t
 
 from flankcam.errors import UsageError
 from flankcam.model import Cutter
-from flankcam.toolpath import shapes
 from flankcam.toolpath.intervals import project_points, rule_intervals
 from flankcam.toolpath.path import plan_toolpath
 

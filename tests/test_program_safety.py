@@ -1,7 +1,7 @@
 """Programs are safe by construction (issue 7): a hypothesis property test over random ruled
 patches, cutters and every shipped post.
 
-Each example builds a ruled patch (the analytic shapes of :mod:`flankcam.toolpath.shapes` with
+Each example builds a ruled patch (the analytic shapes of ``tests/shapes.py`` with
 random sizes, or two random Bézier rails), a random cutter (radius 2–10 mm, flutes long enough
 for the rule or a step-down), plans it with :func:`flankcam.toolpath.plan_toolpath` (``spo`` /
 ``developable``, sometimes ``optimized``) and posts it on every shipped post with
@@ -51,6 +51,7 @@ import time
 
 import numpy as np
 import pytest
+import shapes
 from hypothesis import HealthCheck, Phase, example, given, settings
 from hypothesis import strategies as st
 from test_linuxcnc import motion_lines, need
@@ -68,7 +69,7 @@ from flankcam.post import (
 )
 from flankcam.post import linuxcnc as lc
 from flankcam.post.motion import INCH, wrap_degrees
-from flankcam.toolpath import plan_toolpath, shapes
+from flankcam.toolpath import plan_toolpath
 
 POSTS = list_posts()
 EXAMPLES = int(os.environ.get("SAFETY_EXAMPLES", "40"))  # deeper runs: SAFETY_EXAMPLES=300

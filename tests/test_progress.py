@@ -4,11 +4,11 @@ import io
 
 import numpy as np
 import pytest
+import synthetic as S
 
 from flankcam.cli import main
 from flankcam.progress import Progress
 from flankcam.recognize import filtering
-from flankcam.recognize import synthetic as S
 
 
 class Terminal(io.StringIO):

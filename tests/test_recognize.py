@@ -1,4 +1,4 @@
-"""Recognition against ground truth: faces built here (flankcam.recognize.synthetic), sampled
+"""Recognition against ground truth: faces built here (tests/synthetic.py), sampled
 as unorganised clouds, axis-aligned scan profiles and angled profiles, moved by a random
 rotation + translation, with Gaussian noise σ. Asserted: verdicts, rebuilt-vs-true surface
 RMS ≤ 0.5σ and max ≤ 3σ + 1 µm, rule directions within 1e-3 rad."""
@@ -9,10 +9,10 @@ from functools import cache
 
 import numpy as np
 import pytest
+import synthetic as S
 
 from flankcam.errors import RecognitionError, TooFewPointsError, UsageError
 from flankcam.model import Cloud, Rail, RuledPatch
-from flankcam.recognize import synthetic as S
 from flankcam.recognize.recognition import recognize, tool_side
 
 SIGMA = 0.01

@@ -6,11 +6,11 @@ import json
 
 import numpy as np
 import pytest
+import synthetic as S
 
 from flankcam.cli import main
 from flankcam.errors import InputError
 from flankcam.model import Rail, RuledPatch
-from flankcam.recognize import synthetic as S
 from flankcam.recognize.output import (
     format_rules,
     patch_from_dict,

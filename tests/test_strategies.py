@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
+import shapes
 
 from flankcam.errors import ToolpathError, UsageError
 from flankcam.model import Cutter
-from flankcam.toolpath import shapes
 from flankcam.toolpath.path import plan_toolpath
 from flankcam.toolpath.strategies import (
     _station_problems,

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
+import shapes
 
 from flankcam.errors import ToolpathError, UsageError
 from flankcam.model import MOVE_KINDS, Cutter
-from flankcam.toolpath import shapes
 from flankcam.toolpath.path import plan_toolpath
 
 CUT = Cutter(6.0, 50.0)

@@ -8,7 +8,7 @@ Public entry points::
 
 Modules: cutter (profile, distance), deviation (swept envelope), strategies (developable,
 spo, dpo, rails, optimized with nlopt), intervals (regression band, paper §5), path (stations,
-passes, links), gouge (opencamlib floor check), apt (CLDATA), shapes (analytic test patches).
+passes, links), gouge (opencamlib floor check), apt (CLDATA), swept (compiled deviation kernels).
 """
 
 from flankcam.toolpath.apt import format_apt, parse_apt, read_apt, write_apt
