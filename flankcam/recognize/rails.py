@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flankcam.model import Rail
+from flankcam.model import Rail, bernstein
 
 
 def _difference_matrix(n):
@@ -38,31 +38,7 @@ def bezier_basis(degree, u, der=0):
     for _ in range(der):
         transform = _difference_matrix(n) @ transform
         n -= 1
-    return _bernstein(n, u) @ transform
-
-
-def _bernstein(n, u):
-    """Bernstein basis C(n, i)·uⁱ·(1 − u)ⁿ⁻ⁱ, (m, n + 1); powers by running products (O(n)
-    vector operations; same values as ``model.bernstein`` to rounding)."""
-    m = len(u)
-    pu = np.empty((n + 1, m))
-    pw = np.empty((n + 1, m))
-    pu[0] = 1.0
-    pw[0] = 1.0
-    w = 1.0 - u
-    for k in range(1, n + 1):
-        np.multiply(pu[k - 1], u, out=pu[k])
-        np.multiply(pw[k - 1], w, out=pw[k])
-    pu *= pw[::-1]
-    pu *= _binomials(n)[:, None]
-    return pu.T
-
-
-def _binomials(n):
-    out = np.ones(n + 1)
-    for i in range(1, n + 1):
-        out[i] = out[i - 1] * (n - i + 1) / i
-    return out
+    return bernstein(n, u) @ transform
 
 
 def bspline_basis(knots, degree, u, der=0):
