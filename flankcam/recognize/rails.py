@@ -41,93 +41,37 @@ def bezier_basis(degree, u, der=0):
     return bernstein(n, u) @ transform
 
 
+def _basis_spline(knots, degree):
+    """``scipy.interpolate.BSpline`` with the identity as coefficients: its value at u is the
+    row of basis values N_{0..n−1,p}(u), its derivative of order k the row of derivatives."""
+    from scipy.interpolate import BSpline
+
+    t = np.asarray(knots, dtype=np.float64)
+    p = int(degree)
+    return BSpline(t, np.eye(len(t) - p - 1), p, extrapolate=True)
+
+
 def bspline_basis(knots, degree, u, der=0):
     """B-spline basis (or its ``der``-th derivative) at ``u``; (m, len(knots) − degree − 1).
 
-    Cox–de Boor on each point's knot span (The NURBS Book, A2.2), vectorised over the points;
-    a parameter outside the knot range takes the polynomial of the end span (extrapolation,
-    as ``scipy.interpolate.BSpline(..., extrapolate=True)``). Derivatives by the difference
-    relation N′_{i,p} = p/(t_{i+p} − t_i)·N_{i,p−1} − p/(t_{i+p+1} − t_{i+1})·N_{i+1,p−1}.
+    De Boor's algorithm on each point's knot span (``scipy.interpolate.BSpline``); a parameter
+    outside the knot range takes the polynomial of the end span (``extrapolate=True``).
     """
-    t = np.asarray(knots, dtype=np.float64)
     u = np.asarray(u, dtype=np.float64).ravel()
-    p = int(degree)
-    size = len(t) - p - 1
-    if der > p:
-        return np.zeros((len(u), size))
-    q = p - der
-    span, local = bspline_local(t, p, u, q)
-    return _bspline_full(t, p, q, span, local)
+    spline = _basis_spline(knots, degree)
+    if der > spline.k:
+        return np.zeros((len(u), spline.c.shape[1]))
+    return spline(u, nu=der)
 
 
 def bspline_derivatives(knots, degree, u, up_to=2):
-    """[basis, first derivative, …] up to ``up_to`` at ``u``: one span search and one
-    Cox–de Boor triangle for all of them."""
-    t = np.asarray(knots, dtype=np.float64)
+    """[basis, first derivative, …] up to ``up_to`` at ``u``, each (m, len(knots) − degree − 1)
+    as :func:`bspline_basis` gives them (zero beyond the degree), from one spline object."""
     u = np.asarray(u, dtype=np.float64).ravel()
-    p = int(degree)
-    qs = [p - k for k in range(up_to + 1) if p - k >= 0]
-    span, locs = bspline_local(t, p, u, p, lower=tuple(q for q in qs if q < p))
-    out = [_bspline_full(t, p, q, span, locs[q]) for q in qs]
-    out += [np.zeros((len(u), len(t) - p - 1))] * (up_to + 1 - len(qs))
-    return out
-
-
-def _bspline_full(t, p, q, span, local):
-    """Dense (m, size) matrix of the (p − q)-th derivative from the local degree-q functions."""
-    m = len(span)
-    n_q = len(t) - q - 1
-    full = np.zeros((m, n_q))
-    first = np.arange(m) * n_q + span - q
-    flat = full.reshape(-1)
-    for r in range(q + 1):
-        flat[first + r] = local[r]
-    # Raise back to degree p through the derivative relation, one degree at a time.
-    for k in range(q + 1, p + 1):
-        n_k = len(t) - k - 1
-        trans = np.zeros((n_k + 1, n_k))
-        i = np.arange(n_k)
-        d0 = t[i + k] - t[i]
-        d1 = t[i + k + 1] - t[i + 1]
-        trans[i, i] = np.where(d0 > 0, k / np.where(d0 > 0, d0, 1.0), 0.0)
-        trans[i + 1, i] = -np.where(d1 > 0, k / np.where(d1 > 0, d1, 1.0), 0.0)
-        full = full @ trans
-    return full
-
-
-def bspline_local(knots, degree, u, q=None, lower=()):
-    """Knot span of each u and the q + 1 non-zero basis functions of degree q (default: the
-    degree) there: N_{span−q .. span, q}(u), one row per function; (m,) int, (q + 1, m) float.
-
-    The span is clipped to the valid range of ``degree`` (extrapolation by the end pieces).
-    With ``lower`` (degrees below q), returns a dict {degree: local array} instead of the
-    single array: the lower degrees are the earlier rows of the same Cox–de Boor triangle.
-    """
-    t = np.asarray(knots, dtype=np.float64)
-    u = np.asarray(u, dtype=np.float64).ravel()
-    p = int(degree)
-    q = p if q is None else int(q)
-    m = len(u)
-    span = np.clip(np.searchsorted(t, u, side="right") - 1, p, len(t) - p - 2)
-    local = np.empty((q + 1, m))
-    local[0] = 1.0
-    left = [None] + [u - t[span + 1 - j] for j in range(1, q + 1)]
-    right = [None] + [t[span + j] - u for j in range(1, q + 1)]
-    snaps = {0: local[:1].copy()} if 0 in lower else {}
-    for j in range(1, q + 1):
-        saved = np.zeros(m)
-        for r in range(j):
-            den = right[r + 1] + left[j - r]
-            temp = local[r] / np.where(den != 0.0, den, 1.0)
-            local[r] = saved + right[r + 1] * temp
-            saved = left[j - r] * temp
-        local[j] = saved
-        if j in lower:
-            snaps[j] = local[: j + 1].copy()
-    if lower:
-        snaps[q] = local
-        return span, snaps
-    return span, local
+    spline = _basis_spline(knots, degree)
+    size = spline.c.shape[1]
+    return [spline(u, nu=k) if k <= spline.k else np.zeros((len(u), size))
+            for k in range(up_to + 1)]
 
 
 def clamped_uniform_knots(degree, spans):
@@ -183,7 +127,7 @@ class RailBasis:
         return bspline_basis(np.asarray(self.knots), self.degree, u, der)
 
     def derivatives(self, u, up_to=2):
-        """[basis(u), basis(u, 1), …, basis(u, up_to)], sharing the work between orders."""
+        """[basis(u), basis(u, 1), …, basis(u, up_to)]."""
         u = np.asarray(u, dtype=np.float64).ravel()
         if self.kind == "bezier":
             return [bezier_basis(self.degree, u, k) for k in range(up_to + 1)]
