@@ -155,9 +155,8 @@ class FilterResult:
 def bernstein(degree, u):
     """Bernstein basis B_{i,N}(u) = C(N, i)·uⁱ·(1 − u)ᴺ⁻ⁱ of the paper's Eq. 4.3.
 
-    The powers by running products (O(N) vector operations), the one evaluation of the basis
-    for the rails (:class:`Rail`) and the recognition's fits
-    (:func:`flankcam.recognize.rails.bezier_basis`).
+    The one evaluation of the basis: for the rails (:class:`Rail`) and for the recognition's
+    fits (:func:`flankcam.recognize.rails.bezier_basis`).
 
     Parameters
     ----------
@@ -170,19 +169,10 @@ def bernstein(degree, u):
     -------
     (m, N + 1) float
     """
-    u = np.asarray(u, dtype=np.float64).ravel()
-    n = int(degree)
-    pu = np.empty((n + 1, len(u)))
-    pw = np.empty((n + 1, len(u)))
-    pu[0] = 1.0
-    pw[0] = 1.0
-    w = 1.0 - u
-    for k in range(1, n + 1):
-        np.multiply(pu[k - 1], u, out=pu[k])
-        np.multiply(pw[k - 1], w, out=pw[k])
-    pu *= pw[::-1]
-    pu *= np.array([comb(n, k) for k in range(n + 1)], dtype=np.float64)[:, None]
-    return pu.T
+    u = np.asarray(u, dtype=np.float64).reshape(-1, 1)
+    i = np.arange(degree + 1)
+    coef = np.array([comb(degree, k) for k in i], dtype=np.float64)
+    return coef * u**i * (1.0 - u) ** (degree - i)
 
 
 @dataclass(frozen=True)
