@@ -158,14 +158,17 @@ class FilterResult:
 
 
 def bernstein(degree, u):
-    """Bernstein basis B_{i,N}(u) of the paper's Eq. 4.3.
+    """Bernstein basis B_{i,N}(u) = C(N, i)·uⁱ·(1 − u)ᴺ⁻ⁱ of the paper's Eq. 4.3.
+
+    The one evaluation of the basis: for the rails (:class:`Rail`) and for the recognition's
+    fits (:func:`flankcam.recognize.rails.bezier_basis`).
 
     Parameters
     ----------
     degree : int
         N.
     u : (m,) float
-        Parameters in [0, 1].
+        Parameters, in [0, 1] on the patch (outside it: the same polynomials, extrapolated).
 
     Returns
     -------
