@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flankcam.errors import ToolpathError, UsageError
-from flankcam.model import STRATEGIES
 
 ALGORITHMS = ("LD_SLSQP", "LD_MMA", "LN_COBYLA")
 
