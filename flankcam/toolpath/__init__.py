@@ -11,6 +11,7 @@ spo, dpo, rails, optimized with nlopt), intervals (regression band, paper §5), 
 passes, links), gouge (opencamlib floor check), apt (CLDATA), swept (compiled deviation kernels).
 """
 
+from flankcam.model import STRATEGIES
 from flankcam.toolpath.apt import format_apt, parse_apt, read_apt, write_apt
 from flankcam.toolpath.deviation import (
     DeviationMap,
@@ -19,7 +20,7 @@ from flankcam.toolpath.deviation import (
     swept_distance,
 )
 from flankcam.toolpath.path import plan_toolpath
-from flankcam.toolpath.strategies import ALGORITHMS, STRATEGIES
+from flankcam.toolpath.strategies import ALGORITHMS
 
 __all__ = [
     "ALGORITHMS",

@@ -13,12 +13,11 @@ import time
 import numpy as np
 
 from flankcam.errors import ToolpathError, UsageError
-from flankcam.model import RuledPatch, ToolPath
+from flankcam.model import STRATEGIES, RuledPatch, ToolPath
 from flankcam.toolpath.cutter import check_cutter
 from flankcam.toolpath.deviation import envelope_deviation, per_position_deviation
 from flankcam.toolpath.strategies import (
     ANALYTIC,
-    STRATEGIES,
     line_foot,
     line_gap,
     optimized_lines,
