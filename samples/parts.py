@@ -393,7 +393,7 @@ def pocket(length=80.0, width=60.0, depth=25.0, draft_deg=7.0, fillet=3.0, corne
 
 
 def impeller_sector(blades=3, hub="curved", hub_radii=(20.0, 50.0), blade_radii=(25.0, 45.0),
-                    hub_height=14.0, tip_z=34.0, pitch_deg=27.5, wrap_deg=34.4, lean_deg=8.0,
+                    hub_height=14.0, tip_z=34.0, pitch_deg=26.5, wrap_deg=34.4, lean_deg=8.0,
                     thickness=1.6, spacing=0.3, sigma=0.02, outliers=0.005, seed=2):
     """A sector of an impeller: a revolved hub z = h(r) and ``blades`` thin twisted blades, mm.
 
@@ -407,7 +407,7 @@ def impeller_sector(blades=3, hub="curved", hub_radii=(20.0, 50.0), blade_radii=
     thickness t at the hub). Faces per blade: pressure side (+φ), suction side (−φ), tip
     (plane), leading edge (a piece of the cylinder r = r0: its rules are vertical) and trailing
     edge (rules from the hub arc to the tip arc turned by lean: a hyperboloid piece, ruled
-    non-developable). The gap between neighbouring blades at the hub is about 8–11 mm: a cutter
+    non-developable). The gap between neighbouring blades at the hub is 8.3–11.5 mm: a cutter
     of radius 6 does not fit.
     """
     if hub not in ("curved", "cone"):
