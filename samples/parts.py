@@ -464,6 +464,7 @@ def impeller_sector(blades=3, hub="curved", hub_radii=(20.0, 50.0), blade_radii=
     faces = [_Face("hub", "cone" if hub == "cone" else "not ruled", hub_surface, up,
                    keep=off_blades)]
     adjacency = []
+
     def rail(phi0, side, on, tilt):
         """A side's rail on the hub (tilt 0) or at the tip (tilt = lean)."""
         return lambda u: on(radius(u), phi0 + (wrap + tilt) * u + side * half(u))

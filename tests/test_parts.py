@@ -174,7 +174,9 @@ def test_points_on_their_exact_surface_noise_along_the_normal(part):
         across = np.linalg.norm(d - signed[:, None] * n_s, axis=1)
         assert np.percentile(across, 99) < 1e-3, f.name
         assert np.abs(np.einsum("ij,ij->i", part.normals[mask], n_s)).min() > 0.9999, f.name
-        assert np.sqrt(np.mean(signed**2)) == pytest.approx(part.sigma, rel=0.2), f.name
+        # the rms of n normal deviates is within 4 standard errors (1/√(2n)) of σ
+        assert np.sqrt(np.mean(signed**2)) == pytest.approx(
+            part.sigma, rel=4 / np.sqrt(2 * len(pts))), f.name
         residuals.append(signed)
     r = np.abs(np.concatenate(residuals))
     assert np.mean(r > 4 * part.sigma) < 1e-3
