@@ -33,8 +33,8 @@ sys.path.insert(0, str(ROOT))
 
 from make_samples import add_outliers, profile_scan, twisted_wall  # noqa: E402
 
+from flankcam.filter import filter_cloud  # noqa: E402
 from flankcam.model import Cloud  # noqa: E402
-from flankcam.recognize.filtering import filter_cloud  # noqa: E402
 
 
 def voxel_down_sample(points, size):

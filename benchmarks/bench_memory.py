@@ -51,7 +51,7 @@ def stage(name, fn):
 
 stage("import", lambda: __import__("flankcam.recognize.recognition"))
 from flankcam.io import read_cloud
-from flankcam.recognize.filtering import filter_cloud
+from flankcam.filter import filter_cloud
 from flankcam.recognize.recognition import recognize
 cloud = stage("read_cloud", lambda: read_cloud(path))
 n_in = len(cloud)

@@ -148,7 +148,7 @@ def main():
 
 
 def part3():
-    from flankcam.recognize.filtering import filter_cloud
+    from flankcam.filter import filter_cloud
 
     print("\nPart 3: 1,000,000-point unorganised scan of a 120 × 40 mm twisted wall, σ = 0.01 mm")
     face = S.twisted_wall(length=120.0, height=40.0)

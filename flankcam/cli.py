@@ -97,8 +97,8 @@ def _add_filter(sub):
 def _run_filter(args):
     from flankcam.atomic import check_output_path
     from flankcam.errors import OutputError
+    from flankcam.filter import filter_cloud
     from flankcam.io import SUPPORTED_WRITE, read_cloud, write_cloud
-    from flankcam.recognize.filtering import filter_cloud
 
     if Path(args.output).suffix.lower() not in SUPPORTED_WRITE:
         raise OutputError(
@@ -309,7 +309,7 @@ def _run_recognize(args):
     filter_line = None
     meta = {}
     if not args.no_filter:
-        from flankcam.recognize.filtering import filter_cloud
+        from flankcam.filter import filter_cloud
 
         n_in = len(cloud)
         result = filter_cloud(cloud, accuracy=args.accuracy, seed=args.seed,

@@ -3,7 +3,7 @@
 Every type is a frozen dataclass of numpy arrays (float64, millimetres, radians inside).
 Read this file to know the whole contract between the stages::
 
-    io ──▶ Cloud ──recognize.filtering──▶ FilterResult.cloud
+    io ──▶ Cloud ──filter──▶ FilterResult.cloud
        ──recognize──▶ RuledPatch ──toolpath──▶ ToolPath ──post──▶ program text
 
 Arrays handed to a constructor are copied and made read-only, so a result cannot be changed

@@ -435,7 +435,7 @@ def plan(cloud, tool_radius, *, flute_length=None, tool_length=None, strategy="a
     filter_info = None
     pts = raw
     if use_filter:
-        from flankcam.recognize.filtering import filter_cloud
+        from flankcam.filter import filter_cloud
 
         fres = filter_cloud(raw, accuracy=accuracy, seed=seed, progress=progress)
         pts = fres.cloud

@@ -5,9 +5,9 @@ import pytest
 from scipy.spatial import cKDTree
 
 from flankcam.errors import FilterError, TooFewPointsError
+from flankcam.filter import filtering as F
+from flankcam.filter.grid import Grid, cell_order, nearest_points
 from flankcam.model import Cloud
-from flankcam.recognize import filtering as F
-from flankcam.recognize.neighbours import Grid, cell_order, nearest_points
 
 
 def plane_grid(nx, ny, h, z=0.0, jitter=0.0, rng=None):
@@ -126,7 +126,7 @@ def test_knee_sizes_in_one_call_are_the_decimations_own():
     # decimated_sizes (the knee's radii side by side, compiled) against Grid.decimate, on a
     # scan in its order and shuffled, over radii that take each cell sort (counting sort,
     # quicksort of (key, index), timsort in Grid)
-    from flankcam.recognize.neighbours import decimated_sizes
+    from flankcam.filter.grid import decimated_sizes
 
     rng = np.random.default_rng(9)
     scan = profile_scan(40, 0.2, 0.02, 20.0, rng)
@@ -229,7 +229,7 @@ def test_grid_kernels_agree_with_the_tree_fallbacks(monkeypatch):
 
 
 def test_the_two_thread_argsort_is_numpys():
-    import flankcam.recognize.neighbours as nb
+    import flankcam.filter.grid as nb
 
     rng = np.random.default_rng(13)
     n = nb.PARALLEL_MIN * 3 + 1  # the threaded path, odd length
@@ -268,7 +268,7 @@ def test_the_cell_sort_chosen_changes_no_result(monkeypatch):
     # the small-cloud layout (one compiled call) and the large-cloud one, with timsort for
     # scan-ordered keys or quicksort for shuffled ones: same counts, centres, noise verdicts
     # and chains every way, on a scan in its own order and shuffled
-    import flankcam.recognize.neighbours as nb
+    import flankcam.filter.grid as nb
 
     rng = np.random.default_rng(21)
     scan = profile_scan(60, 0.2, 0.02, 25.0, rng)
@@ -299,7 +299,7 @@ def test_a_grid_too_large_for_composite_keys_sorts_by_cell_then_index(monkeypatc
     # 5e5 cells a side (addressable) and 200 points: cell key · n passes 2**62, so the
     # small-cloud layout sorts the keys with numpy's stable sort; same order as the large
     # path and as sorting by (cell, index) directly
-    import flankcam.recognize.neighbours as nb
+    import flankcam.filter.grid as nb
 
     rng = np.random.default_rng(5)
     pts = rng.uniform(0.0, 5e5, (200, 3))

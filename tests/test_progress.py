@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from flankcam.cli import main
+from flankcam.filter import filtering
 from flankcam.progress import Progress
-from flankcam.recognize import filtering
 from flankcam.recognize import synthetic as S
 
 

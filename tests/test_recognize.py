@@ -151,8 +151,8 @@ def test_round_sphere_cap_is_not_ruled_not_an_error():
     scan runs on a third of the points, and every refined fan folded over on the rim of the
     whole cloud, so no start was left and recognition raised 'no starting rule family found'.
     The parallel lines at the best φ are the start now, and the answer is 'not ruled'."""
+    from flankcam.filter import filter_cloud
     from flankcam.model import Cloud
-    from flankcam.recognize.filtering import filter_cloud
 
     rng = np.random.default_rng(4)
     r_xy = 18.0 * np.sqrt(rng.uniform(0, 1, 6000))

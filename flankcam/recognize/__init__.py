@@ -1,4 +1,3 @@
-"""Stage 2: from a scanned cloud to a recognised ruled patch.
-
-Filtering (paper §3) in :mod:`.filtering`, recognition and reconstruction (§4) in the rest.
+"""Stage 2: from a (filtered) cloud to a recognised ruled patch — recognition and
+reconstruction, paper §4. The filter (§3), the stage before, is :mod:`flankcam.filter`.
 """

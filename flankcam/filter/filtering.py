@@ -40,15 +40,15 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from flankcam.errors import FilterError, TooFewPointsError
-from flankcam.model import FilterResult
-from flankcam.progress import NullProgress, Progress
-from flankcam.recognize.neighbours import (
+from flankcam.filter.grid import (
     Grid,
     cell_order,
     decimated_sizes,
     grid_available,
     nearest_points,
 )
+from flankcam.model import FilterResult
+from flankcam.progress import NullProgress, Progress
 
 #: Fewest input points the filter accepts (the knee curve and noise statistics need them).
 MIN_POINTS = 10
@@ -98,7 +98,7 @@ def decimate(points, radius, tree=None, method="auto", batch=512, progress=None,
 
     Sequentially: take the undeleted point with the most neighbours within r, keep it,
     delete every point within r of it; repeat until no point is left. Ties go in grid order
-    (:func:`~flankcam.recognize.neighbours.cell_order`: by cell of size r, then by index),
+    (:func:`~flankcam.filter.grid.cell_order`: by cell of size r, then by index),
     the order the grid stores the points in, so the loop walks each count's points cell by
     cell (on a 1M-point scan 13 % faster than by index).
 
@@ -108,7 +108,7 @@ def decimate(points, radius, tree=None, method="auto", batch=512, progress=None,
     radius : float
         Sphere radius r, mm (> 0).
     method : {"auto", "grid", "tree"}
-        ``grid`` runs the loop compiled over a hash grid (:mod:`.neighbours`); ``tree`` runs
+        ``grid`` runs the loop compiled over a hash grid (:mod:`.grid`); ``tree`` runs
         it over ``cKDTree`` queries in exact batches (slower; used when the grid cannot
         address the cloud, e.g. survey coordinates with a tiny radius). Both give the same
         centres. ``auto`` picks ``grid`` when it can.
@@ -335,7 +335,7 @@ def nearest_distances(points):
 def single_noise(points, threshold, grid=None):
     """Eq. 3.2: a point whose nearest neighbour is farther than k is noise.
 
-    ``grid``: a :class:`~flankcam.recognize.neighbours.Grid` of ``points`` with cell
+    ``grid``: a :class:`~flankcam.filter.grid.Grid` of ``points`` with cell
     ``threshold``, when the caller has one.
 
     Returns

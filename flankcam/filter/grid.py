@@ -17,7 +17,7 @@ the same floating-point operations as a point-by-point scan, so results do not d
 layout (the tests compare them with ``cKDTree``).
 
 :func:`grid_available` tells whether the grid can address the cloud at radius r (the cell
-indices must fit in 63 bits); :mod:`flankcam.recognize.filtering` falls back to ``cKDTree``
+indices must fit in 63 bits); :mod:`flankcam.filter.filtering` falls back to ``cKDTree``
 otherwise.
 """
 
