@@ -228,19 +228,6 @@ def test_grid_kernels_agree_with_the_tree_fallbacks(monkeypatch):
     assert grid[6][2] == d[:, 1].max()  # the largest gap of the surface itself
 
 
-def test_the_two_thread_argsort_is_numpys():
-    import flankcam.filter.grid as nb
-
-    rng = np.random.default_rng(13)
-    n = nb.PARALLEL_MIN * 3 + 1  # the threaded path, odd length
-    ties = rng.integers(0, 5000, n)  # many equal keys: stability matters
-    np.testing.assert_array_equal(nb._argsort(ties, "stable"), np.argsort(ties, kind="stable"))
-    runs = np.sort(ties)[::-1].copy()  # descending: every left key above every right key
-    np.testing.assert_array_equal(nb._argsort(runs, "stable"), np.argsort(runs, kind="stable"))
-    unique = nb._composite(ties)
-    np.testing.assert_array_equal(nb._argsort(unique, "quicksort"), np.argsort(unique))
-
-
 @pytest.mark.parametrize("fallback", [False, True])
 def test_chains_of_the_alive_points_are_the_chains_of_those_points_alone(monkeypatch, fallback):
     # the filter chains the single-noise survivors on the single-noise grid (alive mask):

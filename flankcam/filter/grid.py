@@ -23,7 +23,6 @@ otherwise.
 
 from __future__ import annotations
 
-import os
 import threading
 import types
 
@@ -118,13 +117,11 @@ class Grid:
             self.order = _counting_sort(keys, int(np.prod(dims)))
         elif _descents(keys) < _PRESORTED * len(keys) or not _composite_fits(dims, len(keys)):
             # a scan comes ordered along its scan lines, so its keys come in ascending runs,
-            # which timsort (numpy's stable sort) merges: 20 against 48 ms for quicksort on
-            # a 1M-point profile scan (benchmarks/bench_filter.py); on a shuffled cloud
-            # quicksort wins (71 against 118 ms), the break-even is near 20 % descents
-            self.order = _argsort(keys, "stable")
+            # which timsort (numpy's stable sort) merges (see _PRESORTED)
+            self.order = np.argsort(keys, kind="stable")
         else:
             # quicksort is not stable: sort (key, index) pairs, unique, as one integer
-            self.order = _argsort(_composite(keys), "quicksort")
+            self.order = np.argsort(_composite(keys), kind="quicksort")
         # cache locality: the kernels scan cells as contiguous runs of sorted points
         self._xyz, sorted_keys = _gather_par(points, self.order, keys, origin)
         cells, self.start, self.cell_of = _runs(sorted_keys)
@@ -310,7 +307,9 @@ _gather, _gather_par = _compiled(_gather_py)
 
 
 #: Below this fraction of descents (keys[i] < keys[i - 1]) the cell keys are sorted with
-#: timsort, which exploits their ascending runs; above it with quicksort.
+#: timsort, which exploits their ascending runs; above it with quicksort. On the 1M-point scan
+#: of benchmarks/bench_filter.py (5 % descents) timsort takes 23 ms, quicksort 38; the same
+#: points shuffled (50 %): timsort 153 ms, quicksort 55; the break-even is near 13 % descents.
 _PRESORTED = 0.15
 
 
@@ -321,44 +320,6 @@ def _descents(keys):
     for i in range(1, len(keys)):
         count += keys[i] < keys[i - 1]
     return count
-
-
-def _argsort(values, kind):
-    """``np.argsort(values, kind=kind)`` for a stable sort or unique values; large arrays in
-    two halves on two threads (numpy sorts without the GIL), then one merge.
-
-    On a 1M-point cloud: 18 → 13 ms (timsort, scan order), 75 → 42 ms (quicksort, shuffled).
-    """
-    n = len(values)
-    if n < PARALLEL_MIN or (os.cpu_count() or 1) < 2:
-        return np.argsort(values, kind=kind)
-    half = n // 2
-    parts = [None, None]
-
-    def sort(part, begin, end):
-        parts[part] = np.argsort(values[begin:end], kind=kind)
-
-    helper = threading.Thread(target=sort, args=(1, half, n))
-    helper.start()
-    sort(0, 0, half)
-    helper.join()
-    return _merge_orders(values, parts[0], parts[1], half)
-
-
-@njit(cache=True)
-def _merge_orders(values, left, right, offset):
-    # two argsorts (of values[:offset] and values[offset:]) into one; ties: left first
-    n = len(left) + len(right)
-    out = np.empty(n, dtype=np.int64)
-    i = j = 0
-    for k in range(n):
-        if j >= len(right) or (i < len(left) and not values[right[j] + offset] < values[left[i]]):
-            out[k] = left[i]
-            i += 1
-        else:
-            out[k] = right[j] + offset
-            j += 1
-    return out
 
 
 def _composite_fits(dims, n):
