@@ -262,17 +262,19 @@ def test_the_cell_sort_chosen_changes_no_result(monkeypatch):
     scan = scan[np.lexsort((scan[:, 0], np.round(scan[:, 2] / 0.2)))]  # along each profile
     mixed = scan[rng.permutation(len(scan))]
     r = 0.06
-    threshold = nb._PRESORTED
+    threshold = nb.PRESORTED
     for pts, ordered in ((scan, True), (mixed, False)):
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         dims = ((hi - lo) / r).astype(np.int64) + 3
         assert np.prod(dims) > 4 * len(pts) + 1024  # too many cells for the counting sort
-        keys = nb._cell_keys(pts, lo, 1 / r, dims)
-        assert (nb._descents(keys) < threshold * len(pts)) == ordered
+        cell = ((pts - lo) * (1 / r)).astype(np.int64) + 1  # the grid's cells, one ring out
+        keys = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
+        assert nb.descents(keys) == np.count_nonzero(np.diff(keys) < 0)
+        assert (nb.descents(keys) < threshold * len(pts)) == ordered
         results = []
         for large, presorted in ((False, threshold), (True, 0.0), (True, 1.0)):
             monkeypatch.setattr(nb, "PARALLEL_MIN", 0 if large else 10**9)
-            monkeypatch.setattr(nb, "_PRESORTED", presorted)  # never / always timsort
+            monkeypatch.setattr(nb, "PRESORTED", presorted)  # never / always timsort
             grid = Grid.build(pts, r)
             assert np.all(np.diff(keys[grid.order]) >= 0)  # sorted by cell
             results.append((grid.counts(), grid.decimate(), F.single_noise(pts, r),
@@ -293,7 +295,8 @@ def test_a_grid_too_large_for_composite_keys_sorts_by_cell_then_index(monkeypatc
     pts[rng.choice(200, 40, replace=False)] = pts[:40] + 0.25  # shared cells: ties by index
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     dims = (hi - lo).astype(np.int64) + 3
-    assert not nb._composite_fits(dims, len(pts)) and nb.grid_available(pts, 1.0)
+    assert np.prod(dims, dtype=np.float64) * len(pts) >= 2.0**62  # no (key, index) integer
+    assert nb.grid_available(pts, 1.0)
     cell = np.floor(pts - lo)
     expected = np.lexsort((np.arange(len(pts)), cell[:, 2], cell[:, 1], cell[:, 0]))
     small = Grid.build(pts, 1.0)

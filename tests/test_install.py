@@ -53,11 +53,11 @@ def test_a_cache_folder_the_user_chose_is_kept(tmp_path):
 
 def test_a_compiled_kernel_is_cached_outside_the_package(tmp_path):
     before = {p: p.stat().st_mtime_ns for p in PACKAGE.rglob("*.nb[ic]")}
-    code = ("import numpy as np; from flankcam.filter.grid import _descents; "
-            "print(_descents(np.array([3, 1, 2, 0])))")
+    code = ("import numpy as np; from flankcam.filter.grid import descents; "
+            "print(descents(np.array([3, 1, 2, 0])))")
     assert _python(code, _env(HOME=tmp_path, XDG_CACHE_HOME=tmp_path / "cache")) == "2"
     cached = sorted(p.name for p in (tmp_path / "cache" / "flankcam" / "numba").rglob("*"))
-    assert any(n.startswith("grid._descents-") and n.endswith(".nbi") for n in cached)
-    assert any(n.startswith("grid._descents-") and n.endswith(".nbc") for n in cached)
+    assert any(n.startswith("grid.descents-") and n.endswith(".nbi") for n in cached)
+    assert any(n.startswith("grid.descents-") and n.endswith(".nbc") for n in cached)
     after = {p: p.stat().st_mtime_ns for p in PACKAGE.rglob("*.nb[ic]")}
     assert after == before

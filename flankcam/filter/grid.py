@@ -115,9 +115,9 @@ class Grid:
         keys = _cell_keys_par(points, lo, inv, dims)
         if int(np.prod(dims, dtype=np.float64)) <= 4 * len(points) + 1024:
             self.order = _counting_sort(keys, int(np.prod(dims)))
-        elif _descents(keys) < _PRESORTED * len(keys) or not _composite_fits(dims, len(keys)):
+        elif descents(keys) < PRESORTED * len(keys) or not _composite_fits(dims, len(keys)):
             # a scan comes ordered along its scan lines, so its keys come in ascending runs,
-            # which timsort (numpy's stable sort) merges (see _PRESORTED)
+            # which timsort (numpy's stable sort) merges (see PRESORTED)
             self.order = np.argsort(keys, kind="stable")
         else:
             # quicksort is not stable: sort (key, index) pairs, unique, as one integer
@@ -310,12 +310,16 @@ _gather, _gather_par = _compiled(_gather_py)
 #: timsort, which exploits their ascending runs; above it with quicksort. On the 1M-point scan
 #: of benchmarks/bench_filter.py (5 % descents) timsort takes 23 ms, quicksort 38; the same
 #: points shuffled (50 %): timsort 153 ms, quicksort 55; the break-even is near 13 % descents.
-_PRESORTED = 0.15
+PRESORTED = 0.15
 
 
 @njit(cache=True)
-def _descents(keys):
-    # how often the sequence steps down: ~5 % on a profile scan, ~50 % when shuffled
+def descents(keys):
+    """Number of descents of the sequence ``keys``: positions i with keys[i] < keys[i − 1].
+
+    The measure of presortedness that picks the cell sort (:data:`PRESORTED`): ~5 % of the
+    cell keys of a profile scan in its scan order, ~50 % of a shuffled cloud's.
+    """
     count = 0
     for i in range(1, len(keys)):
         count += keys[i] < keys[i - 1]
