@@ -398,7 +398,9 @@ def chains(points, hint=None, grid=None, alive=None):
     if grid is not None:
         root = grid.components(max_dmin, alive)
     else:
-        from scipy.sparse import coo_matrix  # the fallback only (csgraph costs 40 ms to load)
+        # the fallback only: importing csgraph costs more than the grid's components take
+        # (the figures: grid._components)
+        from scipy.sparse import coo_matrix
         from scipy.sparse.csgraph import connected_components
 
         ids = np.flatnonzero(alive)

@@ -4,8 +4,9 @@ The paper's greedy decimation (§3) is sequential — each kept sphere changes w
 left — so it cannot be written as a few bulk numpy calls. These kernels run it on a uniform
 grid of cell size r (a sphere of radius r around a point lies in the 3 × 3 × 3 block of cells
 around the point's cell), in time linear in the number of points times the points per block.
-Measured on a 1M-point scan: ~20× faster than the same algorithm over ``cKDTree`` ball
-queries (benchmarks/bench_filter.py).
+The same loop over ``cKDTree`` queries (:func:`flankcam.filter.filtering.decimate` with
+``method="tree"``) is some 30 times slower on a 1M-point scan (the README's Dependencies give
+the figures).
 
 Layout, for speed: the points are stored in cell order, one (x, y, z) row each; the 27
 cells around a cell are 9 contiguous runs of that order (cells (dx, dy, −1..1) have
@@ -589,7 +590,10 @@ def _find(parent, i):
 @njit(cache=True)
 def _components(xyz, r2, runs, cell_of, alive, order):
     # union-find over the pairs within r (each once: j > i); returns, per sorted point, the
-    # lowest point index (through ``order``) of its component, −1 where not alive
+    # lowest point index (through ``order``) of its component, −1 where not alive. On the
+    # chains of the bench_filter scan (59 189 centres): 8 ms, against 48 ms for
+    # cKDTree.query_pairs + scipy.sparse.csgraph.connected_components (24 ms with this grid's
+    # pairs), and importing csgraph alone takes 25-35 ms; same components.
     n = len(xyz)
     parent = np.arange(n)
     for i in range(n):
@@ -681,7 +685,10 @@ def nearest_points(points, seed_points, k, origin=None):
 
     A threshold per seed from the distances of a regular subsample, then one pass over the
     cloud collects the few thousand candidates within it for all seeds at once (instead of
-    partitioning all n distances per seed).
+    partitioning all n distances per seed). On the knee crops of the 1M-point scan of
+    benchmarks/bench_filter.py (4 seeds, k = 2000): 9 ms, against 185 ms for
+    ``cKDTree.query`` with the tree it needs (the filter builds none of the whole cloud) and
+    170 ms for numpy's ``argpartition`` of each seed's n distances; same crops.
 
     Returns
     -------
