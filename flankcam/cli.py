@@ -108,8 +108,8 @@ def _add_filter(sub):
 def _run_filter(args):
     from flankcam.atomic import check_output_path
     from flankcam.errors import OutputError
+    from flankcam.filter import screen_and_filter
     from flankcam.io import SUPPORTED_WRITE, read_cloud, write_cloud
-    from flankcam.recognize.filtering import screen_and_filter
 
     if Path(args.output).suffix.lower() not in SUPPORTED_WRITE:
         raise OutputError(
@@ -282,8 +282,8 @@ def _add_recognize(sub):
 
 def _run_recognize(args):
     from flankcam.atomic import check_output_path
+    from flankcam.filter import screen_and_filter
     from flankcam.io import read_cloud
-    from flankcam.recognize.filtering import screen_and_filter
     from flankcam.recognize.output import (
         format_rules,
         format_summary,

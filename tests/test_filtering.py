@@ -5,9 +5,9 @@ import pytest
 from scipy.spatial import cKDTree
 
 from flankcam.errors import FilterError, TooFewPointsError
+from flankcam.filter import filtering as F
+from flankcam.filter.grid import Grid, cell_order, nearest_points
 from flankcam.model import Cloud
-from flankcam.recognize import filtering as F
-from flankcam.recognize.neighbours import Grid, cell_order, nearest_points
 
 
 def plane_grid(nx, ny, h, z=0.0, jitter=0.0, rng=None):
@@ -126,7 +126,7 @@ def test_knee_sizes_in_one_call_are_the_decimations_own():
     # decimated_sizes (the knee's radii side by side, compiled) against Grid.decimate, on a
     # scan in its order and shuffled, over radii that take each cell sort (counting sort,
     # quicksort of (key, index), timsort in Grid)
-    from flankcam.recognize.neighbours import decimated_sizes
+    from flankcam.filter.grid import decimated_sizes
 
     rng = np.random.default_rng(9)
     scan = profile_scan(40, 0.2, 0.02, 20.0, rng)
@@ -228,19 +228,6 @@ def test_grid_kernels_agree_with_the_tree_fallbacks(monkeypatch):
     assert grid[6][2] == d[:, 1].max()  # the largest gap of the surface itself
 
 
-def test_the_two_thread_argsort_is_numpys():
-    import flankcam.recognize.neighbours as nb
-
-    rng = np.random.default_rng(13)
-    n = nb.PARALLEL_MIN * 3 + 1  # the threaded path, odd length
-    ties = rng.integers(0, 5000, n)  # many equal keys: stability matters
-    np.testing.assert_array_equal(nb._argsort(ties, "stable"), np.argsort(ties, kind="stable"))
-    runs = np.sort(ties)[::-1].copy()  # descending: every left key above every right key
-    np.testing.assert_array_equal(nb._argsort(runs, "stable"), np.argsort(runs, kind="stable"))
-    unique = nb._composite(ties)
-    np.testing.assert_array_equal(nb._argsort(unique, "quicksort"), np.argsort(unique))
-
-
 @pytest.mark.parametrize("fallback", [False, True])
 def test_chains_of_the_alive_points_are_the_chains_of_those_points_alone(monkeypatch, fallback):
     # the filter chains the single-noise survivors on the single-noise grid (alive mask):
@@ -268,24 +255,26 @@ def test_the_cell_sort_chosen_changes_no_result(monkeypatch):
     # the small-cloud layout (one compiled call) and the large-cloud one, with timsort for
     # scan-ordered keys or quicksort for shuffled ones: same counts, centres, noise verdicts
     # and chains every way, on a scan in its own order and shuffled
-    import flankcam.recognize.neighbours as nb
+    import flankcam.filter.grid as nb
 
     rng = np.random.default_rng(21)
     scan = profile_scan(60, 0.2, 0.02, 25.0, rng)
     scan = scan[np.lexsort((scan[:, 0], np.round(scan[:, 2] / 0.2)))]  # along each profile
     mixed = scan[rng.permutation(len(scan))]
     r = 0.06
-    threshold = nb._PRESORTED
+    threshold = nb.PRESORTED
     for pts, ordered in ((scan, True), (mixed, False)):
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         dims = ((hi - lo) / r).astype(np.int64) + 3
         assert np.prod(dims) > 4 * len(pts) + 1024  # too many cells for the counting sort
-        keys = nb._cell_keys(pts, lo, 1 / r, dims)
-        assert (nb._descents(keys) < threshold * len(pts)) == ordered
+        cell = ((pts - lo) * (1 / r)).astype(np.int64) + 1  # the grid's cells, one ring out
+        keys = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
+        assert nb.descents(keys) == np.count_nonzero(np.diff(keys) < 0)
+        assert (nb.descents(keys) < threshold * len(pts)) == ordered
         results = []
         for large, presorted in ((False, threshold), (True, 0.0), (True, 1.0)):
             monkeypatch.setattr(nb, "PARALLEL_MIN", 0 if large else 10**9)
-            monkeypatch.setattr(nb, "_PRESORTED", presorted)  # never / always timsort
+            monkeypatch.setattr(nb, "PRESORTED", presorted)  # never / always timsort
             grid = Grid.build(pts, r)
             assert np.all(np.diff(keys[grid.order]) >= 0)  # sorted by cell
             results.append((grid.counts(), grid.decimate(), F.single_noise(pts, r),
@@ -299,14 +288,15 @@ def test_a_grid_too_large_for_composite_keys_sorts_by_cell_then_index(monkeypatc
     # 5e5 cells a side (addressable) and 200 points: cell key · n passes 2**62, so the
     # small-cloud layout sorts the keys with numpy's stable sort; same order as the large
     # path and as sorting by (cell, index) directly
-    import flankcam.recognize.neighbours as nb
+    import flankcam.filter.grid as nb
 
     rng = np.random.default_rng(5)
     pts = rng.uniform(0.0, 5e5, (200, 3))
     pts[rng.choice(200, 40, replace=False)] = pts[:40] + 0.25  # shared cells: ties by index
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     dims = (hi - lo).astype(np.int64) + 3
-    assert not nb._composite_fits(dims, len(pts)) and nb.grid_available(pts, 1.0)
+    assert np.prod(dims, dtype=np.float64) * len(pts) >= 2.0**62  # no (key, index) integer
+    assert nb.grid_available(pts, 1.0)
     cell = np.floor(pts - lo)
     expected = np.lexsort((np.arange(len(pts)), cell[:, 2], cell[:, 1], cell[:, 0]))
     small = Grid.build(pts, 1.0)

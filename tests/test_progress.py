@@ -7,8 +7,8 @@ import pytest
 import synthetic as S
 
 from flankcam.cli import main
+from flankcam.filter import filtering
 from flankcam.progress import Progress
-from flankcam.recognize import filtering
 
 
 class Terminal(io.StringIO):

@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 from flankcam.errors import NotRuledError, ToolpathError, UsageError
+from flankcam.filter import screen_and_filter
 from flankcam.io import read_cloud
 from flankcam.model import Cloud, Recognition
 from flankcam.plan.fallback import plan_3axis
@@ -21,7 +22,6 @@ from flankcam.plan.options import PlanOptions
 from flankcam.plan.results import strip_timings
 from flankcam.post import load_post
 from flankcam.progress import stage
-from flankcam.recognize.filtering import screen_and_filter
 from flankcam.recognize.recognition import recognize
 
 

@@ -4,8 +4,9 @@ The paper's greedy decimation (§3) is sequential — each kept sphere changes w
 left — so it cannot be written as a few bulk numpy calls. These kernels run it on a uniform
 grid of cell size r (a sphere of radius r around a point lies in the 3 × 3 × 3 block of cells
 around the point's cell), in time linear in the number of points times the points per block.
-Measured on a 1M-point scan: ~20× faster than the same algorithm over ``cKDTree`` ball
-queries (benchmarks/bench_filter.py).
+The same loop over ``cKDTree`` queries (:func:`flankcam.filter.filtering.decimate` with
+``method="tree"``) is some 30 times slower on a 1M-point scan (the README's Dependencies give
+the figures).
 
 Layout, for speed: the points are stored in cell order, one (x, y, z) row each; the 27
 cells around a cell are 9 contiguous runs of that order (cells (dx, dy, −1..1) have
@@ -17,13 +18,12 @@ the same floating-point operations as a point-by-point scan, so results do not d
 layout (the tests compare them with ``cKDTree``).
 
 :func:`grid_available` tells whether the grid can address the cloud at radius r (the cell
-indices must fit in 63 bits); :mod:`flankcam.recognize.filtering` falls back to ``cKDTree``
+indices must fit in 63 bits); :mod:`flankcam.filter.filtering` falls back to ``cKDTree``
 otherwise.
 """
 
 from __future__ import annotations
 
-import os
 import threading
 import types
 
@@ -116,15 +116,13 @@ class Grid:
         keys = _cell_keys_par(points, lo, inv, dims)
         if int(np.prod(dims, dtype=np.float64)) <= 4 * len(points) + 1024:
             self.order = _counting_sort(keys, int(np.prod(dims)))
-        elif _descents(keys) < _PRESORTED * len(keys) or not _composite_fits(dims, len(keys)):
+        elif descents(keys) < PRESORTED * len(keys) or not _composite_fits(dims, len(keys)):
             # a scan comes ordered along its scan lines, so its keys come in ascending runs,
-            # which timsort (numpy's stable sort) merges: 20 against 48 ms for quicksort on
-            # a 1M-point profile scan (benchmarks/bench_filter.py); on a shuffled cloud
-            # quicksort wins (71 against 118 ms), the break-even is near 20 % descents
-            self.order = _argsort(keys, "stable")
+            # which timsort (numpy's stable sort) merges (see PRESORTED)
+            self.order = np.argsort(keys, kind="stable")
         else:
             # quicksort is not stable: sort (key, index) pairs, unique, as one integer
-            self.order = _argsort(_composite(keys), "quicksort")
+            self.order = np.argsort(_composite(keys), kind="quicksort")
         # cache locality: the kernels scan cells as contiguous runs of sorted points
         self._xyz, sorted_keys = _gather_par(points, self.order, keys, origin)
         cells, self.start, self.cell_of = _runs(sorted_keys)
@@ -310,55 +308,23 @@ _gather, _gather_par = _compiled(_gather_py)
 
 
 #: Below this fraction of descents (keys[i] < keys[i - 1]) the cell keys are sorted with
-#: timsort, which exploits their ascending runs; above it with quicksort.
-_PRESORTED = 0.15
+#: timsort, which exploits their ascending runs; above it with quicksort. On the 1M-point scan
+#: of benchmarks/bench_filter.py (5 % descents) timsort takes 23 ms, quicksort 38; the same
+#: points shuffled (50 %): timsort 153 ms, quicksort 55; the break-even is near 13 % descents.
+PRESORTED = 0.15
 
 
 @njit(cache=True)
-def _descents(keys):
-    # how often the sequence steps down: ~5 % on a profile scan, ~50 % when shuffled
+def descents(keys):
+    """Number of descents of the sequence ``keys``: positions i with keys[i] < keys[i − 1].
+
+    The measure of presortedness that picks the cell sort (:data:`PRESORTED`): ~5 % of the
+    cell keys of a profile scan in its scan order, ~50 % of a shuffled cloud's.
+    """
     count = 0
     for i in range(1, len(keys)):
         count += keys[i] < keys[i - 1]
     return count
-
-
-def _argsort(values, kind):
-    """``np.argsort(values, kind=kind)`` for a stable sort or unique values; large arrays in
-    two halves on two threads (numpy sorts without the GIL), then one merge.
-
-    On a 1M-point cloud: 18 → 13 ms (timsort, scan order), 75 → 42 ms (quicksort, shuffled).
-    """
-    n = len(values)
-    if n < PARALLEL_MIN or (os.cpu_count() or 1) < 2:
-        return np.argsort(values, kind=kind)
-    half = n // 2
-    parts = [None, None]
-
-    def sort(part, begin, end):
-        parts[part] = np.argsort(values[begin:end], kind=kind)
-
-    helper = threading.Thread(target=sort, args=(1, half, n))
-    helper.start()
-    sort(0, 0, half)
-    helper.join()
-    return _merge_orders(values, parts[0], parts[1], half)
-
-
-@njit(cache=True)
-def _merge_orders(values, left, right, offset):
-    # two argsorts (of values[:offset] and values[offset:]) into one; ties: left first
-    n = len(left) + len(right)
-    out = np.empty(n, dtype=np.int64)
-    i = j = 0
-    for k in range(n):
-        if j >= len(right) or (i < len(left) and not values[right[j] + offset] < values[left[i]]):
-            out[k] = left[i]
-            i += 1
-        else:
-            out[k] = right[j] + offset
-            j += 1
-    return out
 
 
 def _composite_fits(dims, n):
@@ -624,7 +590,10 @@ def _find(parent, i):
 @njit(cache=True)
 def _components(xyz, r2, runs, cell_of, alive, order):
     # union-find over the pairs within r (each once: j > i); returns, per sorted point, the
-    # lowest point index (through ``order``) of its component, −1 where not alive
+    # lowest point index (through ``order``) of its component, −1 where not alive. On the
+    # chains of the bench_filter scan (59 189 centres): 8 ms, against 48 ms for
+    # cKDTree.query_pairs + scipy.sparse.csgraph.connected_components (24 ms with this grid's
+    # pairs), and importing csgraph alone takes 25-35 ms; same components.
     n = len(xyz)
     parent = np.arange(n)
     for i in range(n):
@@ -716,7 +685,10 @@ def nearest_points(points, seed_points, k, origin=None):
 
     A threshold per seed from the distances of a regular subsample, then one pass over the
     cloud collects the few thousand candidates within it for all seeds at once (instead of
-    partitioning all n distances per seed).
+    partitioning all n distances per seed). On the knee crops of the 1M-point scan of
+    benchmarks/bench_filter.py (4 seeds, k = 2000): 9 ms, against 185 ms for
+    ``cKDTree.query`` with the tree it needs (the filter builds none of the whole cloud) and
+    170 ms for numpy's ``argpartition`` of each seed's n distances; same crops.
 
     Returns
     -------
