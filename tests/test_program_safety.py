@@ -180,11 +180,17 @@ def blocks(text, post):
     return out
 
 
-def render(lines, post, cutter, rpm, inches):
-    """The post's template lines filled from the post data (independently of the writer)."""
+def render(lines, post, cutter, rpm, inches, retract_z=None):
+    """The post's template lines filled from the post data (independently of the writer);
+    ``retract_z``: the joint Z an operation ends at, when its retract starts above safe_z
+    (docs/post.md: the retract then goes to that height rounded up to the program's
+    precision, never down)."""
     d = post.dialect
     lin = d.linear_decimals_inch if inches else d.linear_decimals
     scale = 1.0 / INCH if inches else 1.0
+    safe = post.safe_z * scale
+    if retract_z is not None and retract_z * scale > safe + 1e-9:
+        safe = math.ceil(retract_z * scale * 10**lin - 1e-6) / 10**lin
 
     def num(v, dec):
         return format_number(v, dec, d.trailing_zeros, d.explicit_plus)
@@ -196,7 +202,7 @@ def render(lines, post, cutter, rpm, inches):
         "rpm": format_number(rpm, 0),
         "units_word": d.words["inch" if inches else "metric"],
         "units_name": "INCH" if inches else "MM",
-        "safe_z": num(post.safe_z * scale, lin),
+        "safe_z": num(safe, lin),
         "park_x": num(post.park[0] * scale, lin),
         "park_y": num(post.park[1] * scale, lin),
         "tool_radius": num(cutter.radius * scale, lin),
@@ -229,7 +235,9 @@ def check_header_footer(text, post, plan, cutter, rpm, inches):
         head = r(d.header) + r(d.tool_change) + r(d.tcp_off) + r(d.retract)
     else:
         head = r(d.header) + r(d.tcp_off) + r(d.retract) + r(d.tool_change)
-    tail = (r(d.tcp_off) if plan.tcp else []) + r(d.retract) + r(d.footer)
+    last = plan.operations[-1].retract_z if plan.operations else None
+    tail = ((r(d.tcp_off) if plan.tcp else [])
+            + render(d.retract, post, cutter, rpm, inches, retract_z=last) + r(d.footer))
     assert got[: len(head)] == head, f"{post.name}: program does not start with its safe header"
     assert got[-len(tail) :] == tail, f"{post.name}: program does not end with its footer"
     # the safe start: units, absolute mode and TCP off before the first move of the tool
