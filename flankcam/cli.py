@@ -333,6 +333,80 @@ def _run_recognize(args):
     return 0
 
 
+# --------------------------------------------------------------------------- segment
+
+
+def _add_segment(sub):
+    p = sub.add_parser(
+        "segment",
+        help="split a whole-part cloud into faces, and say what each face is",
+        description="Split the cloud of a whole part into faces (sharp edges, and tangent "
+        "edges where the curvature jumps, separate them; a face whose curvature drifts, as a "
+        "twisted blade flank, stays whole), then recognise each face: plane, cylinder, cone, "
+        "general developable, ruled non-developable or not ruled, with the evidence. Writes "
+        "the input points with a face id each (-1: noise or unassigned): .xyz gets a `face` "
+        "column after x y z, .ply an `int face` property. The cloud is used at its own "
+        "resolution (no §3 decimation). " + UNITS_NOTE,
+        epilog=EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    _one_line_errors(p)
+    p.add_argument("cloud", help="input cloud (.xyz .txt .asc .csv .pts .ply .pcd .stl .obj)")
+    p.add_argument("-o", "--output", required=True, metavar="LABELLED",
+                   help="the points with their face ids (.xyz or .ply)")
+    p.add_argument("--json", metavar="FACES.json", help="one record per face: points, area, "
+                   "bounding box, kind and evidence, rails and rules of ruled faces, adjacent "
+                   "faces and the shared boundary length")
+    p.add_argument("--viewpoint", type=_viewpoint, metavar="X,Y,Z",
+                   help="orients the estimated normals of a scan without normals (default +Z)")
+    p.add_argument("--sample", type=int, default=None, metavar="N",
+                   help="for .stl/.obj meshes: sample N points on the surface instead of vertices")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+
+
+def _run_segment(args):
+    from flankcam.atomic import check_output_path
+    from flankcam.errors import OutputError
+    from flankcam.io import SUPPORTED_WRITE, read_cloud, write_labelled_cloud
+    from flankcam.plan.faces import segment_faces
+    from flankcam.plausibility import check_spread, scale_warning
+
+    if Path(args.output).suffix.lower() not in SUPPORTED_WRITE:
+        raise OutputError(
+            f"{args.output}: cannot write this format; use one of {', '.join(SUPPORTED_WRITE)}")
+    check_output_path(args.output, [args.cloud])
+    if args.json:
+        check_output_path(args.json, [args.cloud, args.output])
+    cloud = read_cloud(args.cloud, sample=args.sample, seed=args.seed)
+    check_spread(cloud)
+    if warning := scale_warning(cloud):
+        print(f"flankcam segment: warning: {warning}", file=sys.stderr)
+    seg, records, _patches = segment_faces(cloud, viewpoint=args.viewpoint, seed=args.seed)
+    payload = {"units": "mm", "input": str(args.cloud), "output": str(args.output),
+               "points": int(len(cloud)), "noise_points": int((seg.labels < 0).sum()),
+               "spacing_mm": round(seg.spacing, 6), "faces": records,
+               "segmentation": seg.meta}
+    write_labelled_cloud(cloud, seg.labels, args.output)
+    if args.json:
+        _write_json(args.json, payload, [args.cloud])
+    _emit(args, format_segment_summary(payload))
+    return 0
+
+
+def format_segment_summary(payload):
+    """One line per face: id, points, area, kind, adjacent faces."""
+    lines = [f"segmented {payload['input']} -> {payload['output']}: {len(payload['faces'])} "
+             f"faces, {payload['noise_points']} of {payload['points']} points unassigned "
+             f"(spacing {payload['spacing_mm']:.3f} mm)"]
+    for r in payload["faces"]:
+        near = ", ".join(f"{a['face']}" + ("" if a["edge"] == "sharp" else "~")
+                         for a in r["adjacent"])
+        lines.append(f"  face {r['id']:<3d} {r['points']:>8d} points {r['area_mm2']:>10.1f} mm²  "
+                     f"{r['kind']:<22s} next to {near or '-'}")
+    lines.append("  (~ a smooth edge, otherwise sharp)")
+    return "\n".join(lines)
+
+
 # --------------------------------------------------------------------------- plan / verify
 
 PLAN_EXIT_CODES = """exit codes:
@@ -618,6 +692,7 @@ def _run_verify(args):
 COMMANDS = [
     ("filter", _add_filter, _run_filter),
     ("recognize", _add_recognize, _run_recognize),
+    ("segment", _add_segment, _run_segment),
     ("posts", _add_posts, _run_posts),
     ("plan", _add_plan, _run_plan),
     ("verify", _add_verify, _run_verify),

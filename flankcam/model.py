@@ -348,6 +348,56 @@ class RuledPatch:
 
 
 @dataclass(frozen=True)
+class Segmentation:
+    """A whole-part cloud split into faces (:func:`flankcam.segment.segment_cloud`).
+
+    Attributes
+    ----------
+    labels : (n,) int64
+        Face id of each point of the cloud, 0 the largest face; −1 noise or unassigned.
+    normals : (n, 3) float
+        The unit normals the faces were found with (the scan's, else estimated), out of the
+        material.
+    point_area : (n,) float
+        The area each point stands for, mm² (a face's area is the sum over its points).
+    spacing : float
+        Point spacing, mm.
+    adjacency : tuple of (int, int, float, str)
+        (face a < face b, shared boundary length mm, "sharp" | "smooth") of the faces that
+        touch.
+    meta : dict
+        Parameters used.
+    """
+
+    labels: np.ndarray
+    normals: np.ndarray
+    point_area: np.ndarray
+    spacing: float
+    adjacency: tuple = ()
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        labels = _frozen_array(self.labels, None, "labels", np.int64)
+        if labels.ndim != 1:
+            raise ValueError(f"`labels` must have shape (n,), got {labels.shape}")
+        object.__setattr__(self, "labels", labels)
+        object.__setattr__(self, "normals", _frozen_array(self.normals, (3,), "normals"))
+        object.__setattr__(self, "point_area", _frozen_array(self.point_area, None,
+                                                             "point_area"))
+        if len(self.normals) != len(labels) or len(self.point_area) != len(labels):
+            raise ValueError("`labels`, `normals` and `point_area` must have one row per point")
+
+    @property
+    def faces(self):
+        """Number of faces."""
+        return int(self.labels.max()) + 1 if len(self.labels) and self.labels.max() >= 0 else 0
+
+    def area(self, face):
+        """Area of a face, mm²."""
+        return float(self.point_area[self.labels == face].sum())
+
+
+@dataclass(frozen=True)
 class Recognition:
     """What recognition found in one cloud (``flankcam recognize``).
 

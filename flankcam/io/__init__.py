@@ -27,7 +27,8 @@ TEXT_EXTENSIONS = (".xyz", ".txt", ".asc", ".csv", ".pts")
 SUPPORTED_READ = TEXT_EXTENSIONS + (".ply", ".pcd", ".stl", ".obj")
 SUPPORTED_WRITE = (".xyz", ".ply")
 
-__all__ = ["SUPPORTED_READ", "SUPPORTED_WRITE", "read_cloud", "write_cloud"]
+__all__ = ["SUPPORTED_READ", "SUPPORTED_WRITE", "read_cloud", "write_cloud",
+           "write_labelled_cloud"]
 
 
 #: Text files at least this large are memory-mapped instead of read into one bytes object.
@@ -153,3 +154,25 @@ def write_cloud(cloud, path):
         write.write_xyz(cloud, path)
     else:
         write.write_ply(cloud, path)
+
+
+def write_labelled_cloud(cloud, labels, path):
+    """Write ``cloud`` with one integer face id per point (``labels``, −1 none), atomically:
+    ``.xyz`` gets a ``face`` column after x y z (a header line names the columns), ``.ply`` an
+    ``int face`` vertex property."""
+    from flankcam.io import write
+
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext not in SUPPORTED_WRITE:
+        shown = repr(path.suffix) if path.suffix else "no extension"
+        raise OutputError(
+            f"{path}: cannot write point-file type {shown}; supported: {' '.join(SUPPORTED_WRITE)}"
+        )
+    labels = np.asarray(labels, dtype=np.int64)
+    if labels.shape != (len(cloud.points),):
+        raise ValueError(f"`labels` must have one entry per point, got {labels.shape}")
+    if ext == ".xyz":
+        write.write_labelled_xyz(cloud, labels, path)
+    else:
+        write.write_labelled_ply(cloud, labels, path)

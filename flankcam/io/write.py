@@ -36,3 +36,42 @@ def write_ply(cloud, path):
     with atomic_open(path, "wb") as fh:
         fh.write(("\n".join(header) + "\n").encode("ascii"))
         fh.write(np.ascontiguousarray(arr, dtype="<f8").tobytes())
+
+
+def write_labelled_xyz(cloud, labels, path):
+    """``x y z face`` (+ ``nx ny nz``) rows under a header line naming the columns (the
+    readers take the points and normals from it and skip ``face``)."""
+    names = ["x", "y", "z", "face"] + ([] if cloud.normals is None else ["nx", "ny", "nz"])
+    with atomic_open(path, "w", encoding="ascii", newline="\n") as fh:
+        fh.write(" ".join(names) + "\n")
+        for start in range(0, len(cloud.points), _ROWS_PER_BLOCK):
+            stop = start + _ROWS_PER_BLOCK
+            p = cloud.points[start:stop].tolist()
+            f = labels[start:stop].tolist()
+            if cloud.normals is None:
+                fh.write("".join(f"{a!r} {b!r} {c!r} {k}\n" for (a, b, c), k in zip(p, f,
+                                                                                     strict=True)))
+            else:
+                nn = cloud.normals[start:stop].tolist()
+                fh.write("".join(f"{a!r} {b!r} {c!r} {k} {u!r} {v!r} {w!r}\n"
+                                 for (a, b, c), k, (u, v, w) in zip(p, f, nn, strict=True)))
+
+
+def write_labelled_ply(cloud, labels, path):
+    """Binary little-endian PLY: ``double x y z`` (+ ``nx ny nz``) and ``int face``."""
+    names = ["x", "y", "z"] + ([] if cloud.normals is None else ["nx", "ny", "nz"])
+    dtype = [(n, "<f8") for n in names] + [("face", "<i4")]
+    rows = np.empty(len(cloud.points), dtype=dtype)
+    for j, n in enumerate(names[:3]):
+        rows[n] = cloud.points[:, j]
+    if cloud.normals is not None:
+        for j, n in enumerate(names[3:]):
+            rows[n] = cloud.normals[:, j]
+    rows["face"] = labels
+    header = ["ply", "format binary_little_endian 1.0", "comment units mm",
+              "comment face: flankcam segment face id, -1 noise or unassigned",
+              f"element vertex {len(rows)}"]
+    header += [f"property double {n}" for n in names] + ["property int face", "end_header"]
+    with atomic_open(path, "wb") as fh:
+        fh.write(("\n".join(header) + "\n").encode("ascii"))
+        fh.write(rows.tobytes())

@@ -106,8 +106,16 @@ def fit_free(points, u, v, u_basis, iterations=6, tol=1e-6):
     }
 
 
+#: A ruled fit whose systematic misfit against the free model, √(RMS_ruled² − RMS_free²), is
+#: under this (mm) is ruled whatever the F-test says: with thousands of points the F-test
+#: rejects a misfit of a micrometre (an exactly ruled blade flank scanned at σ 0.02 mm came out
+#: at 2.1 µm, p = 1e-5), far below what flank milling at the default 0.01 mm tolerance sees.
+RULED_MISFIT_MM = 0.005
+
+
 def ruled_test(fit, points, free, alpha):
-    """F-test of the ruled fit against the free model; returns the JSON-ready evidence."""
+    """F-test of the ruled fit against the free model, and the size of the misfit (see
+    :data:`RULED_MISFIT_MM`); returns the JSON-ready evidence."""
     n = len(points)
     p_ruled = ruled_effective_params(points, fit)
     p_free = free["effective_params"]
@@ -121,9 +129,12 @@ def ruled_test(fit, points, free, alpha):
         p = float(f_sf(fstat, df1, df2))
         test = "F, residual variance ratio, ruled vs free bicubic"
     sigma = float(np.sqrt(free["rss"] / max(n - p_free, 1)))
+    misfit = float(np.sqrt(max(fit.rms ** 2 - free["rms"] ** 2, 0.0)))
     return {
-        "ruled": bool(p >= alpha),
+        "ruled": bool(p >= alpha or misfit <= RULED_MISFIT_MM),
         "alpha": alpha,
+        "misfit_mm": misfit,
+        "misfit_limit_mm": RULED_MISFIT_MM,
         "test": test,
         "F": fstat,
         "df": [df1, df2],

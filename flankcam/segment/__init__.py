@@ -1,0 +1,13 @@
+"""Stage 2 (whole parts): a cloud of a whole part split into faces, before each face is
+recognised (:mod:`flankcam.recognize`). See :mod:`.regions` for the method."""
+
+from flankcam.segment.regions import (
+    pca_normals,
+    point_areas,
+    point_spacing,
+    principal_curvatures,
+    segment_cloud,
+)
+
+__all__ = ["pca_normals", "point_areas", "point_spacing", "principal_curvatures",
+           "segment_cloud"]

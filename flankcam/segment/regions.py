@@ -1,0 +1,325 @@
+"""A whole-part cloud split into faces: curvature, region growing, merging, absorption.
+
+A face of a machined part is where the surface is smooth *and* its curvature changes
+smoothly; its edges are sharp (the normal jumps) or tangent with a jump of curvature (a fillet
+meeting a wall, a cone corner meeting a plane). Four steps, on the k nearest neighbours of
+every point (``scipy.spatial.cKDTree``):
+
+1. **Normals and curvatures.** The scan's normals when it has them (else PCA normals,
+   oriented consistently over the neighbour graph and toward ``viewpoint`` or +Z). The two
+   principal curvatures (k₁ ≥ k₂, signed along the normal) of a quadric
+   h = a x² + b xy + c y² + d x + e y + f fitted in each point's tangent frame to the points
+   within ``4 × spacing`` whose normals are within 35° of its own (so the other side of a
+   thin blade, or the face across a sharp edge, does not enter the fit).
+2. **Region growing.** From the points that fit their quadric best, a region takes a
+   neighbour whose normal is within 20° of the point it comes from and whose curvatures are
+   within ``0.03 + 0.25·|k|`` (1/mm) of the region's mean curvatures: a plane does not grow into
+   a fillet, nor a cone corner into the plane beside it. A face whose curvature drifts (a
+   twisted blade flank, a bump) may come out in several regions.
+3. **Merging.** Two large regions that touch are one face when each one's curvature,
+   extrapolated to their shared boundary (a line in the distance to the other region, fitted
+   between one and four neighbourhood radii from it, outside the band where the curvature
+   estimate mixes both faces), agrees with the other's within ``0.02 + 0.15·|k|``: a curvature
+   that drifts continues across the boundary, a tangent edge jumps.
+4. **Absorption.** Points in regions too small to be a face (under ``min_face_points``) take,
+   ring by ring from the faces, the label most of their normal-compatible neighbours carry;
+   points that reach no face stay −1 (noise).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import breadth_first_order, minimum_spanning_tree
+from scipy.spatial import cKDTree
+
+from flankcam.errors import InputError
+from flankcam.model import Cloud, Segmentation
+
+#: Neighbours of each point in the region graph.
+NEIGHBOURS = 12
+#: The curvature neighbourhood radius, in point spacings.
+CURVATURE_RADIUS = 4.0
+#: Neighbours across more than this angle (degrees) do not join a region.
+GROW_ANGLE_DEG = 20.0
+#: Neighbours whose normals differ by more than this (degrees) stay out of a curvature fit.
+FIT_ANGLE_DEG = 35.0
+#: Curvature tolerances (1/mm): absolute, and relative to the curvature, of growth and merge.
+GROW_TOL = (0.03, 0.25)
+MERGE_TOL = (0.02, 0.15)
+
+
+def point_spacing(points, tree=None):
+    """The scan's spacing, mm: the side of the median area a point stands for
+    (:func:`point_areas`); a grid of pitch s gives s, random samples of density 1/s² too."""
+    tree = tree or cKDTree(points)
+    return float(np.sqrt(np.median(point_areas(points, tree))))
+
+
+def pca_normals(points, tree, k=16, viewpoint=None):
+    """Unit normals by PCA of the k nearest neighbours, oriented consistently over the
+    neighbour graph (each point like the one it is reached from), the whole toward
+    ``viewpoint`` (default: +Z)."""
+    _, idx = tree.query(points, k=k, workers=-1)
+    q = points[idx] - points[idx].mean(axis=1, keepdims=True)
+    _, vec = np.linalg.eigh(np.einsum("pki,pkj->pij", q, q))
+    normals = vec[:, :, 0]
+    n = len(points)
+    rows = np.repeat(np.arange(n), k)
+    graph = coo_matrix((np.ones(n * k), (rows, idx.ravel())), shape=(n, n)).tocsr()
+    graph = graph + graph.T
+    seen = np.zeros(n, bool)
+    for start in range(n):
+        if seen[start]:
+            continue
+        order, parent = breadth_first_order(graph, start, directed=False)
+        seen[order] = True
+        for node in order[1:]:  # parents come before their children in BFS order
+            if normals[node] @ normals[parent[node]] < 0:
+                normals[node] = -normals[node]
+        part = order
+        toward = (np.asarray(viewpoint, float) - points[part] if viewpoint is not None
+                  else np.array([0.0, 0.0, 1.0]))
+        if np.sum(normals[part] * toward) < 0:
+            normals[part] = -normals[part]
+    return normals
+
+
+def _tangent_frames(normals):
+    helper = np.where(np.abs(normals[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    e1 = np.cross(normals, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    return e1, np.cross(normals, e1)
+
+
+def principal_curvatures(points, normals, tree, radius, max_neighbours=64, chunk=20000):
+    """(k₁, k₂, rms) per point: the principal curvatures (1/mm, k₁ ≥ k₂, positive where the
+    surface bends away from its normal) and the RMS residual (mm) of the local quadric fit
+    (see the module docstring)."""
+    n = len(points)
+    dist, idx = tree.query(points, k=max_neighbours, distance_upper_bound=radius, workers=-1)
+    e1, e2 = _tangent_frames(normals)
+    k1, k2, rms = np.zeros(n), np.zeros(n), np.full(n, np.inf)
+    cos_fit = math.cos(math.radians(FIT_ANGLE_DEG))
+    for s in range(0, n, chunk):
+        sl = slice(s, min(n, s + chunk))
+        ok = np.isfinite(dist[sl])
+        j = np.where(ok, idx[sl], 0)
+        q = points[j] - points[sl][:, None, :]
+        ok &= np.einsum("pkj,pj->pk", normals[j], normals[sl]) > cos_fit
+        x = np.einsum("pkj,pj->pk", q, e1[sl])
+        y = np.einsum("pkj,pj->pk", q, e2[sl])
+        h = np.einsum("pkj,pj->pk", q, normals[sl]) * ok
+        a = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], -1) * ok[..., None]
+        ata = np.einsum("pki,pkj->pij", a, a) + 1e-12 * np.eye(6)
+        coef = np.linalg.solve(ata, np.einsum("pki,pk->pi", a, h)[..., None])[..., 0]
+        r = h - np.einsum("pki,pi->pk", a, coef)
+        m = ok.sum(axis=1)
+        good = m >= 10
+        rms[sl] = np.where(good, np.sqrt((r * r).sum(axis=1) / np.maximum(m - 6, 1)), np.inf)
+        hess = np.empty((len(coef), 2, 2))
+        hess[:, 0, 0], hess[:, 0, 1] = 2 * coef[:, 0], coef[:, 1]
+        hess[:, 1, 0], hess[:, 1, 1] = coef[:, 1], 2 * coef[:, 2]
+        w = np.linalg.eigvalsh(hess)
+        # h grows along the normal: a surface curving toward the normal has h'' > 0; the
+        # curvature is positive where it bends away from the normal (a convex part seen from
+        # its outside), the usual sign for outward normals
+        k1[sl], k2[sl] = -w[:, 0], -w[:, 1]
+    return k1, k2, rms
+
+
+def _grow(curv, rms, idx, angle_ok):
+    n = len(curv)
+    label = np.full(n, -1)
+    a_tol, r_tol = GROW_TOL
+    region = 0
+    for seed in np.argsort(rms, kind="stable"):
+        if label[seed] >= 0 or not np.isfinite(rms[seed]):
+            continue
+        label[seed] = region
+        total, count = curv[seed].copy(), 1
+        stack = [seed]
+        while stack:
+            p = stack.pop()
+            mean = total / count
+            tol = a_tol + r_tol * np.abs(mean)
+            for jj in range(idx.shape[1]):
+                q = idx[p, jj]
+                if label[q] >= 0 or not angle_ok[p, jj]:
+                    continue
+                if np.any(np.abs(curv[q] - mean) > tol):
+                    continue
+                label[q] = region
+                stack.append(q)
+                total += curv[q]
+                count += 1
+        region += 1
+    return label
+
+
+def _boundary_value(points, curv, inside, other, radius):
+    """The curvature of region ``inside`` extrapolated to its boundary with ``other``
+    (indices), or None when too few points lie one to four radii from it."""
+    d, _ = cKDTree(points[other]).query(points[inside], distance_upper_bound=4 * radius,
+                                         workers=-1)
+    m = np.isfinite(d) & (d > radius)
+    if m.sum() < 10:
+        return None
+    design = np.stack([np.ones(m.sum()), d[m]], axis=1)
+    coef, *_ = np.linalg.lstsq(design, curv[inside[m]], rcond=None)
+    return coef[0]
+
+
+def _merge(points, label, curv, idx, angle_ok, min_points, radius):
+    sizes = np.bincount(label[label >= 0])
+    big = sizes >= min_points
+    src = np.repeat(np.arange(len(label)), idx.shape[1])
+    la, lb = label[src], label[idx.ravel()]
+    e = angle_ok.ravel() & (la >= 0) & (lb >= 0) & (la != lb)
+    e &= big[np.maximum(la, 0)] & big[np.maximum(lb, 0)]
+    pairs = np.unique(np.sort(np.stack([la[e], lb[e]], axis=1), axis=1), axis=0)
+    parent = np.arange(len(sizes))
+
+    def root(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    members = {int(r): np.flatnonzero(label == r) for r in np.unique(pairs)}
+    a_tol, r_tol = MERGE_TOL
+    for a, b in pairs:
+        va = _boundary_value(points, curv, members[a], members[b], radius)
+        vb = _boundary_value(points, curv, members[b], members[a], radius)
+        if va is None or vb is None:
+            continue
+        if np.all(np.abs(va - vb) <= a_tol + r_tol * np.abs(0.5 * (va + vb))):
+            parent[root(a)] = root(b)
+    roots = np.array([root(i) for i in range(len(sizes))])
+    out = np.where(label >= 0, roots[np.maximum(label, 0)], -1)
+    out[(label >= 0) & ~big[np.maximum(label, 0)]] = -1
+    return out
+
+
+def _absorb(label, idx, angle_ok):
+    label = label.copy()
+    while True:
+        free = np.flatnonzero(label < 0)
+        if not len(free):
+            break
+        near = np.where(angle_ok[free], label[idx[free]], -1)
+        best = np.full(len(free), -1)
+        for i in np.flatnonzero(np.any(near >= 0, axis=1)):
+            values, counts = np.unique(near[i][near[i] >= 0], return_counts=True)
+            best[i] = values[np.argmax(counts)]
+        if not np.any(best >= 0):
+            break
+        label[free] = best
+    return label
+
+
+def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
+    """Split a whole-part cloud into faces.
+
+    Parameters
+    ----------
+    cloud : Cloud
+        At the scan's resolution (filter noise, not detail, first); normals out of the
+        material when the scan has them.
+    spacing : float, optional
+        Point spacing, mm; default: :func:`point_spacing`.
+    viewpoint : (3,) float, optional
+        Orients PCA normals (scans without normals); default +Z.
+    min_face_points : int, optional
+        Smallest face kept, points; default max(30, n / 2000).
+
+    Returns
+    -------
+    Segmentation
+    """
+    if not isinstance(cloud, Cloud):
+        cloud = Cloud(cloud)
+    points = cloud.points
+    n = len(points)
+    if n < 100:
+        raise InputError(f"{cloud.source or '<cloud>'}: {n} points; segmenting a part needs at "
+                         "least 100")
+    tree = cKDTree(points)
+    spacing = float(spacing) if spacing else point_spacing(points, tree)
+    normals = cloud.normals if cloud.normals is not None else pca_normals(points, tree,
+                                                                          viewpoint=viewpoint)
+    radius = CURVATURE_RADIUS * spacing
+    k1, k2, rms = principal_curvatures(points, normals, tree, radius)
+    curv = np.stack([k1, k2], axis=1)
+    dist, idx = tree.query(points, k=NEIGHBOURS + 1, workers=-1)
+    dist, idx = dist[:, 1:], idx[:, 1:]
+    # neighbours farther than 3 spacings are not neighbours: an outlier joins no face
+    angle_ok = ((np.einsum("pkj,pj->pk", normals[idx], normals)
+                 > math.cos(math.radians(GROW_ANGLE_DEG))) & (dist <= 3.0 * spacing))
+    min_points = int(min_face_points or max(30, n // 2000))
+    label = _grow(curv, rms, idx, angle_ok)
+    label = _merge(points, label, curv, idx, angle_ok, min_points, radius)
+    label = _absorb(label, idx, angle_ok)
+    # faces numbered by size, largest first
+    ids, counts = np.unique(label[label >= 0], return_counts=True)
+    order = ids[np.argsort(-counts, kind="stable")]
+    renumber = np.full(label.max() + 2 if len(ids) else 1, -1)
+    renumber[order] = np.arange(len(order))
+    label = np.where(label >= 0, renumber[np.maximum(label, 0)], -1)
+    area = point_areas(points, tree)
+    return Segmentation(label, normals, area, spacing,
+                        _adjacency(points, label, normals, idx, spacing),
+                        {"curvature_radius_mm": radius, "neighbours": NEIGHBOURS,
+                         "min_face_points": min_points,
+                         "curvatures_mean": [np.mean(k1), np.mean(k2)]})
+
+
+def point_areas(points, tree, k=8):
+    """The area each point stands for, mm²: π·d_k² / k, d_k the distance to its k-th
+    neighbour (a sample of density k / (π d_k²))."""
+    d, _ = tree.query(points, k=k + 1, workers=-1)
+    return np.pi * d[:, k] ** 2 / k
+
+
+def boundary_length(midpoints, spacing):
+    """Length of the curve a band of points traces, mm: the points averaged per cube of four
+    spacings (wider than the band, so the averages line up along it), then the total length
+    of their minimum spanning tree (neighbours within two cubes). Within 4 % of the exact
+    length on the free-form test part's straight, sine and elliptic edges."""
+    cell = 4.0 * spacing
+    keys = np.floor(midpoints / cell).astype(np.int64)
+    _, inv = np.unique(keys, axis=0, return_inverse=True)
+    inv = inv.ravel()
+    count = np.bincount(inv)
+    centres = np.stack([np.bincount(inv, midpoints[:, j]) / count for j in range(3)], axis=1)
+    if len(centres) < 2:
+        return 0.0
+    pairs = cKDTree(centres).sparse_distance_matrix(cKDTree(centres), 2.0 * cell,
+                                                     output_type="coo_matrix")
+    return float(minimum_spanning_tree(pairs.tocsr()).sum())
+
+
+def _adjacency(points, label, normals, idx, spacing):
+    """(a, b, boundary length mm, "sharp" | "smooth") of the faces that touch (neighbours
+    within three spacings): the length of the curve the midpoints of their neighbour pairs
+    trace (:func:`boundary_length`); sharp when the normals across differ by more than 30°
+    (median)."""
+    src = np.repeat(np.arange(len(label)), idx.shape[1])
+    dst = idx.ravel()
+    la, lb = label[src], label[dst]
+    near = np.linalg.norm(points[src] - points[dst], axis=1) <= 3.0 * spacing
+    e = near & (la >= 0) & (lb >= 0) & (la != lb)
+    a_of, b_of = np.minimum(la[e], lb[e]), np.maximum(la[e], lb[e])
+    ps, pd = src[e], dst[e]
+    out = []
+    for a, b in np.unique(np.stack([a_of, b_of], axis=1), axis=0):
+        m = (a_of == a) & (b_of == b)
+        if m.sum() < 6:
+            continue
+        mids = 0.5 * (points[ps[m]] + points[pd[m]])
+        cos = np.einsum("ij,ij->i", normals[ps[m]], normals[pd[m]])
+        kind = "sharp" if np.median(cos) < math.cos(math.radians(30.0)) else "smooth"
+        out.append((int(a), int(b), boundary_length(mids, spacing), kind))
+    return tuple(out)
