@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import breadth_first_order, minimum_spanning_tree
 from scipy.spatial import cKDTree
@@ -87,6 +88,31 @@ def pca_normals(points, tree, k=16, viewpoint=None):
     return normals
 
 
+#: The curvature fit's radius ρ keeps the noise of its curvature estimate, which goes as
+#: σ·s/ρ³ (noise σ, spacing s), at what 4 spacings give a σ 0.02 mm scan at 0.5 mm (0.00125).
+CURVATURE_NOISE = 0.02 * 0.5 / 2.0**3
+
+
+def curvature_scale(points, normals, tree, spacing, sample=4000, seed=0):
+    """(ρ, σ, working spacing): the noise σ, mm (median RMS of quadric fits at 4 spacings on
+    a sample of points), the curvature radius ρ = max(4 s, (σ s / CURVATURE_NOISE)^⅓) and the
+    spacing the curvatures are computed at (ρ / 4)."""
+    rng = np.random.default_rng(seed)
+    at = rng.choice(len(points), min(sample, len(points)), replace=False)
+    _, _, rms = principal_curvatures(points, normals, tree, CURVATURE_RADIUS * spacing, at=at)
+    rms = rms[np.isfinite(rms)]
+    sigma = float(np.median(rms)) if len(rms) else 0.0
+    radius = max(CURVATURE_RADIUS * spacing, (sigma * spacing / CURVATURE_NOISE) ** (1 / 3))
+    return radius, sigma, radius / CURVATURE_RADIUS
+
+
+def thin(points, cell):
+    """Indices of one point per cube of side ``cell`` (the first of each, in input order)."""
+    keys = np.floor((points - points.min(axis=0)) / cell).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    return np.sort(first)
+
+
 def _tangent_frames(normals):
     helper = np.where(np.abs(normals[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
     e1 = np.cross(normals, helper)
@@ -94,12 +120,17 @@ def _tangent_frames(normals):
     return e1, np.cross(normals, e1)
 
 
-def principal_curvatures(points, normals, tree, radius, max_neighbours=64, chunk=20000):
-    """(k₁, k₂, rms) per point: the principal curvatures (1/mm, k₁ ≥ k₂, positive where the
-    surface bends away from its normal) and the RMS residual (mm) of the local quadric fit
-    (see the module docstring)."""
-    n = len(points)
-    dist, idx = tree.query(points, k=max_neighbours, distance_upper_bound=radius, workers=-1)
+def principal_curvatures(points, normals, tree, radius, max_neighbours=64, chunk=20000,
+                         at=None):
+    """(k₁, k₂, rms) per point (of ``at``, indices; default every point): the principal
+    curvatures (1/mm, k₁ ≥ k₂, positive where the surface bends away from its normal) and the
+    RMS residual (mm) of the local quadric fit (see the module docstring)."""
+    at = np.arange(len(points)) if at is None else np.asarray(at)
+    all_points, all_normals = points, normals
+    centres, normals = points[at], normals[at]
+    n = len(at)
+    dist, idx = tree.query(centres, k=max_neighbours, distance_upper_bound=radius, workers=-1)
+    points = centres
     e1, e2 = _tangent_frames(normals)
     k1, k2, rms = np.zeros(n), np.zeros(n), np.full(n, np.inf)
     cos_fit = math.cos(math.radians(FIT_ANGLE_DEG))
@@ -107,8 +138,8 @@ def principal_curvatures(points, normals, tree, radius, max_neighbours=64, chunk
         sl = slice(s, min(n, s + chunk))
         ok = np.isfinite(dist[sl])
         j = np.where(ok, idx[sl], 0)
-        q = points[j] - points[sl][:, None, :]
-        ok &= np.einsum("pkj,pj->pk", normals[j], normals[sl]) > cos_fit
+        q = all_points[j] - points[sl][:, None, :]
+        ok &= np.einsum("pkj,pj->pk", all_normals[j], normals[sl]) > cos_fit
         x = np.einsum("pkj,pj->pk", q, e1[sl])
         y = np.einsum("pkj,pj->pk", q, e2[sl])
         h = np.einsum("pkj,pj->pk", q, normals[sl]) * ok
@@ -130,33 +161,50 @@ def principal_curvatures(points, normals, tree, radius, max_neighbours=64, chunk
     return k1, k2, rms
 
 
-def _grow(curv, rms, idx, angle_ok):
-    n = len(curv)
-    label = np.full(n, -1)
-    a_tol, r_tol = GROW_TOL
+@njit(cache=True)
+def _grow_kernel(curv, order, idx, angle_ok, a_tol, r_tol):
+    # compiled: the Python loop took 35 s on a 512k-point impeller, this takes under 1 s
+    n, k = idx.shape
+    label = np.full(n, -1, np.int64)
+    stack = np.empty(n, np.int64)
     region = 0
-    for seed in np.argsort(rms, kind="stable"):
-        if label[seed] >= 0 or not np.isfinite(rms[seed]):
+    for seed in order:
+        if label[seed] >= 0:
             continue
         label[seed] = region
-        total, count = curv[seed].copy(), 1
-        stack = [seed]
-        while stack:
-            p = stack.pop()
-            mean = total / count
-            tol = a_tol + r_tol * np.abs(mean)
-            for jj in range(idx.shape[1]):
+        t0, t1 = curv[seed, 0], curv[seed, 1]
+        count = 1
+        top = 0
+        stack[0] = seed
+        top = 1
+        while top > 0:
+            top -= 1
+            p = stack[top]
+            m0, m1 = t0 / count, t1 / count
+            tol0 = a_tol + r_tol * abs(m0)
+            tol1 = a_tol + r_tol * abs(m1)
+            for jj in range(k):
                 q = idx[p, jj]
                 if label[q] >= 0 or not angle_ok[p, jj]:
                     continue
-                if np.any(np.abs(curv[q] - mean) > tol):
+                if abs(curv[q, 0] - m0) > tol0 or abs(curv[q, 1] - m1) > tol1:
                     continue
                 label[q] = region
-                stack.append(q)
-                total += curv[q]
+                stack[top] = q
+                top += 1
+                t0 += curv[q, 0]
+                t1 += curv[q, 1]
                 count += 1
         region += 1
     return label
+
+
+def _grow(curv, rms, idx, angle_ok):
+    order = np.argsort(rms, kind="stable")
+    order = order[np.isfinite(rms[order])]
+    return _grow_kernel(np.ascontiguousarray(curv), order.astype(np.int64),
+                        np.ascontiguousarray(idx, dtype=np.int64),
+                        np.ascontiguousarray(angle_ok), GROW_TOL[0], GROW_TOL[1])
 
 
 def _boundary_value(points, curv, inside, other, radius):
@@ -250,8 +298,17 @@ def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
     spacing = float(spacing) if spacing else point_spacing(points, tree)
     normals = cloud.normals if cloud.normals is not None else pca_normals(points, tree,
                                                                           viewpoint=viewpoint)
-    radius = CURVATURE_RADIUS * spacing
-    k1, k2, rms = principal_curvatures(points, normals, tree, radius)
+    radius, sigma, work = curvature_scale(points, normals, tree, spacing)
+    if work > 1.25 * spacing:
+        # a fine scan: the curvatures on one point per cube of `work`, each point taking its
+        # nearest one's (the fit needs the radius, not every point within it)
+        keep = thin(points, work)
+        sub = cKDTree(points[keep])
+        k1, k2, rms = principal_curvatures(points[keep], normals[keep], sub, radius)
+        _, near = sub.query(points, workers=-1)
+        k1, k2, rms = k1[near], k2[near], rms[near]
+    else:
+        k1, k2, rms = principal_curvatures(points, normals, tree, radius)
     curv = np.stack([k1, k2], axis=1)
     dist, idx = tree.query(points, k=NEIGHBOURS + 1, workers=-1)
     dist, idx = dist[:, 1:], idx[:, 1:]
@@ -271,7 +328,8 @@ def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
     area = point_areas(points, tree)
     return Segmentation(label, normals, area, spacing,
                         _adjacency(points, label, normals, idx, spacing),
-                        {"curvature_radius_mm": radius, "neighbours": NEIGHBOURS,
+                        {"curvature_radius_mm": radius, "noise_sigma_mm": sigma,
+                         "curvature_spacing_mm": max(work, spacing), "neighbours": NEIGHBOURS,
                          "min_face_points": min_points,
                          "curvatures_mean": [np.mean(k1), np.mean(k2)]})
 
