@@ -105,11 +105,12 @@ def _add_filter(sub):
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
 
 
-def _run_filter(args):
+def _check_cloud_outputs(args):
+    """A point-file output (and --json) that flankcam can write and that overwrites no
+    input, checked before any work."""
     from flankcam.atomic import check_output_path
     from flankcam.errors import OutputError
-    from flankcam.filter import screen_and_filter
-    from flankcam.io import SUPPORTED_WRITE, read_cloud, write_cloud
+    from flankcam.io import SUPPORTED_WRITE
 
     if Path(args.output).suffix.lower() not in SUPPORTED_WRITE:
         raise OutputError(
@@ -118,6 +119,13 @@ def _run_filter(args):
     check_output_path(args.output, [args.cloud])
     if args.json:
         check_output_path(args.json, [args.cloud, args.output])
+
+
+def _run_filter(args):
+    from flankcam.filter import screen_and_filter
+    from flankcam.io import read_cloud, write_cloud
+
+    _check_cloud_outputs(args)
     cloud = read_cloud(args.cloud, sample=args.sample, seed=args.seed)
     result = screen_and_filter(cloud, accuracy=args.accuracy, noise_multiple=args.noise_multiple,
                                radius=args.radius, seed=args.seed, progress=not args.quiet,
@@ -365,18 +373,11 @@ def _add_segment(sub):
 
 
 def _run_segment(args):
-    from flankcam.atomic import check_output_path
-    from flankcam.errors import OutputError
-    from flankcam.io import SUPPORTED_WRITE, read_cloud, write_labelled_cloud
+    from flankcam.io import read_cloud, write_labelled_cloud
     from flankcam.plan.faces import segment_faces
     from flankcam.plausibility import check_spread, scale_warning
 
-    if Path(args.output).suffix.lower() not in SUPPORTED_WRITE:
-        raise OutputError(
-            f"{args.output}: cannot write this format; use one of {', '.join(SUPPORTED_WRITE)}")
-    check_output_path(args.output, [args.cloud])
-    if args.json:
-        check_output_path(args.json, [args.cloud, args.output])
+    _check_cloud_outputs(args)
     cloud = read_cloud(args.cloud, sample=args.sample, seed=args.seed)
     check_spread(cloud)
     if warning := scale_warning(cloud):

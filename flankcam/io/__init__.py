@@ -133,6 +133,16 @@ def read_cloud(path, sample=None, seed=0, min_points=1):
     return Cloud(points, normals, str(path))
 
 
+def _write_extension(path):
+    ext = path.suffix.lower()
+    if ext not in SUPPORTED_WRITE:
+        shown = repr(path.suffix) if path.suffix else "no extension"
+        raise OutputError(
+            f"{path}: cannot write point-file type {shown}; supported: {' '.join(SUPPORTED_WRITE)}"
+        )
+    return ext
+
+
 def write_cloud(cloud, path):
     """Write ``cloud`` to ``.xyz`` (text) or ``.ply`` (binary little-endian double), atomically.
 
@@ -142,12 +152,7 @@ def write_cloud(cloud, path):
     from flankcam.io import write
 
     path = Path(path)
-    ext = path.suffix.lower()
-    if ext not in SUPPORTED_WRITE:
-        shown = repr(path.suffix) if path.suffix else "no extension"
-        raise OutputError(
-            f"{path}: cannot write point-file type {shown}; supported: {' '.join(SUPPORTED_WRITE)}"
-        )
+    ext = _write_extension(path)
     if not isinstance(cloud, Cloud):
         cloud = Cloud(cloud)
     if ext == ".xyz":
@@ -163,12 +168,7 @@ def write_labelled_cloud(cloud, labels, path):
     from flankcam.io import write
 
     path = Path(path)
-    ext = path.suffix.lower()
-    if ext not in SUPPORTED_WRITE:
-        shown = repr(path.suffix) if path.suffix else "no extension"
-        raise OutputError(
-            f"{path}: cannot write point-file type {shown}; supported: {' '.join(SUPPORTED_WRITE)}"
-        )
+    ext = _write_extension(path)
     labels = np.asarray(labels, dtype=np.int64)
     if labels.shape != (len(cloud.points),):
         raise ValueError(f"`labels` must have one entry per point, got {labels.shape}")
