@@ -28,7 +28,7 @@ def test_every_vector_option_is_known(helps):
     found = {(name, opt) for name, text in helps.items()
              for opt in re.findall(r"(--[a-z-]+) X,Y,Z", text)}
     assert found == {("recognize", "--viewpoint"), ("plan", "--viewpoint"),
-                     ("plan", "--origin"), ("verify", "--origin")}
+                     ("segment", "--viewpoint"), ("plan", "--origin"), ("verify", "--origin")}
     assert {opt for _name, opt in found} == set(VECTOR_OPTIONS)
 
 

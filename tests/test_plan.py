@@ -5,6 +5,7 @@ determinism, atomic outputs, every program through LinuxCNC's rs274, verify agre
 import json
 import os
 import shutil
+import sys
 from html import escape as html_escape
 from pathlib import Path
 
@@ -183,6 +184,18 @@ def test_verify_agrees_with_plan_within_a_micrometre(planned, stem, capsys):
     assert abs(v["max_overcut_mm"] - r["max_overcut_mm"]) <= 1e-3 * 1e-3 + 1e-12
     assert abs(v["max_undercut_mm"] - r["max_undercut_mm"]) <= 1e-6
     assert v["within_tolerance"] is True
+    # both read the same program the same way: the oracle is the sample's exact surface
+    # against the cutter along that program (tests/oracles.py), to the rebuilt surface's fit
+    sys.path.insert(0, str(SAMPLES))
+    import make_samples
+    from oracles import gap_to_surface
+
+    back = planning.verify(folder / f"{stem}.ngc", "linuxcnc-xyzac-trt",
+                           folder / f"{stem}.surface.json", 6.0)
+    over, under = gap_to_surface(getattr(make_samples, stem), back.toolpath,
+                                 back.toolpath.cutter)
+    assert v["max_overcut_mm"] == pytest.approx(over, abs=0.005)
+    assert v["max_undercut_mm"] == pytest.approx(under, abs=0.01)
 
 
 def test_verify_reads_a_program_without_flankcam_header(planned, tmp_path, capsys):

@@ -136,6 +136,21 @@ def test_a_fine_scan_keeps_its_faces():
         assert best_match(part, seg, part.face(name).id)[1] >= 0.95, name
 
 
+def test_a_scan_without_normals_is_oriented_face_by_face():
+    """Without the scanner's normals the PCA normals have no sign; the growth orients each
+    face, and the large faces of the pocket and of the free-form part come out as with
+    normals (IoU ≥ 0.95), each with one side."""
+    for name, faces in (("freeform_part", ("base", "twisted wall +y", "cone wall -y")),
+                        ("pocket", ("rim", "end wall +x", "long wall +y", "floor"))):
+        part = getattr(parts, name)()
+        seg = segment_cloud(Cloud(part.points))
+        for face in faces:
+            best, iou, _, _ = best_match(part, seg, part.face(face).id)
+            assert iou >= 0.95, (name, face, iou)
+            n = seg.normals[seg.labels == best]
+            assert np.mean(n @ np.mean(n, axis=0) > 0) > 0.99, (name, face)
+
+
 def test_outliers_are_left_unassigned(segmented):
     part, seg = segmented["pocket"]
     outliers = part.labels < 0

@@ -68,7 +68,10 @@ def describe_faces(cloud, seg, *, seed=0, progress=None):
             reason = f"{len(pts)} points, fewer than the {MIN_POINTS} a fit needs"
         else:
             try:
-                patch = recognize(Cloud(pts, seg.normals[mask], f"face {face}"),
+                # the scan's normals when it has them: they decide the tool side; estimated
+                # ones are not evidence of it, and recognize then says what decides it
+                normals = None if cloud.normals is None else cloud.normals[mask]
+                patch = recognize(Cloud(pts, normals, f"face {face}"),
                                   require_tool_side=False, seed=seed).patches[0]
             except (RecognitionError, InputError) as exc:
                 reason = str(exc)

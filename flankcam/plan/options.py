@@ -176,8 +176,8 @@ class PlanOptions:
         "--confidence", "positive", "level of the per-rule regression intervals (default 0.95)",
         "C"))
     viewpoint: tuple | None = field(default=None, metadata=_cli(
-        "--viewpoint", "point", "a point on the tool side, mm (default: normals, the +Z view, "
-        "else the side is assumed and reported)", "X,Y,Z"))
+        "--viewpoint", "point", "a point on the tool side, mm (default: the scan's normals, "
+        "else the view from +Z; when neither decides, plan refuses)", "X,Y,Z"))
     feed: float = field(default=1000.0, metadata=_cli(
         "--feed", "positive", "cutting feed, mm/min (default 1000)", "F"))
     rpm: float = field(default=10000.0, metadata=_cli(

@@ -32,8 +32,7 @@ import math
 
 import numpy as np
 from numba import njit
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import breadth_first_order, minimum_spanning_tree
+from scipy.sparse.csgraph import minimum_spanning_tree
 from scipy.spatial import cKDTree
 
 from flankcam.errors import InputError
@@ -59,33 +58,28 @@ def point_spacing(points, tree=None):
     return float(np.sqrt(np.median(point_areas(points, tree))))
 
 
-def pca_normals(points, tree, k=16, viewpoint=None):
-    """Unit normals by PCA of the k nearest neighbours, oriented consistently over the
-    neighbour graph (each point like the one it is reached from), the whole toward
-    ``viewpoint`` (default: +Z)."""
+def pca_normals(points, tree, k=16):
+    """Unit normals by PCA of the k nearest neighbours, each of either sign: the region
+    growth orients them face by face (:func:`segment_cloud`)."""
     _, idx = tree.query(points, k=k, workers=-1)
     q = points[idx] - points[idx].mean(axis=1, keepdims=True)
     _, vec = np.linalg.eigh(np.einsum("pki,pkj->pij", q, q))
-    normals = vec[:, :, 0]
-    n = len(points)
-    rows = np.repeat(np.arange(n), k)
-    graph = coo_matrix((np.ones(n * k), (rows, idx.ravel())), shape=(n, n)).tocsr()
-    graph = graph + graph.T
-    seen = np.zeros(n, bool)
-    for start in range(n):
-        if seen[start]:
-            continue
-        order, parent = breadth_first_order(graph, start, directed=False)
-        seen[order] = True
-        for node in order[1:]:  # parents come before their children in BFS order
-            if normals[node] @ normals[parent[node]] < 0:
-                normals[node] = -normals[node]
-        part = order
-        toward = (np.asarray(viewpoint, float) - points[part] if viewpoint is not None
-                  else np.array([0.0, 0.0, 1.0]))
-        if np.sum(normals[part] * toward) < 0:
-            normals[part] = -normals[part]
-    return normals
+    return np.ascontiguousarray(vec[:, :, 0])
+
+
+def _orientation_flips(points, normals, label, viewpoint):
+    """Which normals to turn so that each face (consistent within itself after the growth)
+    faces ``viewpoint`` as a whole (default +Z: its normals' mean points up); a point of no
+    face on its own."""
+    view = None if viewpoint is None else np.asarray(viewpoint, dtype=np.float64)
+    toward = np.array([0.0, 0.0, 1.0]) if view is None else view - points
+    score = normals @ toward if view is None else np.einsum("ij,ij->i", normals, toward)
+    faces = label >= 0
+    flip = score < 0
+    if np.any(faces):
+        total = np.bincount(label[faces], score[faces])
+        flip[faces] = total[label[faces]] < 0
+    return flip
 
 
 #: The curvature fit's radius ρ keeps the noise of its curvature estimate, which goes as
@@ -93,13 +87,14 @@ def pca_normals(points, tree, k=16, viewpoint=None):
 CURVATURE_NOISE = 0.02 * 0.5 / 2.0**3
 
 
-def curvature_scale(points, normals, tree, spacing, sample=4000, seed=0):
+def curvature_scale(points, normals, tree, spacing, sample=4000, seed=0, signed=True):
     """(ρ, σ, working spacing): the noise σ, mm (median RMS of quadric fits at 4 spacings on
     a sample of points), the curvature radius ρ = max(4 s, (σ s / CURVATURE_NOISE)^⅓) and the
     spacing the curvatures are computed at (ρ / 4)."""
     rng = np.random.default_rng(seed)
     at = rng.choice(len(points), min(sample, len(points)), replace=False)
-    _, _, rms = principal_curvatures(points, normals, tree, CURVATURE_RADIUS * spacing, at=at)
+    _, _, rms = principal_curvatures(points, normals, tree, CURVATURE_RADIUS * spacing, at=at,
+                                     signed=signed)
     rms = rms[np.isfinite(rms)]
     sigma = float(np.median(rms)) if len(rms) else 0.0
     radius = max(CURVATURE_RADIUS * spacing, (sigma * spacing / CURVATURE_NOISE) ** (1 / 3))
@@ -121,10 +116,13 @@ def _tangent_frames(normals):
 
 
 def principal_curvatures(points, normals, tree, radius, max_neighbours=64, chunk=20000,
-                         at=None):
+                         at=None, signed=True):
     """(k₁, k₂, rms) per point (of ``at``, indices; default every point): the principal
     curvatures (1/mm, k₁ ≥ k₂, positive where the surface bends away from its normal) and the
-    RMS residual (mm) of the local quadric fit (see the module docstring)."""
+    RMS residual (mm) of the local quadric fit (see the module docstring). ``signed``: the
+    normals are oriented (the scan's), and a neighbour whose normal points the other way (the
+    far side of a thin blade) stays out of the fit; without orientation, a neighbour off the
+    tangent plane by more than half its distance stays out instead."""
     at = np.arange(len(points)) if at is None else np.asarray(at)
     all_points, all_normals = points, normals
     centres, normals = points[at], normals[at]
@@ -139,10 +137,15 @@ def principal_curvatures(points, normals, tree, radius, max_neighbours=64, chunk
         ok = np.isfinite(dist[sl])
         j = np.where(ok, idx[sl], 0)
         q = all_points[j] - points[sl][:, None, :]
-        ok &= np.einsum("pkj,pj->pk", all_normals[j], normals[sl]) > cos_fit
+        cos = np.einsum("pkj,pj->pk", all_normals[j], normals[sl])
+        h = np.einsum("pkj,pj->pk", q, normals[sl])
+        if signed:
+            ok &= cos > cos_fit
+        else:  # estimated normals have no sign yet (the growth gives each face one)
+            ok &= (np.abs(cos) > cos_fit) & (np.abs(h) <= 0.5 * np.linalg.norm(q, axis=2))
         x = np.einsum("pkj,pj->pk", q, e1[sl])
         y = np.einsum("pkj,pj->pk", q, e2[sl])
-        h = np.einsum("pkj,pj->pk", q, normals[sl]) * ok
+        h = h * ok
         a = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], -1) * ok[..., None]
         ata = np.einsum("pki,pkj->pij", a, a) + 1e-12 * np.eye(6)
         coef = np.linalg.solve(ata, np.einsum("pki,pk->pi", a, h)[..., None])[..., 0]
@@ -162,8 +165,10 @@ def principal_curvatures(points, normals, tree, radius, max_neighbours=64, chunk
 
 
 @njit(cache=True)
-def _grow_kernel(curv, order, idx, angle_ok, a_tol, r_tol):
-    # compiled: the Python loop took 35 s on a 512k-point impeller, this takes under 1 s
+def _grow_kernel(curv, normals, order, idx, near, cos_grow, a_tol, r_tol, signed):
+    # compiled: the Python loop took 35 s on a 512k-point impeller, this takes under 1 s.
+    # A point reached across a normal of the opposite sign is turned to agree (its normal
+    # flipped, its curvatures (k1, k2) -> (-k2, -k1)): each region comes out oriented.
     n, k = idx.shape
     label = np.full(n, -1, np.int64)
     stack = np.empty(n, np.int64)
@@ -174,7 +179,6 @@ def _grow_kernel(curv, order, idx, angle_ok, a_tol, r_tol):
         label[seed] = region
         t0, t1 = curv[seed, 0], curv[seed, 1]
         count = 1
-        top = 0
         stack[0] = seed
         top = 1
         while top > 0:
@@ -185,26 +189,42 @@ def _grow_kernel(curv, order, idx, angle_ok, a_tol, r_tol):
             tol1 = a_tol + r_tol * abs(m1)
             for jj in range(k):
                 q = idx[p, jj]
-                if label[q] >= 0 or not angle_ok[p, jj]:
+                if label[q] >= 0 or not near[p, jj]:
                     continue
-                if abs(curv[q, 0] - m0) > tol0 or abs(curv[q, 1] - m1) > tol1:
+                c = (normals[p, 0] * normals[q, 0] + normals[p, 1] * normals[q, 1]
+                     + normals[p, 2] * normals[q, 2])
+                if (c if signed else abs(c)) < cos_grow:
                     continue
+                if c >= 0:
+                    q0, q1 = curv[q, 0], curv[q, 1]
+                else:
+                    q0, q1 = -curv[q, 1], -curv[q, 0]
+                if abs(q0 - m0) > tol0 or abs(q1 - m1) > tol1:
+                    continue
+                if c < 0:
+                    normals[q, 0] = -normals[q, 0]
+                    normals[q, 1] = -normals[q, 1]
+                    normals[q, 2] = -normals[q, 2]
+                    curv[q, 0], curv[q, 1] = q0, q1
                 label[q] = region
                 stack[top] = q
                 top += 1
-                t0 += curv[q, 0]
-                t1 += curv[q, 1]
+                t0 += q0
+                t1 += q1
                 count += 1
         region += 1
     return label
 
 
-def _grow(curv, rms, idx, angle_ok):
+def _grow(curv, normals, rms, idx, near, signed):
+    """Region labels; ``signed``: the normals are oriented (the scan's) and a neighbour must
+    agree in sign; else ``curv`` and ``normals`` are oriented per region in place."""
     order = np.argsort(rms, kind="stable")
     order = order[np.isfinite(rms[order])]
-    return _grow_kernel(np.ascontiguousarray(curv), order.astype(np.int64),
-                        np.ascontiguousarray(idx, dtype=np.int64),
-                        np.ascontiguousarray(angle_ok), GROW_TOL[0], GROW_TOL[1])
+    return _grow_kernel(curv, normals, order.astype(np.int64),
+                        np.ascontiguousarray(idx, dtype=np.int64), np.ascontiguousarray(near),
+                        math.cos(math.radians(GROW_ANGLE_DEG)), GROW_TOL[0], GROW_TOL[1],
+                        signed)
 
 
 def _boundary_value(points, curv, inside, other, radius):
@@ -220,15 +240,23 @@ def _boundary_value(points, curv, inside, other, radius):
     return coef[0]
 
 
-def _merge(points, label, curv, idx, angle_ok, min_points, radius):
+def _merge(points, normals, label, curv, idx, angle_ok, min_points, radius):
+    """Large touching regions joined when their curvatures agree at the boundary (module
+    docstring, step 3). A region whose normals face the other way along the boundary (an
+    estimated normal field, a vertical face) is turned with its whole group before the
+    comparison; ``normals`` and ``curv`` are turned in place."""
     sizes = np.bincount(label[label >= 0])
     big = sizes >= min_points
     src = np.repeat(np.arange(len(label)), idx.shape[1])
-    la, lb = label[src], label[idx.ravel()]
+    dst = idx.ravel()
+    la, lb = label[src], label[dst]
     e = angle_ok.ravel() & (la >= 0) & (lb >= 0) & (la != lb)
     e &= big[np.maximum(la, 0)] & big[np.maximum(lb, 0)]
-    pairs = np.unique(np.sort(np.stack([la[e], lb[e]], axis=1), axis=1), axis=0)
+    cos = np.einsum("ij,ij->i", normals[src[e]], normals[dst[e]])
+    lo, hi = np.minimum(la[e], lb[e]), np.maximum(la[e], lb[e])
+    pairs = np.unique(np.stack([lo, hi], axis=1), axis=0)
     parent = np.arange(len(sizes))
+    group = {int(r): [int(r)] for r in range(len(sizes))}
 
     def root(i):
         while parent[i] != i:
@@ -239,12 +267,26 @@ def _merge(points, label, curv, idx, angle_ok, min_points, radius):
     members = {int(r): np.flatnonzero(label == r) for r in np.unique(pairs)}
     a_tol, r_tol = MERGE_TOL
     for a, b in pairs:
+        ra, rb = root(a), root(b)
+        if ra == rb:
+            continue
+        sel = (lo == a) & (hi == b)
+        same = np.median(cos[sel]) >= 0
         va = _boundary_value(points, curv, members[a], members[b], radius)
         vb = _boundary_value(points, curv, members[b], members[a], radius)
         if va is None or vb is None:
             continue
+        if not same:
+            vb = -vb[::-1]
         if np.all(np.abs(va - vb) <= a_tol + r_tol * np.abs(0.5 * (va + vb))):
-            parent[root(a)] = root(b)
+            if not same:  # b's group turned to face as a does
+                for r in group[rb]:
+                    m = members.get(r)
+                    m = np.flatnonzero(label == r) if m is None else m
+                    normals[m] = -normals[m]
+                    curv[m] = -curv[m][:, ::-1]
+            parent[rb] = ra
+            group[ra] += group.pop(rb)
     roots = np.array([root(i) for i in range(len(sizes))])
     out = np.where(label >= 0, roots[np.maximum(label, 0)], -1)
     out[(label >= 0) & ~big[np.maximum(label, 0)]] = -1
@@ -296,29 +338,49 @@ def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
                          "least 100")
     tree = cKDTree(points)
     spacing = float(spacing) if spacing else point_spacing(points, tree)
-    normals = cloud.normals if cloud.normals is not None else pca_normals(points, tree,
-                                                                          viewpoint=viewpoint)
-    radius, sigma, work = curvature_scale(points, normals, tree, spacing)
+    normals = cloud.normals if cloud.normals is not None else pca_normals(points, tree)
+    signed = cloud.normals is not None
+    radius, sigma, work = curvature_scale(points, normals, tree, spacing, signed=signed)
     if work > 1.25 * spacing:
         # a fine scan: the curvatures on one point per cube of `work`, each point taking its
         # nearest one's (the fit needs the radius, not every point within it)
         keep = thin(points, work)
         sub = cKDTree(points[keep])
-        k1, k2, rms = principal_curvatures(points[keep], normals[keep], sub, radius)
+        k1, k2, rms = principal_curvatures(points[keep], normals[keep], sub, radius,
+                                           signed=signed)
         _, near = sub.query(points, workers=-1)
         k1, k2, rms = k1[near], k2[near], rms[near]
     else:
-        k1, k2, rms = principal_curvatures(points, normals, tree, radius)
-    curv = np.stack([k1, k2], axis=1)
+        k1, k2, rms = principal_curvatures(points, normals, tree, radius, signed=signed)
+    curv = np.ascontiguousarray(np.stack([k1, k2], axis=1))
+    normals = np.array(normals, dtype=np.float64)  # oriented per face by the growth
     dist, idx = tree.query(points, k=NEIGHBOURS + 1, workers=-1)
     dist, idx = dist[:, 1:], idx[:, 1:]
-    # neighbours farther than 3 spacings are not neighbours: an outlier joins no face
-    angle_ok = ((np.einsum("pkj,pj->pk", normals[idx], normals)
-                 > math.cos(math.radians(GROW_ANGLE_DEG))) & (dist <= 3.0 * spacing))
+    # neighbours farther than 3 spacings are not neighbours (an outlier joins no face), nor
+    # a point off the tangent plane (the other side of a thin blade, across its thickness)
+    offset = points[idx] - points[:, None, :]
+    along = np.abs(np.einsum("pkj,pj->pk", offset, normals))
+    near = (dist <= 3.0 * spacing) & (along <= 0.5 * dist)
     min_points = int(min_face_points or max(30, n // 2000))
-    label = _grow(curv, rms, idx, angle_ok)
-    label = _merge(points, label, curv, idx, angle_ok, min_points, radius)
+    label = _grow(curv, normals, rms, idx, near, signed)
+    if not signed:
+        flip = _orientation_flips(points, normals, label, viewpoint)
+        normals[flip] = -normals[flip]
+        curv[flip] = -curv[flip][:, ::-1]
+    cos_nb = np.einsum("pkj,pj->pk", normals[idx], normals)
+    angle_ok = near & ((cos_nb if signed else np.abs(cos_nb))
+                       > math.cos(math.radians(GROW_ANGLE_DEG)))
+    label = _merge(points, normals, label, curv, idx, angle_ok, min_points, radius)
     label = _absorb(label, idx, angle_ok)
+    if not signed:
+        # the absorbed points take their face's side: the sign that agrees with most of
+        # their neighbours on it, then each face as a whole toward the viewpoint
+        same = (label[idx] == label[:, None]) & near & (label[:, None] >= 0)
+        vote = np.sum(np.where(same, cos_nb, 0.0), axis=1)
+        turn = vote < 0
+        normals[turn] = -normals[turn]
+        flip = _orientation_flips(points, normals, label, viewpoint)
+        normals[flip] = -normals[flip]
     # faces numbered by size, largest first
     ids, counts = np.unique(label[label >= 0], return_counts=True)
     order = ids[np.argsort(-counts, kind="stable")]
@@ -327,7 +389,7 @@ def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
     label = np.where(label >= 0, renumber[np.maximum(label, 0)], -1)
     area = point_areas(points, tree)
     return Segmentation(label, normals, area, spacing,
-                        _adjacency(points, label, normals, idx, spacing),
+                        _adjacency(points, label, normals, idx, spacing, signed),
                         {"curvature_radius_mm": radius, "noise_sigma_mm": sigma,
                          "curvature_spacing_mm": max(work, spacing), "neighbours": NEIGHBOURS,
                          "min_face_points": min_points,
@@ -359,11 +421,11 @@ def boundary_length(midpoints, spacing):
     return float(minimum_spanning_tree(pairs.tocsr()).sum())
 
 
-def _adjacency(points, label, normals, idx, spacing):
+def _adjacency(points, label, normals, idx, spacing, signed=True):
     """(a, b, boundary length mm, "sharp" | "smooth") of the faces that touch (neighbours
     within three spacings): the length of the curve the midpoints of their neighbour pairs
     trace (:func:`boundary_length`); sharp when the normals across differ by more than 30°
-    (median)."""
+    (median; without the scan's normals, the angle between the lines the normals lie on)."""
     src = np.repeat(np.arange(len(label)), idx.shape[1])
     dst = idx.ravel()
     la, lb = label[src], label[dst]
@@ -378,6 +440,7 @@ def _adjacency(points, label, normals, idx, spacing):
             continue
         mids = 0.5 * (points[ps[m]] + points[pd[m]])
         cos = np.einsum("ij,ij->i", normals[ps[m]], normals[pd[m]])
+        cos = cos if signed else np.abs(cos)
         kind = "sharp" if np.median(cos) < math.cos(math.radians(30.0)) else "smooth"
         out.append((int(a), int(b), boundary_length(mids, spacing), kind))
     return tuple(out)
