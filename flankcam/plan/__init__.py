@@ -18,7 +18,8 @@ Modules: :mod:`.options` (PlanOptions: every option, checked once; the command l
 from it), :mod:`.planner` (``plan``), :mod:`.flank` (a ruled face), :mod:`.fallback` (the 3-axis
 finish of a face that is not ruled), :mod:`.machine` (posting, link moves, the primary axis,
 fixture turns), :mod:`.verdict` (the one verdict and the exit codes), :mod:`.verify`,
-:mod:`.outputs` (files), :mod:`.summary` (terminal text), :mod:`.results`.
+:mod:`.outputs` (files), :mod:`.summary` (terminal text), :mod:`.results`, :mod:`.faces`
+(a whole-part cloud: every face segmented and recognised).
 
 The names below are loaded on first use, so that the command line's parser, which needs only
 :mod:`.options`, loads no numerical module.
