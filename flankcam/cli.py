@@ -229,6 +229,17 @@ def _fixture_turn(text):
     return m.group(1).upper(), float(m.group(2))
 
 
+def _face_ids(text):
+    try:
+        ids = tuple(int(t) for t in text.split(","))
+    except ValueError:
+        ids = ()
+    if not ids or min(ids) < 0:
+        raise argparse.ArgumentTypeError(
+            f"--faces must be face ids N or N,M (integers >= 0), got {text!r}")
+    return ids
+
+
 def _viewpoint(text):
     parts = text.replace(" ", "").split(",")
     try:
@@ -460,7 +471,7 @@ def _option_type(flag, kind):
     """The argparse reading of a :class:`~flankcam.plan.options.PlanOptions` field's kind."""
     return {"positive": _positive_float(flag), "nonneg": _plan_nonneg(flag),
             "count": _positive_int(flag), "int": int, "point": _plan_point(flag),
-            "turn": _fixture_turn, "text": str}[kind]
+            "turn": _fixture_turn, "faces": _face_ids, "text": str}[kind]
 
 
 def add_options(parser, cls):

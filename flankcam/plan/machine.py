@@ -6,11 +6,13 @@ from __future__ import annotations
 
 import math
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from flankcam.model import Cloud, ToolPath
+from flankcam.errors import UsageError
+from flankcam.model import Cloud, Cutter, ToolPath
 from flankcam.plan.options import PostOptions
 from flankcam.plan.verdict import r6
 from flankcam.post import LIN_TOL, Kinematics, block_time, plan_program, post_program
@@ -277,3 +279,99 @@ def pole_way_out(toolpath, post_def, margin_deg=POLE_MARGIN_DEG):
                         "closest_deg": r6(math.degrees(closest)), "applied": False}
     return None
 
+
+
+@dataclass(frozen=True)
+class Obstacles:
+    """The rest of a whole part while one face is cut: its points (thinned), their face ids,
+    and the faces next to the one cut (which the tool may touch within the overcut
+    tolerance, as a wall's cutter touches the floor under it)."""
+
+    points: np.ndarray
+    faces: np.ndarray
+    neighbours: frozenset
+    face: int
+    total_faces: int
+
+
+def tool_stack(cutter, shank_radius, holder_radius, holder_length):
+    """The tool as cylinders along its axis from the tip: [(name, from, to, radius)], mm —
+    the flute, the shank up to the holder, the holder up to the gauge line."""
+    R, F, G = cutter.radius, cutter.flute_length, cutter.gauge_length
+    start = G - holder_length
+    if start < F - 1e-9:
+        raise UsageError(f"--holder-length {holder_length:g} mm reaches down over the flute: "
+                         f"the gauge length is {G:g} mm and the flute {F:g} mm; a holder at most "
+                         f"{G - F:g} mm long, or a longer --tool-length")
+    stack = [("flute", 0.0, F, R)]
+    if start > F + 1e-9:
+        stack.append(("shank", F, start, shank_radius or R))
+    stack.append(("holder", start, G, holder_radius or 2.0 * R))
+    return stack
+
+
+def penetration(points, tips, axes, radius, length, chunk=512):
+    """Depth (mm, ≥ 0) of each point inside the union of the cylinders (tip, unit axis,
+    ``radius``, ``length``): the largest over positions of the distance from the point to the
+    nearest side, end face or top of that position's cylinder (0 outside every one); and the
+    position where it is deepest."""
+    out = np.zeros(len(points))
+    where = np.zeros(len(points), dtype=np.int64)
+    for s0 in range(0, len(points), chunk):
+        p = points[s0:s0 + chunk]
+        d = p[:, None, :] - tips[None]
+        s = np.einsum("pkj,kj->pk", d, axes)
+        rho = np.linalg.norm(d - s[..., None] * axes[None], axis=2)
+        depth = np.minimum(np.minimum(radius - rho, s), length - s)
+        where[s0:s0 + chunk] = depth.argmax(axis=1)
+        out[s0:s0 + chunk] = np.maximum(depth.max(axis=1), 0.0)
+    return out, where
+
+
+def obstacle_clearance(motion, stack, obstacles, overcut_tol):
+    """How close each part of the tool comes to the rest of the part over the controller's
+    motion, and where it enters it: a neighbouring face may be touched within
+    ``overcut_tol``, any other not at all. Returns a JSON-ready dict with ``collision`` and
+    ``notes``."""
+    pts, faces = obstacles.points, obstacles.faces
+    allowed = np.where(np.isin(faces, list(obstacles.neighbours)), -overcut_tol, 0.0)
+    out = {"faces": int(obstacles.total_faces), "face": int(obstacles.face),
+           "neighbours": sorted(int(f) for f in obstacles.neighbours),
+           "points": int(len(pts)), "parts": [], "faces_hit": [], "collision": False,
+           "notes": []}
+    worst = None
+    blocks = np.asarray(motion.meta.get("blocks", np.arange(len(motion))))
+    for name, a, b, r in stack:
+        part = ToolPath(motion.tips + a * motion.axes, motion.axes, motion.kinds,
+                        motion.feeds, Cutter(r, b - a, b - a))
+        d = swept_distance(pts, part) if len(pts) else np.zeros(0)
+        # inside, swept_distance gives ρ − R, which overstates a point near an end face: the
+        # depth is taken again as the distance to the nearest surface of the position
+        inside = np.flatnonzero(d < 0)
+        at = np.zeros(len(pts), dtype=np.int64)
+        if len(inside):
+            depth, at[inside] = penetration(pts[inside], part.tips, part.axes, r, b - a)
+            d[inside] = -depth
+        out["parts"].append({"part": name, "from_mm": r6(a), "to_mm": r6(b),
+                             "radius_mm": r6(r),
+                             "closest_mm": r6(float(d.min())) if len(d) else None})
+        bad = d < allowed - 1e-9
+        for f in np.unique(faces[bad]):
+            m = bad & (faces == f)
+            i = int(np.flatnonzero(m)[np.argmin(d[m])])
+            hit = {"face": int(f), "part": name, "depth_mm": r6(-float(d[i])),
+                   "point": [r6(c) for c in pts[i]], "block": int(blocks[at[i]]),
+                   "position": int(at[i])}
+            out["faces_hit"].append(hit)
+            if worst is None or hit["depth_mm"] > worst["depth_mm"]:
+                worst = hit
+    out["faces_hit"].sort(key=lambda h: -h["depth_mm"])
+    if worst is not None:
+        out["collision"] = True
+        for h in out["faces_hit"]:
+            kind = "next to the face cut" if h["face"] in obstacles.neighbours else "of the part"
+            out["notes"].append(
+                f"COLLISION: the {h['part']} enters face {h['face']} ({kind}) by "
+                f"{h['depth_mm']:.3f} mm at {', '.join(f'{c:.3f}' for c in h['point'])} "
+                f"(motion block {h['block']})")
+    return out

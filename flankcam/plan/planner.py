@@ -17,12 +17,13 @@ from flankcam.io import read_cloud
 from flankcam.model import Cloud, Recognition
 from flankcam.plan.fallback import plan_3axis
 from flankcam.plan.flank import plan_flank
-from flankcam.plan.machine import turn_fixture
+from flankcam.plan.machine import Obstacles, turn_fixture
 from flankcam.plan.options import PlanOptions
 from flankcam.plan.results import strip_timings
 from flankcam.post import load_post
 from flankcam.progress import stage
 from flankcam.recognize.recognition import recognize
+from flankcam.segment import segment_cloud, thin
 
 
 def refuse_undetermined_side(patch, source):
@@ -57,6 +58,29 @@ def check_3axis_side(cloud, viewpoint, source):
             raise UsageError(
                 f"--viewpoint {','.join(f'{c:g}' for c in viewpoint)} is not above the face "
                 f"(its top is z = {top:.3f} mm): the 3-axis fallback cuts from +Z")
+
+
+def obstacle_cell(tool_radius):
+    """The obstacles are thinned to one point per cube of this side (mm): R/4, at most 0.5."""
+    return min(0.5, tool_radius / 4.0)
+
+
+def pick_face(raw, face, viewpoint, tool_radius, source):
+    """The points of one face of a whole-part cloud, and the rest of the part as Obstacles
+    (segmented by :func:`flankcam.segment.segment_cloud`, as ``flankcam segment`` does)."""
+    seg = segment_cloud(raw, viewpoint=viewpoint)
+    if face >= seg.faces:
+        raise UsageError(f"{source}: no face {face}: the cloud has {seg.faces} faces "
+                         f"(0–{seg.faces - 1}; `flankcam segment` lists them)")
+    mask = seg.labels == face
+    rest = (seg.labels >= 0) & ~mask
+    keep = thin(raw.points[rest], obstacle_cell(tool_radius))
+    neighbours = frozenset(b if a == face else a for a, b, _len, _edge in seg.adjacency
+                           if face in (a, b))
+    obstacles = Obstacles(raw.points[rest][keep], seg.labels[rest][keep], neighbours, face,
+                          seg.faces)
+    normals = None if raw.normals is None else raw.normals[mask]
+    return Cloud(raw.points[mask], normals, raw.source), obstacles
 
 
 def not_ruled_evidence(patch):
@@ -117,6 +141,12 @@ def plan(cloud, options=None, *, progress=False, warn=None, **changes):
     turn_info = None
     if opts.fixture_turn is not None:
         raw, viewpoint, turn_info = turn_fixture(raw, viewpoint, opts.fixture_turn)
+    obstacles = None
+    if opts.faces is not None:
+        t = time.perf_counter()
+        with stage("segment", progress):
+            raw, obstacles = pick_face(raw, opts.faces[0], viewpoint, opts.tool_radius, source)
+        timings["segment_s"] = time.perf_counter() - t
     warnings = []
 
     def keep_warning(line):
@@ -136,6 +166,12 @@ def plan(cloud, options=None, *, progress=False, warn=None, **changes):
                         seed=opts.seed)
     timings["recognize_s"] = time.perf_counter() - t
     notes = list(warnings)
+    if obstacles is not None:
+        notes.append(f"face {obstacles.face} of the {obstacles.total_faces} faces of the part "
+                     f"(flankcam segment); the other faces are obstacles for the flute, the "
+                     f"shank and the holder ({len(obstacles.points)} points, one per "
+                     f"{obstacle_cell(opts.tool_radius):g} mm cube); faces "
+                     f"{', '.join(map(str, sorted(obstacles.neighbours))) or 'none'} touch it")
     if turn_info is not None:
         notes.append(f"planned for the part fixtured turned {turn_info['deg']:+g}° about the "
                      f"machine's {turn_info['about']} axis through the scan point "
@@ -168,4 +204,5 @@ def plan(cloud, options=None, *, progress=False, warn=None, **changes):
                           post_def=post_def, timings=timings, evidence=evidence,
                           progress=progress, t_start=t_all)
     return plan_flank(raw, pts, rec, patch, opts, params=params, notes=notes,
-                      post_def=post_def, timings=timings, progress=progress, t_start=t_all)
+                      post_def=post_def, timings=timings, progress=progress, t_start=t_all,
+                      obstacles=obstacles)

@@ -43,6 +43,13 @@ def format_plan_summary(report):
                  f"reconfigurations {len(p['reconfigurations'])}")
     lines.append(f"  cutting time   {p['feed_time_min']:.2f} min ({p['feed_length_mm']:.0f} mm "
                  f"of feed moves, rapids {p['rapid_length_mm']:.0f} mm)")
+    obs = m.get("obstacles")
+    if obs:
+        closest = ", ".join(f"{q['part']} {_mm(q['closest_mm'])}" for q in obs["parts"])
+        hit = "; ".join(f"face {h['face']} by {h['depth_mm']:.3f} mm ({h['part']})"
+                        for h in obs["faces_hit"]) or "none"
+        lines.append(f"  obstacles      face {obs['face']} of {obs['faces']}: closest to the "
+                     f"rest of the part {closest}; entered: {hit}")
     comp = [c for c in m.get("comparison") or [] if not c.get("error")]
     if comp:
         lines.append("  strategies     planned paths, mm: overcut / undercut vs the rebuilt "

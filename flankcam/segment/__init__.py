@@ -7,7 +7,8 @@ from flankcam.segment.regions import (
     point_spacing,
     principal_curvatures,
     segment_cloud,
+    thin,
 )
 
 __all__ = ["pca_normals", "point_areas", "point_spacing", "principal_curvatures",
-           "segment_cloud"]
+           "segment_cloud", "thin"]
