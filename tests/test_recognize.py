@@ -342,3 +342,21 @@ def test_same_input_same_output_and_the_part_moved_moves_the_rails():
     c = recognize(moved, require_tool_side=False, seed=3).patches[0]
     for ra, rc in zip(a.rails, c.rails, strict=True):
         assert np.max(np.abs(rc.control_points - (ra.control_points + shift))) < 1e-6
+
+
+def test_foot_points_on_a_degenerate_patch_stay_finite():
+    """Rails that (nearly) meet — S_v ≈ 0, a face the segmentation cut too thin — give no
+    Newton step of 10⁸ rule lengths (the next evaluation of the patch overflowed into inf):
+    a step moves the foot point by at most 100 rules, and none where the rule has no length."""
+    from flankcam.recognize.ruled import newton_step
+
+    n = 5
+    points = np.c_[np.linspace(0, 4, n), np.ones(n), np.ones(n)]
+    s = np.c_[np.linspace(0, 4, n), np.zeros(n), np.zeros(n)]
+    su = np.tile([1.0, 0.0, 0.0], (n, 1))
+    zero = np.zeros((n, 3))
+    u0, v0 = np.full(n, 0.5), np.full(n, 0.5)
+    for sv in (np.tile([0.0, 0.0, 1e-8], (n, 1)), zero):
+        with np.errstate(over="raise", invalid="raise", divide="raise"):
+            u, v = newton_step(points, s, su, sv, zero, zero, u0, v0)
+        assert np.all(np.isfinite(u)) and np.all(np.abs(v - v0) <= 100.0)

@@ -233,3 +233,17 @@ def test_segment_bad_input_is_one_line(tmp_path, capsys, args, message):
     assert err.count("\n") == 1 and message in err and "Traceback" not in err
     assert (tmp_path / "p.xyz").read_bytes() == before
     assert not (tmp_path / "o.ply").exists() and not (tmp_path / "out.txt").exists()
+
+
+def test_segment_of_the_impeller_recognises_every_face_quietly(tmp_path, capsys):
+    """Every face of the impeller sector, down to slivers of a few hundred points, goes through
+    the recognizer without a numerical warning (a sliver's nearly degenerate rules once
+    overflowed its foot-point steps); the six blade flanks come out ruled non-developable."""
+    part = parts.impeller_sector()
+    parts.write_part(tmp_path / "imp.xyz", part)
+    code, out, err = run_in(tmp_path, ["segment", "imp.xyz", "-o", "f.ply", "--json", "f.json",
+                                       "-q"], capsys)
+    assert code == 0 and err == "", err
+    faces = json.loads((tmp_path / "f.json").read_text())["faces"]
+    flanks = [f for f in faces if f["kind"] == "ruled non-developable" and f["area_mm2"] > 700]
+    assert len(flanks) == 6

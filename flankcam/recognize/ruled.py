@@ -86,11 +86,17 @@ def newton_step(points, s, su, sv, suu, suv, u, v, u_limits=(-0.25, 1.25)):
         h11 = np.where(bad, np.einsum("ij,ij->i", su, su), h11)
         h12 = np.where(bad, np.einsum("ij,ij->i", su, sv), h12)
         det = h11 * h22 - h12**2
-    det = np.where(np.abs(det) > 1e-300, det, 1e-300)
-    du = -(h22 * g1 - h12 * g2) / det
-    dv = -(h11 * g2 - h12 * g1) / det
-    # Keep a step from jumping across the patch (a far foot point is a wrong one).
+    # A degenerate patch (rails that meet: S_v = 0) has no foot point to step to: no step
+    # there, rather than one of 1e300 that turns every later number into inf.
+    flat = ~(np.abs(det) > 1e-300)
+    det = np.where(flat, 1.0, det)
+    du = np.where(flat, 0.0, -(h22 * g1 - h12 * g2) / det)
+    dv = np.where(flat, 0.0, -(h11 * g2 - h12 * g1) / det)
+    # Keep a step from jumping across the patch (a far foot point is a wrong one): at most a
+    # quarter of the rails' parameter; along the rules at most 100 rule lengths, which no
+    # converging step takes, so that a nearly degenerate rule cannot overflow the next step.
     du = np.clip(du, -0.25, 0.25)
+    dv = np.clip(dv, -100.0, 100.0)
     return np.clip(u + du, *u_limits), v + dv
 
 
