@@ -64,6 +64,9 @@ def test_the_cone_wall_is_planned_and_its_overrun_into_the_base_reported(freefor
     hit = obs["faces_hit"][0]
     assert hit["face"] == base and hit["part"] == "flute" and hit["depth_mm"] > 1.0
     assert any(n.startswith("COLLISION: the flute enters face") for n in r["notes"])
+    html = (folder / "part.report.html").read_text()
+    assert f"face {wall} of {obs['faces']} cut" in html
+    assert f"<span class=sig>{hit['depth_mm']:.4f}</span>" in html
     # the oracle: over every position of the controller's motion that holds the reported
     # point, its distance to the cutter's outline (the rectangle [0, R] × [0, L] in the
     # position's (radial, axial) half-plane, sampled every 0.01 mm): the deepest is the report's

@@ -278,6 +278,24 @@ def _machining(r):
                          f"<span class=small>({_e(p['cutting_time_note'])})</span>"),
     ]
     out.append(_kv(pairs))
+    obs = m.get("obstacles")
+    if obs:
+        out.append(f"<h3>The rest of the part — face {obs['face']} of {obs['faces']} cut</h3>"
+                   f"<p class=small>{obs['points']} points of the other faces, against each "
+                   "part of the tool over the controller's motion; faces "
+                   f"{_e(', '.join(map(str, obs['neighbours'])) or 'none')} touch the face cut "
+                   "and may be touched within the overcut tolerance, the others not at all "
+                   "(negative = inside the tool).</p>")
+        out.append(_table(["tool part", "from, mm", "to, mm", "radius, mm", "closest, mm"],
+                          [[_e(q["part"]), _n(q["from_mm"], 3), _n(q["to_mm"], 3),
+                            _n(q["radius_mm"], 3), _n(q["closest_mm"])] for q in obs["parts"]],
+                          left=(0,)))
+        if obs["faces_hit"]:
+            out.append(_table(
+                ["face entered", "by", "depth, mm", "at (x, y, z) mm", "motion block"],
+                [[str(h["face"]), _e(h["part"]), f"<span class=sig>{_n(h['depth_mm'])}</span>",
+                  _vec(h["point"], 3), str(h["block"])] for h in obs["faces_hit"]],
+                left=(1,)))
     iv = m.get("intervals")
     if iv:
         out.append(f"<h3>Measurement band per rule (paper §5, confidence {_n(iv['confidence'])}"
