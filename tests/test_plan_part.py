@@ -4,6 +4,7 @@ The reported penetration is checked against the tool's surface sampled densely (
 shares no code with the measure)."""
 
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -67,6 +68,17 @@ def test_the_cone_wall_is_planned_and_its_overrun_into_the_base_reported(freefor
     html = (folder / "part.report.html").read_text()
     assert f"face {wall} of {obs['faces']} cut" in html
     assert f"<span class=sig>{hit['depth_mm']:.4f}</span>" in html
+    # the picture of the part by face, embedded, decodes and is not blank
+    import base64
+    import io
+
+    from matplotlib.image import imread
+
+    b64 = re.search(r'<img id="part"[^>]*src="data:image/png;base64,([^"]+)"', html).group(1)
+    pixels = imread(io.BytesIO(base64.b64decode(b64)), format="png")
+    assert pixels.shape[0] > 300 and pixels[..., :3].std() > 0.05
+    red = (pixels[..., 0] > 0.7) & (pixels[..., 1] < 0.3) & (pixels[..., 2] < 0.3)
+    assert red.sum() > 200  # the face planned, marked
     # the oracle: over every position of the controller's motion that holds the reported
     # point, its distance to the cutter's outline (the rectangle [0, R] × [0, L] in the
     # position's (radial, axial) half-plane, sampled every 0.01 mm): the deepest is the report's

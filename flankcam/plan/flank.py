@@ -223,7 +223,7 @@ def plan_flank(raw, pts, rec, patch, opts, *, params, notes, post_def, timings, 
         machining=machining, deviation=dev, notes=notes)
     timings["total_s"] = time.perf_counter() - t_start
     return PlanResult(report, text, toolpath, patch, rec, pts, dev, verdict.exit_code,
-                      timings=timings)
+                      timings=timings, obstacles=obstacles)
 
 
 COMPARISON_BASIS = (

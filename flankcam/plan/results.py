@@ -11,6 +11,8 @@ from flankcam.toolpath import DeviationMap
 if TYPE_CHECKING:
     import trimesh
 
+    from flankcam.plan.machine import Obstacles
+
 
 def strip_timings(obj):
     """A copy of a JSON-ready object without wall-clock timings (they differ run to run)."""
@@ -48,6 +50,8 @@ class PlanResult:
         Seconds per stage (not in the report: the report is byte-identical run to run).
     mesh : trimesh.Trimesh or None
         The rebuilt mesh of a 3-axis fallback (None: the surface is the ruled patch's).
+    obstacles : Obstacles or None
+        The rest of a whole part (``--faces``), which the tool was measured against.
     """
 
     report: dict
@@ -61,6 +65,7 @@ class PlanResult:
     outputs: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     mesh: trimesh.Trimesh | None = None
+    obstacles: Obstacles | None = None
 
 
 @dataclass

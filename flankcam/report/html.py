@@ -343,7 +343,8 @@ def render_html(report, pictures, date=None):
     pics = ("<h2>Pictures</h2>"
             + _img(pictures, "deviation", "deviation heat map over (u, v)")
             + _img(pictures, "along_u", "deviation along u")
-            + _img(pictures, "view3d", "3D view of cloud, surface and tool axes"))
+            + _img(pictures, "view3d", "3D view of cloud, surface and tool axes")
+            + _img(pictures, "part", "the whole part by face, the face planned marked"))
     files = r.get("files") or {}
     files_html = ("<h2>Files</h2>" + _kv([(k, f"<code>{_e(v)}</code>") for k, v in files.items()])
                   if files else "")
