@@ -384,15 +384,14 @@ def _add_segment(sub):
 
 
 def _run_segment(args):
+    from flankcam.filter import screen_and_filter
     from flankcam.io import read_cloud, write_labelled_cloud
     from flankcam.plan.faces import segment_faces
-    from flankcam.plausibility import check_spread, scale_warning
 
     _check_cloud_outputs(args)
     cloud = read_cloud(args.cloud, sample=args.sample, seed=args.seed)
-    check_spread(cloud)
-    if warning := scale_warning(cloud):
-        print(f"flankcam segment: warning: {warning}", file=sys.stderr)
+    # the checks and warnings of every command, no §3 decimation: faces need the scan's detail
+    screen_and_filter(cloud, use_filter=False, warn=_warner("segment"))
     seg, records, _patches = segment_faces(cloud, viewpoint=args.viewpoint, seed=args.seed)
     payload = {"units": "mm", "input": str(args.cloud), "output": str(args.output),
                "points": int(len(cloud)), "noise_points": int((seg.labels < 0).sum()),

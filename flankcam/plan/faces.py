@@ -16,6 +16,7 @@ import numpy as np
 
 from flankcam.errors import InputError, RecognitionError
 from flankcam.model import Cloud
+from flankcam.plan.verdict import r6
 from flankcam.recognize.output import patch_to_dict
 from flankcam.recognize.recognition import MIN_POINTS, recognize
 from flankcam.segment import segment_cloud
@@ -45,24 +46,20 @@ def face_kind(patch, points):
     return family if family in ("cylinder", "cone") else "general developable"
 
 
-def _r6(x):
-    return None if x is None or not np.isfinite(x) else round(float(x), 6)
-
-
-def describe_faces(cloud, seg, *, seed=0, progress=None):
+def describe_faces(cloud, seg, *, seed=0):
     """One JSON-ready record per face of ``seg`` (a Segmentation of ``cloud``), and the
     recognised patch of each (None where not recognised)."""
     records, patches = [], []
     adjacent = {f: [] for f in range(seg.faces)}
     for a, b, length, edge in seg.adjacency:
-        adjacent[a].append({"face": b, "boundary_mm": _r6(length), "edge": edge})
-        adjacent[b].append({"face": a, "boundary_mm": _r6(length), "edge": edge})
+        adjacent[a].append({"face": b, "boundary_mm": r6(length), "edge": edge})
+        adjacent[b].append({"face": a, "boundary_mm": r6(length), "edge": edge})
     for face in range(seg.faces):
         mask = seg.labels == face
         pts = cloud.points[mask]
-        rec = {"id": face, "points": int(mask.sum()), "area_mm2": _r6(seg.area(face)),
-               "bbox_mm": {"min": [_r6(c) for c in pts.min(axis=0)],
-                           "max": [_r6(c) for c in pts.max(axis=0)]}}
+        rec = {"id": face, "points": int(mask.sum()), "area_mm2": r6(seg.area(face)),
+               "bbox_mm": {"min": [r6(c) for c in pts.min(axis=0)],
+                           "max": [r6(c) for c in pts.max(axis=0)]}}
         patch, reason = None, None
         if len(pts) < MIN_POINTS:
             reason = f"{len(pts)} points, fewer than the {MIN_POINTS} a fit needs"
@@ -84,25 +81,23 @@ def describe_faces(cloud, seg, *, seed=0, progress=None):
             kind = face_kind(patch, pts)
             rec.update(
                 kind=kind, ruled=bool(patch.ruled), developable=bool(patch.developable),
-                evidence={"ruled_rms_mm": _r6(rt.get("ruled_rms")),
-                          "free_rms_mm": _r6(rt.get("free_rms")), "F": rt.get("F"),
+                evidence={"ruled_rms_mm": r6(rt.get("ruled_rms")),
+                          "free_rms_mm": r6(rt.get("free_rms")), "F": rt.get("F"),
                           "p_value": rt.get("p_value"),
-                          "noise_sigma_mm": _r6(rt.get("noise_sigma")),
-                          "plane_rms_mm": _r6(plane_rms(pts)),
+                          "noise_sigma_mm": r6(rt.get("noise_sigma")),
+                          "plane_rms_mm": r6(plane_rms(pts)),
                           "developable_family": dt.get("family"),
                           "det_p_value": dt.get("det_p_value"),
-                          "fit_rms_mm": _r6(st.get("fit", {}).get("rms"))},
+                          "fit_rms_mm": r6(st.get("fit", {}).get("rms"))},
                 surface=patch_to_dict(patch) if patch.ruled else None)
         rec["adjacent"] = adjacent[face]
         records.append(rec)
         patches.append(patch)
-        if progress is not None:
-            progress.update(face + 1)
     return records, patches
 
 
-def segment_faces(cloud, *, viewpoint=None, seed=0, progress=None):
+def segment_faces(cloud, *, viewpoint=None, seed=0):
     """Segment a whole-part cloud and describe every face: (Segmentation, records, patches)."""
     seg = segment_cloud(cloud, viewpoint=viewpoint)
-    records, patches = describe_faces(cloud, seg, seed=seed, progress=progress)
+    records, patches = describe_faces(cloud, seg, seed=seed)
     return seg, records, patches
