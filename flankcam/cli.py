@@ -230,13 +230,15 @@ def _fixture_turn(text):
 
 
 def _face_ids(text):
+    if text.strip().lower() == "all":
+        return "all"
     try:
         ids = tuple(int(t) for t in text.split(","))
     except ValueError:
         ids = ()
     if not ids or min(ids) < 0:
         raise argparse.ArgumentTypeError(
-            f"--faces must be face ids N or N,M (integers >= 0), got {text!r}")
+            f"--faces must be face ids N or N,M (integers >= 0), or 'all', got {text!r}")
     return ids
 
 

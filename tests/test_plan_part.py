@@ -1,11 +1,16 @@
-"""`plan --faces N` on a whole-part cloud: the face is segmented out, planned, and the rest of
-the part is an obstacle for the flute, the shank and the holder over the controller's motion.
-The reported penetration is checked against the tool's surface sampled densely (an oracle that
-shares no code with the measure)."""
+"""`plan` on a whole-part cloud: every ruled face the tool reaches in one program, each face its
+own operation; every other face an obstacle for the flute, the shank and the holder over the
+controller's motion. The clearance is checked by an oracle that shares no code with the
+measure: the generator's own labels say which points belong to which face, the program's
+operation comments say which face each block cuts, and each point's depth inside a cutter
+position is its distance to the cutter's outline sampled every 0.01 mm."""
 
+import io
 import json
+import os
 import re
 import sys
+from contextlib import redirect_stderr, redirect_stdout
 from pathlib import Path
 
 import numpy as np
@@ -18,25 +23,60 @@ sys.path.insert(0, str(ROOT / "samples"))
 
 import parts  # noqa: E402
 
+from flankcam.cli import main  # noqa: E402
 from flankcam.model import Cloud, Cutter  # noqa: E402
 from flankcam.post import parse_program  # noqa: E402
 from flankcam.segment import segment_cloud  # noqa: E402
 
 
-def cylinder_surface(tip, axis, radius, length, step=0.05):
-    """Points on the side and both end discs of one cylinder position, ``step`` apart."""
-    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(axis, helper)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(axis, e1)
-    ang = np.linspace(0, 2 * np.pi, int(2 * np.pi * radius / step), endpoint=False)
-    ring = np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2
-    s = np.linspace(0, length, int(length / step) + 1)
-    side = tip + s[:, None, None] * axis + radius * ring[None]
-    rr = np.linspace(0, radius, int(radius / step) + 1)
-    disc = rr[:, None, None] * ring[None]
-    return np.vstack([side.reshape(-1, 3), (tip + disc).reshape(-1, 3),
-                      (tip + length * axis + disc).reshape(-1, 3)])
+def segment_ids(part):
+    """{true face name: the segment holding most of its points}."""
+    seg = segment_cloud(Cloud(part.points, part.normals))
+    return {f.name: int(np.bincount(seg.labels[(part.labels == f.id)
+                                                & (seg.labels >= 0)]).argmax())
+            for f in part.faces}
+
+
+def operation_faces(text):
+    """[(first line, face)] of each operation, from the program's own comments."""
+    out = []
+    for k, line in enumerate(text.splitlines(), start=1):
+        m = re.match(r"\(operation \d+ \[face (\d+)\]", line)
+        if m:
+            out.append((k, int(m.group(1))))
+    return out
+
+
+def outline_depth(rho, s, R, L):
+    """Depth of points at (radial ρ, axial s) inside the rectangle [0, R] × [0, L]: the
+    distance to its sides, sampled every 0.01 mm (0 outside)."""
+    a = np.arange(0.0, R, 0.01)
+    b = np.arange(0.0, L, 0.01)
+    outline = np.vstack([np.c_[a, np.zeros_like(a)], np.c_[a, np.full_like(a, L)],
+                         np.c_[np.full_like(b, R), b]])
+    inside = (s > 0) & (s < L) & (rho < R)
+    depth = np.zeros(len(rho))
+    if inside.any():
+        depth[inside] = cKDTree(outline).query(np.c_[rho[inside], s[inside]])[0]
+    return depth
+
+
+def deepest(points, motion, idx, offset, R, L):
+    """The deepest any of ``points`` lies inside the cylinder (radius R, from ``offset`` to
+    offset + L along the axis) over the motion's stations ``idx``."""
+    tree = cKDTree(points)
+    worst = 0.0
+    reach = np.hypot(R, L / 2)
+    for i in idx:
+        tip = motion.tips[i] + offset * motion.axes[i]
+        near = tree.query_ball_point(tip + 0.5 * L * motion.axes[i], reach)
+        if not near:
+            continue
+        d = points[near] - tip
+        s = d @ motion.axes[i]
+        rho = np.linalg.norm(d - s[:, None] * motion.axes[i], axis=1)
+        worst = max(worst, float(outline_depth(rho, s, R, L).max()))
+    return worst
 
 
 @pytest.fixture(scope="module")
@@ -44,114 +84,158 @@ def freeform(tmp_path_factory):
     folder = tmp_path_factory.mktemp("part")
     part = parts.freeform_part()
     parts.write_part(folder / "part.xyz", part)
-    seg = segment_cloud(Cloud(part.points, part.normals))
-    ids = {}
-    for f in part.faces:
-        ids[f.name] = int(np.bincount(seg.labels[(part.labels == f.id)
-                                                 & (seg.labels >= 0)]).argmax())
-    return folder, part, ids
+    return folder, part, segment_ids(part)
 
 
-def test_the_cone_wall_is_planned_and_its_overrun_into_the_base_reported(freeform, capsys):
+@pytest.fixture(scope="module")
+def whole(freeform):
+    """The free-form part planned whole (no --faces); the undercut tolerance wide, so that
+    the strips left at the base (where the tool is lifted) do not decide the exit code."""
     folder, part, ids = freeform
-    wall, base = ids["cone wall -y"], ids["base"]
-    code, out, err = run_in(folder, ["plan", "part.xyz", "--faces", str(wall),
-                                     "--tool-radius", "6", "--no-compare", "--json"], capsys)
-    assert code == 4, err  # planned, but the tool enters the base
-    r = json.loads((folder / "part.report.json").read_text())
-    assert r["recognition"]["ruled"] and r["recognition"]["developable"]
-    obs = r["machining"]["obstacles"]
-    assert obs["face"] == wall and base in obs["neighbours"]
-    hit = obs["faces_hit"][0]
-    assert hit["face"] == base and hit["part"] == "flute" and hit["depth_mm"] > 1.0
-    assert any(n.startswith("COLLISION: the flute enters face") for n in r["notes"])
+    out, err = io.StringIO(), io.StringIO()
+    here = os.getcwd()
+    os.chdir(folder)
+    try:
+        with redirect_stdout(out), redirect_stderr(err):
+            code = main(["plan", "part.xyz", "--tool-radius", "6", "--no-compare",
+                         "--undercut-tol", "30"])
+    finally:
+        os.chdir(here)
+    report = json.loads((folder / "part.report.json").read_text())
+    return code, out.getvalue(), err.getvalue(), report
+
+
+def test_every_ruled_face_is_planned_in_one_program_the_rest_said_why(freeform, whole):
+    folder, part, ids = freeform
+    code, out, err, r = whole
+    rows = {q["face"]: q for q in r["faces"]}
+    twisted, cone, base, bump = (ids["twisted wall +y"], ids["cone wall -y"], ids["base"],
+                                 ids["bump"])
+    assert rows[twisted]["status"] == "planned" and rows[cone]["status"] == "planned"
+    assert rows[twisted]["kind"] == "ruled non-developable"
+    assert rows[cone]["kind"] in ("cone", "general developable")
+    assert rows[base]["kind"] == "plane" and rows[base]["status"] == "left"
+    assert "face-milling" in rows[base]["reason"]
+    assert rows[bump]["kind"] == "not ruled" and rows[bump]["status"] == "left"
+    assert f"--faces {bump} --fallback 3axis" in rows[bump]["reason"]
+    # every face of the segmentation has a row; the exit code says whether a ruled face of
+    # the part was left out
+    assert sorted(rows) == list(range(len(rows)))
+    missing = [f for f, q in rows.items() if q["status"] == "not planned"]
+    assert code == (6 if missing else 0), err
+    if missing:
+        assert r["verdict"].startswith("partly planned")
+        assert all(str(f) in r["verdict"] for f in missing)
+    # one program, the faces in order, each its own operation
+    text = (folder / "part.ngc").read_text()
+    ops = operation_faces(text)
+    planned = [f for f, q in rows.items() if q["status"] == "planned"]
+    assert sorted({f for _ln, f in ops}) == sorted(planned)
+    assert [rows[f]["operation"] for f in r["machining"]["order"]] == list(
+        range(1, len(planned) + 1))
+    # the walls are lifted clear of the base: their end face dips R·sin(tilt) under the tip
+    assert rows[twisted]["lifted_mm"][str(base)] > 0.5
+    # the report's rows: verdict, strategy, deviation, the closest obstacle
+    for f in planned:
+        q = rows[f]
+        assert q["strategy"] in ("developable", "optimized", "dpo")
+        assert q["max_overcut_mm"] <= 0.01 + 1e-9
+        assert q["closest_obstacle"]["distance_mm"] >= -0.01 - 1e-9
     html = (folder / "part.report.html").read_text()
-    assert f"face {wall} of {obs['faces']} cut" in html
-    assert f"<span class=sig>{hit['depth_mm']:.4f}</span>" in html
-    # the picture of the part by face, embedded, decodes and is not blank
+    assert f"Faces of the part — {len(planned)} of {len(rows)} in the program" in html
+    assert html.count("<b>planned</b>, operation") == len(planned)
+
+
+def test_no_move_enters_another_face_on_the_controllers_motion(freeform, whole):
+    """The oracle: the generator's labels, the program's operation comments, the depth to the
+    cutter's outline. While a face is cut, the flute stays out of every other true face
+    beyond the overcut tolerance (the base under a wall is touched within it), the shank and
+    the holder out of the whole part."""
+    folder, part, ids = freeform
+    code, out, err, r = whole
+    t = r["tool"]
+    R, L, G = t["radius_mm"], t["flute_length_mm"], t["gauge_length_mm"]
+    cutter = Cutter(R, L, G)
+    text = (folder / "part.ngc").read_text()
+    motion = parse_program(text, r["post"]["name"], cutter=cutter).motion()
+    ops = operation_faces(text)
+    lines = np.asarray(motion.meta["lines"])
+    starts = [ln for ln, _f in ops]
+    owner = np.array([ops[max(0, np.searchsorted(starts, ln, side="right") - 1)][1]
+                      for ln in lines])
+    truth = {seg: next(f.id for f in part.faces if ids[f.name] == seg) for seg in ids.values()}
+    tol = r["overcut_tol_mm"]
+    for seg_face in {f for _ln, f in ops}:
+        idx = np.flatnonzero(owner == seg_face)
+        others = part.points[(part.labels != truth[seg_face]) & (part.labels >= 0)]
+        assert deepest(others, motion, idx, 0.0, R, L) <= tol + 0.005
+        # the shank (radius R) from the flute to the holder, the holder (2R, 20 mm)
+        everything = part.points[part.labels >= 0]
+        assert deepest(everything, motion, idx, L, R, G - 20.0 - L) == 0.0
+        assert deepest(everything, motion, idx, G - 20.0, 2 * R, 20.0) == 0.0
+
+
+def test_faces_picks_the_faces_the_rest_are_obstacles(freeform, capsys):
+    folder, part, ids = freeform
+    twisted = ids["twisted wall +y"]
+    code, out, err = run_in(folder, ["plan", "part.xyz", "--faces", str(twisted),
+                                     "--tool-radius", "6", "--no-compare", "-o", "one.ngc",
+                                     "--undercut-tol", "30"], capsys)
+    assert code == 0, err
+    r = json.loads((folder / "part.report.json").read_text())
+    rows = {q["face"]: q for q in r["faces"]}
+    assert [f for f, q in rows.items() if q["status"] == "planned"] == [twisted]
+    assert all(q["status"] == "obstacle" for f, q in rows.items() if f != twisted)
+    # one face: today's single-face fields, its obstacles in the machining section
+    obs = r["machining"]["obstacles"]
+    assert obs["face"] == twisted and ids["base"] in obs["neighbours"]
+    stack = {q["part"]: q for q in obs["parts"]}
+    assert stack["shank"]["radius_mm"] == 6.0 and stack["holder"]["radius_mm"] == 12.0
+    assert stack["holder"]["from_mm"] == pytest.approx(r["tool"]["gauge_length_mm"] - 20.0)
+    assert stack["shank"]["closest_mm"] > 0 and stack["holder"]["closest_mm"] > 0
+    assert len(operation_faces((folder / "one.ngc").read_text())) == 1
+    # the picture of the part by face, embedded, with the face planned in red
     import base64
     import io
 
     from matplotlib.image import imread
 
+    html = (folder / "part.report.html").read_text()
     b64 = re.search(r'<img id="part"[^>]*src="data:image/png;base64,([^"]+)"', html).group(1)
     pixels = imread(io.BytesIO(base64.b64decode(b64)), format="png")
     assert pixels.shape[0] > 300 and pixels[..., :3].std() > 0.05
     red = (pixels[..., 0] > 0.7) & (pixels[..., 1] < 0.3) & (pixels[..., 2] < 0.3)
-    assert red.sum() > 200  # the face planned, marked
-    # the oracle: over every position of the controller's motion that holds the reported
-    # point, its distance to the cutter's outline (the rectangle [0, R] × [0, L] in the
-    # position's (radial, axial) half-plane, sampled every 0.01 mm): the deepest is the report's
-    t = r["tool"]
-    cutter = Cutter(t["radius_mm"], t["flute_length_mm"], t["gauge_length_mm"])
-    motion = parse_program((folder / "part.ngc").read_text(), r["post"]["name"],
-                           cutter=cutter).motion()
-    p = np.array(hit["point"])
-    d = p - motion.tips
-    s = np.einsum("ij,ij->i", d, motion.axes)
-    rho = np.linalg.norm(d - s[:, None] * motion.axes, axis=1)
-    R, L = cutter.radius, cutter.flute_length
-    inside = (s > 0) & (s < L) & (rho < R)
-    assert inside.any()
-    a = np.arange(0.0, R, 0.01)
-    b = np.arange(0.0, L, 0.01)
-    outline = np.vstack([np.c_[a, np.zeros_like(a)], np.c_[a, np.full_like(a, L)],
-                         np.c_[np.full_like(b, R), b]])
-    depth, _ = cKDTree(outline).query(np.c_[rho[inside], s[inside]])
-    assert depth.max() == pytest.approx(hit["depth_mm"], abs=0.02)
-    assert int(np.flatnonzero(inside)[np.argmax(depth)]) == pytest.approx(hit["position"], abs=3)
+    assert red.sum() > 200
 
 
-def test_the_default_shank_and_holder_clear_the_part(freeform, capsys):
+def test_a_face_asked_for_that_is_not_ruled_is_refused_as_such(freeform, capsys):
     folder, part, ids = freeform
-    code, out, err = run_in(folder, ["plan", "part.xyz", "--faces", str(ids["twisted wall +y"]),
-                                     "--tool-radius", "6", "--no-compare"], capsys)
-    r = json.loads((folder / "part.report.json").read_text())
-    obs = r["machining"]["obstacles"]
-    stack = {q["part"]: q for q in obs["parts"]}
-    flute, gauge = r["tool"]["flute_length_mm"], r["tool"]["gauge_length_mm"]
-    assert stack["shank"]["radius_mm"] == 6.0 and stack["holder"]["radius_mm"] == 12.0
-    assert stack["shank"]["from_mm"] == flute and stack["holder"]["to_mm"] == gauge
-    assert stack["holder"]["from_mm"] == pytest.approx(gauge - 20.0)
-    assert stack["shank"]["closest_mm"] > 0 and stack["holder"]["closest_mm"] > 0
-    assert all(h["part"] == "flute" for h in obs["faces_hit"])
-    assert "obstacles" in out
+    code, out, err = run_in(folder, ["plan", "part.xyz", "--faces", str(ids["bump"]),
+                                     "--tool-radius", "6", "--no-compare", "-o", "bump.ngc"],
+                            capsys)
+    assert code == 5
+    assert f"face {ids['bump']} is not a ruled surface" in err and "--fallback 3axis" in err
+    assert len(err.strip().splitlines()) == 1
+    assert not (folder / "bump.ngc").exists()
 
 
-def test_each_part_of_the_tool_is_measured_on_its_own_length():
-    """A vertical tool moving 40 mm along X past a wall of points at y = 9 mm, z 0–60 mm: the
-    flute (R 3) and the shank (R 3) clear it by 6 mm, the holder (R 15, from 30 mm up) enters it
-    by 15 − 9 = 6 mm, and only above z = 30."""
-    from flankcam.model import ToolPath
-    from flankcam.plan.machine import Obstacles, obstacle_clearance, tool_stack
-
-    n = 41
-    tips = np.c_[np.linspace(0, 40, n), np.zeros(n), np.zeros(n)]
-    axes = np.tile([0.0, 0.0, 1.0], (n, 1))
-    cutter = Cutter(3.0, 20.0, 50.0)
-    motion = ToolPath(tips, axes, ("cut",) * n, np.full(n, 1000.0), cutter)
-    gx, gz = np.meshgrid(np.arange(-5.0, 45.0, 0.5), np.arange(0.0, 60.0, 0.5))
-    wall = np.c_[gx.ravel(), np.full(gx.size, 9.0), gz.ravel()]
-    obstacles = Obstacles(wall, np.full(len(wall), 7), frozenset(), 0, 8)
-    stack = tool_stack(cutter, None, 15.0, 20.0)
-    assert [(name, a, b, r) for name, a, b, r in stack] == [
-        ("flute", 0.0, 20.0, 3.0), ("shank", 20.0, 30.0, 3.0), ("holder", 30.0, 50.0, 15.0)]
-    out = obstacle_clearance(motion, stack, obstacles, 0.01)
-    closest = {q["part"]: q["closest_mm"] for q in out["parts"]}
-    assert closest["flute"] == pytest.approx(6.0, abs=1e-6)
-    assert closest["shank"] == pytest.approx(6.0, abs=1e-6)
-    assert closest["holder"] == pytest.approx(-6.0, abs=1e-6)
-    assert out["collision"] and [h["part"] for h in out["faces_hit"]] == ["holder"]
-    assert out["faces_hit"][0]["face"] == 7 and out["faces_hit"][0]["point"][2] >= 30.0
-
-
-@pytest.mark.parametrize("args,message", [
-    (["--faces", "99"], "no face 99: the cloud has"),
-    (["--faces", "1,2"], "one face per program for now"),
-    (["--holder-length", "10"], "need --faces"),
-    (["--faces", "x"], "--faces must be face ids"),
-])
-def test_whole_part_options_are_checked_in_one_line(freeform, capsys, args, message):
-    folder, _, _ = freeform
-    code, out, err = run_in(folder, ["plan", "part.xyz", "--tool-radius", "6", *args], capsys)
-    assert code == 2 and message in err and err.count("\n") == 1, err
+def test_a_cutter_too_large_for_the_gap_is_refused_on_the_blade_it_would_hit(tmp_path,
+                                                                               capsys):
+    """The impeller's blades stand 8.3–11.5 mm apart at the hub: a Ø12 cutter on blade 1's
+    pressure side enters blade 2 (its suction side, or the face along its top)."""
+    part = parts.impeller_sector()
+    parts.write_part(tmp_path / "imp.xyz", part)
+    ids = segment_ids(part)
+    seg = segment_cloud(Cloud(part.points, part.normals))
+    pressure = ids["blade 1 pressure side"]
+    code, out, err = run_in(tmp_path, ["plan", "imp.xyz", "--faces", str(pressure),
+                                       "--tool-radius", "6", "--no-compare"], capsys)
+    assert code == 3 and not (tmp_path / "imp.ngc").exists()
+    m = re.search(rf"face {pressure} the (flute|shank|holder) would enter face (\d+) by "
+                  r"([\d.]+) mm at ([-\d.]+), ([-\d.]+), ([-\d.]+)", err)
+    assert m, err
+    entered = int(m.group(2))
+    # the face entered is blade 2's, by the generator's labels of its points
+    owners = np.bincount(part.labels[(seg.labels == entered) & (part.labels >= 0)])
+    assert part.faces[int(owners.argmax())].name.startswith("blade 2")
+    assert float(m.group(3)) > 1.0

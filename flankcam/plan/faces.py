@@ -46,6 +46,14 @@ def face_kind(patch, points):
     return family if family in ("cylinder", "cone") else "general developable"
 
 
+def not_ruled_evidence(patch):
+    """The ruled test's figures in one phrase, for the refusal and the fallback's note."""
+    rt = {"ruled_rms": np.nan, "free_rms": np.nan, "F": np.nan, "p_value": np.nan,
+          **patch.statistics.get("ruled_test", {})}
+    return (f"ruled RMS {rt['ruled_rms']:.4f} mm vs free bicubic RMS {rt['free_rms']:.4f} mm, "
+            f"F = {rt['F']:.3g}, p = {rt['p_value']:.3g}")
+
+
 def describe_faces(cloud, seg, *, seed=0):
     """One JSON-ready record per face of ``seg`` (a Segmentation of ``cloud``), and the
     recognised patch of each (None where not recognised)."""

@@ -14,12 +14,10 @@ from flankcam.plan.machine import (
     SINGULAR_NOTE_DEG,
     bottom_centre,
     link_moves,
-    obstacle_clearance,
     pole_way_out,
     post_with_facts,
     program_name,
     singular_approach,
-    tool_stack,
 )
 from flankcam.plan.results import PlanResult, strip_timings
 from flankcam.plan.verdict import judge, r6
@@ -64,11 +62,10 @@ def default_origin(patch):
 
 
 def plan_flank(raw, pts, rec, patch, opts, *, params, notes, post_def, timings, progress,
-               t_start, obstacles=None):
+               t_start):
     """The flank-milling branch of :func:`flankcam.plan.plan` for a ruled ``patch`` fitted
     to ``pts`` (filtered from ``raw``), with ``opts`` (PlanOptions); ``params`` is the
-    report's record of them, ``notes`` the notes so far; ``obstacles`` (Obstacles) the rest
-    of a whole part, which the tool must clear. Returns a PlanResult."""
+    report's record of them, ``notes`` the notes so far. Returns a PlanResult."""
     R = opts.tool_radius
     L_rule = longest_rule(patch)
     flute_assumed = opts.flute_length is None
@@ -80,9 +77,6 @@ def plan_flank(raw, pts, rec, patch, opts, *, params, notes, post_def, timings, 
         cutter = Cutter(R, flute, opts.tool_length)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    stack = None
-    if obstacles is not None:  # a holder too long is refused before the long stages
-        stack = tool_stack(cutter, opts.shank_radius, opts.holder_radius, opts.holder_length)
     lo, hi = face_box(patch)
     extent = float(np.max(hi - lo))
     if R > extent:
@@ -95,8 +89,6 @@ def plan_flank(raw, pts, rec, patch, opts, *, params, notes, post_def, timings, 
     # a cutter tilted like the steepest rule reaches below its tip (R·sin tilt, +10 % and
     # 0.1 mm for the optimiser's turn of the axis), so that its lowest edge clears the top
     top = max(float(hi[2]), float(pts.points[:, 2].max()))
-    if obstacles is not None and len(obstacles.points):
-        top = max(top, float(obstacles.points[:, 2].max()))  # the whole part's top
     ra, rb = patch.rule(np.linspace(0.0, 1.0, 201))
     d = (rb - ra) / np.linalg.norm(rb - ra, axis=1, keepdims=True)
     sin_tilt = float(np.sqrt(np.maximum(1.0 - d[:, 2] ** 2, 0.0)).max())
@@ -149,18 +141,12 @@ def plan_flank(raw, pts, rec, patch, opts, *, params, notes, post_def, timings, 
 
     tol = opts.overcut_tol
     fit_rms = float(patch.statistics.get("fit", {}).get("rms") or 0.0)
-    part_points = (pts.points if obstacles is None
-                   else np.vstack([pts.points, obstacles.points]))
-    links = link_moves(motion, part_points, opts.clearance, tol + 3.0 * fit_rms)
-    clear = None if obstacles is None else obstacle_clearance(motion, stack, obstacles, tol)
-    verdict = judge(dev, tol, opts.undercut_tol,
-                    gouge=links["gouge"] or bool(clear and clear["collision"]))
+    links = link_moves(motion, pts.points, opts.clearance, tol + 3.0 * fit_rms)
+    verdict = judge(dev, tol, opts.undercut_tol, gouge=links["gouge"])
     headline = verdict.summary
     singular = singular_approach(parsed, motion, dev, post_def)
     notes.extend(verdict.notes)
     notes.extend(links["notes"])
-    if clear is not None:
-        notes.extend(clear["notes"])
     if singular is not None and singular["closest_deg"] < SINGULAR_NOTE_DEG:
         notes.append(f"the tool axis passes {singular['closest_deg']:.3f}° from the "
                      f"{singular['axis']} axis (motion block {singular['block']}); the motion "
@@ -212,8 +198,6 @@ def plan_flank(raw, pts, rec, patch, opts, *, params, notes, post_def, timings, 
         "links": {k: v for k, v in links.items() if k != "notes"},
         "singular_axis": singular,
     }
-    if clear is not None:
-        machining["obstacles"] = {k: v for k, v in clear.items() if k != "notes"}
     tool = {"radius_mm": R, "diameter_mm": 2 * R, "flute_length_mm": flute,
             "flute_assumed": flute_assumed, "gauge_length_mm": float(cutter.gauge_length),
             "number": int(cutter.number), "longest_rule_mm": r6(L_rule)}
@@ -223,7 +207,7 @@ def plan_flank(raw, pts, rec, patch, opts, *, params, notes, post_def, timings, 
         machining=machining, deviation=dev, notes=notes)
     timings["total_s"] = time.perf_counter() - t_start
     return PlanResult(report, text, toolpath, patch, rec, pts, dev, verdict.exit_code,
-                      timings=timings, obstacles=obstacles)
+                      timings=timings)
 
 
 COMPARISON_BASIS = (

@@ -45,6 +45,13 @@ def post_with_facts(toolpath, post_def, origin, options, default_name):
     ``options``: :class:`~flankcam.plan.options.PostOptions`; ``default_name`` the program
     name when it gives none.
     """
+    text, facts, _plan = post_with_plan(toolpath, post_def, origin, options, default_name)
+    return text, facts
+
+
+def post_with_plan(toolpath, post_def, origin, options, default_name):
+    """:func:`post_with_facts` and the post's plan of the moves (None for CL data), whose
+    operations know the program line they begin at."""
     o = PostOptions.from_dict(options)
     name = o.program_name or default_name
     if post_def.dialect.kind == "apt":
@@ -52,14 +59,14 @@ def post_with_facts(toolpath, post_def, origin, options, default_name):
                             inches=o.inches, precision=o.precision,
                             line_numbers=o.line_numbers, comments=o.comments, modal=o.modal,
                             stamp=o.stamp)
-        return text, apt_facts(toolpath)
+        return text, apt_facts(toolpath), None
     pp = plan_program(toolpath, post_def, tcp=o.tcp,
                       lin_tol=LIN_TOL if o.lin_tol is None else o.lin_tol, origin=origin,
                       inches=o.inches)
     facts = program_facts(pp)
     text = write_program(pp, WriteOptions(o.precision, o.line_numbers, True, o.comments,
                                           o.modal, name, o.stamp))
-    return text, facts
+    return text, facts, pp
 
 
 def program_facts(plan):
@@ -328,16 +335,28 @@ def penetration(points, tips, axes, radius, length, chunk=512):
     return out, where
 
 
+#: The obstacle measure takes the points within this distance of the box the tool sweeps, mm.
+REACH_MARGIN_MM = 5.0
+
+
 def obstacle_clearance(motion, stack, obstacles, overcut_tol):
     """How close each part of the tool comes to the rest of the part over the controller's
     motion, and where it enters it: a neighbouring face may be touched within
     ``overcut_tol``, any other not at all. Returns a JSON-ready dict with ``collision`` and
     ``notes``."""
     pts, faces = obstacles.points, obstacles.faces
+    # only the points within REACH_MARGIN_MM of the box the tool sweeps can come closer than
+    # that to it: the others are left out of the measure (closest_mm is then at most that far)
+    top = max(b for _n, _a, b, _r in stack)
+    ends = np.vstack([motion.tips, motion.tips + top * motion.axes])
+    reach = max(r for _n, _a, _b, r in stack) + REACH_MARGIN_MM
+    near = np.all((pts >= ends.min(axis=0) - reach) & (pts <= ends.max(axis=0) + reach), axis=1)
+    pts, faces = pts[near], faces[near]
     allowed = np.where(np.isin(faces, list(obstacles.neighbours)), -overcut_tol, 0.0)
     out = {"faces": int(obstacles.total_faces), "face": int(obstacles.face),
            "neighbours": sorted(int(f) for f in obstacles.neighbours),
-           "points": int(len(pts)), "parts": [], "faces_hit": [], "collision": False,
+           "points": int(len(pts)), "points_of_the_rest": int(len(near)),
+           "reach_margin_mm": REACH_MARGIN_MM, "parts": [], "faces_hit": [], "collision": False,
            "notes": []}
     worst = None
     blocks = np.asarray(motion.meta.get("blocks", np.arange(len(motion))))
@@ -354,7 +373,8 @@ def obstacle_clearance(motion, stack, obstacles, overcut_tol):
             d[inside] = -depth
         out["parts"].append({"part": name, "from_mm": r6(a), "to_mm": r6(b),
                              "radius_mm": r6(r),
-                             "closest_mm": r6(float(d.min())) if len(d) else None})
+                             "closest_mm": r6(float(d.min())) if len(d) else None,
+                             "closest_face": int(faces[np.argmin(d)]) if len(d) else None})
         bad = d < allowed - 1e-9
         for f in np.unique(faces[bad]):
             m = bad & (faces == f)

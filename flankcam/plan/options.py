@@ -212,18 +212,19 @@ class PlanOptions:
         "--stepover", "positive",
         "--fallback 3axis: distance between passes, mm (default ball radius / 4)", "S"))
     post_options: PostOptions = field(default_factory=PostOptions)
-    faces: tuple | None = field(default=None, metadata=_cli(
-        "--faces", "faces", "plan this face of a whole-part cloud (its id from `flankcam "
-        "segment`); every other face is an obstacle for the flute, the shank and the holder. "
-        "One face per program for now", "N", "whole part"))
+    faces: tuple | str | None = field(default=None, metadata=_cli(
+        "--faces", "faces", "plan these faces of a whole-part cloud in one program (ids from "
+        "`flankcam segment`, or 'all'); every other face is an obstacle for the flute, the "
+        "shank and the holder. Default: every ruled face of at least 1 %% of the part's area "
+        "when the cloud holds several faces", "N[,M…]|all", "whole part"))
     shank_radius: float | None = field(default=None, metadata=_cli(
-        "--shank-radius", "positive", "with --faces: shank radius above the flute, mm "
+        "--shank-radius", "positive", "a whole part: shank radius above the flute, mm "
         "(default the tool radius)", "R", "whole part"))
     holder_radius: float | None = field(default=None, metadata=_cli(
-        "--holder-radius", "positive", "with --faces: holder radius, mm (default twice the "
+        "--holder-radius", "positive", "a whole part: holder radius, mm (default twice the "
         "tool radius)", "R", "whole part"))
     holder_length: float = field(default=20.0, metadata=_cli(
-        "--holder-length", "positive", "with --faces: length of the holder below the gauge "
+        "--holder-length", "positive", "a whole part: length of the holder below the gauge "
         "line, mm (default 20; the shank runs from the flute's end to the holder)", "L",
         "whole part"))
     use_filter: bool = field(default=True, metadata=_cli(
@@ -287,19 +288,13 @@ class PlanOptions:
         for name in ("shank_radius", "holder_radius"):
             set_(self, name, _positive(name, getattr(self, name)))
         set_(self, "holder_length", _positive("holder_length", self.holder_length, False))
-        if self.faces is not None:
+        if self.faces is not None and self.faces != "all":
             faces = tuple(self.faces) if isinstance(self.faces, tuple | list) else None
             if not faces or not all(isinstance(f, int) and not isinstance(f, bool) and f >= 0
                                     for f in faces):
-                raise UsageError(f"`faces` must be face ids (integers >= 0), got {self.faces!r}")
-            if len(faces) > 1:
-                raise UsageError(f"--faces {','.join(map(str, faces))}: one face per program "
-                                 "for now (several faces in one program are not built yet); "
-                                 "plan them one by one")
-            set_(self, "faces", faces)
-        elif self.shank_radius or self.holder_radius or self.holder_length != 20.0:
-            raise UsageError("--shank-radius, --holder-radius and --holder-length need --faces "
-                             "(a whole-part cloud, whose other faces they must clear)")
+                raise UsageError(f"`faces` must be face ids (integers >= 0) or 'all', got "
+                                 f"{self.faces!r}")
+            set_(self, "faces", tuple(sorted(set(faces))))
 
     def replace(self, **changes):
         """A copy with some options changed (checked again)."""
@@ -326,7 +321,8 @@ class PlanOptions:
             "stepover_mm": self.stepover, "fixture_turn": None,
             "post_options": self.post_options.given(),
             **({} if self.faces is None else {
-                "faces": list(self.faces), "shank_radius_mm": self.shank_radius,
+                "faces": self.faces if self.faces == "all" else list(self.faces),
+                "shank_radius_mm": self.shank_radius,
                 "holder_radius_mm": self.holder_radius, "holder_length_mm": self.holder_length}),
         }
 

@@ -15,15 +15,18 @@ from flankcam.errors import NotRuledError, ToolpathError, UsageError
 from flankcam.filter import screen_and_filter
 from flankcam.io import read_cloud
 from flankcam.model import Cloud, Recognition
+from flankcam.plan.faces import not_ruled_evidence
 from flankcam.plan.fallback import plan_3axis
 from flankcam.plan.flank import plan_flank
-from flankcam.plan.machine import Obstacles, turn_fixture
+from flankcam.plan.machine import turn_fixture
 from flankcam.plan.options import PlanOptions
+from flankcam.plan.part import MIN_AREA_SHARE, plan_part
 from flankcam.plan.results import strip_timings
+from flankcam.plausibility import check_spread
 from flankcam.post import load_post
 from flankcam.progress import stage
-from flankcam.recognize.recognition import recognize
-from flankcam.segment import segment_cloud, thin
+from flankcam.recognize.recognition import MIN_POINTS, recognize
+from flankcam.segment import segment_cloud
 
 
 def refuse_undetermined_side(patch, source):
@@ -60,35 +63,11 @@ def check_3axis_side(cloud, viewpoint, source):
                 f"(its top is z = {top:.3f} mm): the 3-axis fallback cuts from +Z")
 
 
-def obstacle_cell(tool_radius):
-    """The obstacles are thinned to one point per cube of this side (mm): R/4, at most 0.5."""
-    return min(0.5, tool_radius / 4.0)
-
-
-def pick_face(raw, face, viewpoint, tool_radius, source):
-    """The points of one face of a whole-part cloud, and the rest of the part as Obstacles
-    (segmented by :func:`flankcam.segment.segment_cloud`, as ``flankcam segment`` does)."""
-    seg = segment_cloud(raw, viewpoint=viewpoint)
-    if face >= seg.faces:
-        raise UsageError(f"{source}: no face {face}: the cloud has {seg.faces} faces "
-                         f"(0–{seg.faces - 1}; `flankcam segment` lists them)")
-    mask = seg.labels == face
-    rest = (seg.labels >= 0) & ~mask
-    keep = thin(raw.points[rest], obstacle_cell(tool_radius))
-    neighbours = frozenset(b if a == face else a for a, b, _len, _edge in seg.adjacency
-                           if face in (a, b))
-    obstacles = Obstacles(raw.points[rest][keep], seg.labels[rest][keep], neighbours, face,
-                          seg.faces)
-    normals = None if raw.normals is None else raw.normals[mask]
-    return Cloud(raw.points[mask], normals, raw.source), obstacles
-
-
-def not_ruled_evidence(patch):
-    """The ruled test's figures in one phrase, for the refusal and the fallback's note."""
-    rt = {"ruled_rms": np.nan, "free_rms": np.nan, "F": np.nan, "p_value": np.nan,
-          **patch.statistics.get("ruled_test", {})}
-    return (f"ruled RMS {rt['ruled_rms']:.4f} mm vs free bicubic RMS {rt['free_rms']:.4f} mm, "
-            f"F = {rt['F']:.3g}, p = {rt['p_value']:.3g}")
+def is_whole_part(seg):
+    """Two faces or more, each at least 1 % of the part's area (a stray patch of noise or a
+    sliver of the next face does not make a one-face scan a part)."""
+    areas = [seg.area(f) for f in range(seg.faces)]
+    return sum(a >= MIN_AREA_SHARE * sum(areas) for a in areas) >= 2
 
 
 def plan(cloud, options=None, *, progress=False, warn=None, **changes):
@@ -141,18 +120,54 @@ def plan(cloud, options=None, *, progress=False, warn=None, **changes):
     turn_info = None
     if opts.fixture_turn is not None:
         raw, viewpoint, turn_info = turn_fixture(raw, viewpoint, opts.fixture_turn)
-    obstacles = None
-    if opts.faces is not None:
-        t = time.perf_counter()
-        with stage("segment", progress):
-            raw, obstacles = pick_face(raw, opts.faces[0], viewpoint, opts.tool_radius, source)
-        timings["segment_s"] = time.perf_counter() - t
     warnings = []
 
     def keep_warning(line):
         warnings.append(line)
         if warn is not None:
             warn(line)
+
+    params = opts.to_dict()
+    # the viewpoint in the frame planned (turned with the part)
+    params["viewpoint"] = None if viewpoint is None else [float(c) for c in viewpoint]
+    params["fixture_turn"] = turn_info
+    turn_notes = []
+    if turn_info is not None:
+        turn_notes.append(
+            f"planned for the part fixtured turned {turn_info['deg']:+g}° about the machine's "
+            f"{turn_info['about']} axis through the scan point "
+            f"{', '.join(f'{c:.3f}' for c in turn_info['through'])} (all outputs are in the "
+            "turned frame)")
+
+    # a whole part (--faces, or a cloud the segmentation finds two faces or more in, each at
+    # least 1 % of its area): every face on its own, in one program
+    seg = None
+    t = time.perf_counter()
+    if opts.faces is not None or len(raw) >= 2 * MIN_POINTS:
+        with stage("segment", progress):
+            seg = segment_cloud(raw, viewpoint=viewpoint)
+        if opts.faces is None and not is_whole_part(seg):
+            seg = None
+    timings["segment_s"] = time.perf_counter() - t
+    if seg is not None:
+        check_spread(raw)
+        notes = [f"a whole part: {seg.faces} faces (flankcam segment, at the scan's spacing "
+                 f"{seg.spacing:.3f} mm), each face filtered and recognised on its own; the "
+                 "other faces are obstacles for the flute, the shank and the holder"]
+        notes += turn_notes
+
+        def fallback_face(row):
+            check_3axis_side(row.cloud, viewpoint, source)
+            rec = Recognition(row.recognition.patches, row.recognition.method, source, {},
+                              dict(row.recognition.meta, filter=row.filter))
+            return plan_3axis(row.raw, row.cloud, rec, row.patch, opts, params=params,
+                              notes=notes + warnings, post_def=post_def, timings=timings,
+                              evidence=row.evidence, progress=progress, t_start=t_all)
+
+        return plan_part(raw, seg, opts, source=source, viewpoint=viewpoint, post_def=post_def,
+                         params=params, notes=notes, timings=timings, progress=progress,
+                         warn=keep_warning, t_start=t_all,
+                         on_not_ruled=fallback_face if opts.fallback == "3axis" else None)
 
     t = time.perf_counter()
     fres = screen_and_filter(raw, use_filter=opts.use_filter, accuracy=opts.accuracy,
@@ -165,18 +180,7 @@ def plan(cloud, options=None, *, progress=False, warn=None, **changes):
         rec = recognize(pts, method=opts.method, viewpoint=viewpoint, require_tool_side=False,
                         seed=opts.seed)
     timings["recognize_s"] = time.perf_counter() - t
-    notes = list(warnings)
-    if obstacles is not None:
-        notes.append(f"face {obstacles.face} of the {obstacles.total_faces} faces of the part "
-                     f"(flankcam segment); the other faces are obstacles for the flute, the "
-                     f"shank and the holder ({len(obstacles.points)} points, one per "
-                     f"{obstacle_cell(opts.tool_radius):g} mm cube); faces "
-                     f"{', '.join(map(str, sorted(obstacles.neighbours))) or 'none'} touch it")
-    if turn_info is not None:
-        notes.append(f"planned for the part fixtured turned {turn_info['deg']:+g}° about the "
-                     f"machine's {turn_info['about']} axis through the scan point "
-                     f"{', '.join(f'{c:.3f}' for c in turn_info['through'])} (all outputs are in "
-                     "the turned frame)")
+    notes = list(warnings) + turn_notes
     patch = rec.patches[0]
     # A face that is not ruled is refused as such (exit 5) whatever its side: the side of a
     # ruled fit to it may be undecidable, and no --viewpoint would make it millable. The
@@ -189,10 +193,6 @@ def plan(cloud, options=None, *, progress=False, warn=None, **changes):
         meta["filter"] = strip_timings(fres.to_dict())
     rec = Recognition((patch,) + tuple(rec.patches[1:]), rec.method, source, {}, meta)
 
-    params = opts.to_dict()
-    # the viewpoint in the frame planned (turned with the part)
-    params["viewpoint"] = None if viewpoint is None else [float(c) for c in viewpoint]
-    params["fixture_turn"] = turn_info
     if not patch.ruled:
         evidence = not_ruled_evidence(patch)
         if opts.fallback != "3axis":
@@ -204,5 +204,4 @@ def plan(cloud, options=None, *, progress=False, warn=None, **changes):
                           post_def=post_def, timings=timings, evidence=evidence,
                           progress=progress, t_start=t_all)
     return plan_flank(raw, pts, rec, patch, opts, params=params, notes=notes,
-                      post_def=post_def, timings=timings, progress=progress, t_start=t_all,
-                      obstacles=obstacles)
+                      post_def=post_def, timings=timings, progress=progress, t_start=t_all)

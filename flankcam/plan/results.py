@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from flankcam.model import Cloud, Recognition, RuledPatch, ToolPath
 from flankcam.toolpath import DeviationMap
 
@@ -22,6 +24,76 @@ def strip_timings(obj):
     if isinstance(obj, list | tuple):
         return [strip_timings(v) for v in obj]
     return obj
+
+
+@dataclass
+class PartFace:
+    """One face of a whole part in a plan: what it is, what the plan did with it, and why.
+
+    ``status``: ``planned`` (an operation of the program), ``not planned`` (ruled, but the
+    tool cannot cut it: ``reason`` says where it would hit the part, or what refused it),
+    ``left`` (for another operation: not ruled, flat from above, too small), ``obstacle``
+    (not asked for with ``--faces``).
+    """
+
+    face: int
+    points: int
+    area_mm2: float
+    kind: str | None = None
+    status: str = "obstacle"
+    reason: str | None = None
+    evidence: str | None = None
+    strategy: str | None = None
+    operation: int | None = None
+    filter_radius_mm: float | None = None
+    filter: dict | None = None
+    #: how far the tool was lifted along its axis to clear each face below it, mm
+    lifted_mm: dict | None = None
+    patch: RuledPatch | None = None
+    cloud: Cloud | None = None
+    raw: Cloud | None = None
+    recognition: Recognition | None = None
+    deviation: DeviationMap | None = None
+    verdict: object = None
+    obstacles: dict | None = None
+    motion: ToolPath | None = None
+
+    def set(self, kind, status, reason):
+        self.kind, self.status, self.reason = kind, status, reason
+
+    def to_dict(self):
+        """The face's row of the report (JSON-ready)."""
+        out = {"face": self.face, "kind": self.kind, "status": self.status,
+               "reason": self.reason, "points": self.points, "area_mm2": self.area_mm2,
+               "filter_radius_mm": self.filter_radius_mm,
+               "fitted_points": None if self.cloud is None else int(len(self.cloud)),
+               "strategy": self.strategy if self.status == "planned" else None,
+               "operation": self.operation,
+               "lifted_mm": None if self.lifted_mm is None else {
+                   str(f): v for f, v in self.lifted_mm.items()}}
+        if self.verdict is not None and self.status == "planned":
+            s = self.verdict.summary
+            out.update(max_overcut_mm=s["max_overcut_mm"], max_undercut_mm=s["max_undercut_mm"],
+                       within_tolerance=s["within_tolerance"], verdict=self.verdict.text,
+                       deviation=s)
+        if self.obstacles is not None:
+            parts = [q for q in self.obstacles["parts"] if q["closest_mm"] is not None]
+            closest = min(parts, key=lambda q: q["closest_mm"]) if parts else None
+            out["closest_obstacle"] = None if closest is None else {
+                "part": closest["part"], "face": closest["closest_face"],
+                "distance_mm": closest["closest_mm"]}
+            out["obstacles"] = self.obstacles
+        return out
+
+
+@dataclass(frozen=True)
+class PartView:
+    """The whole part for the report's picture: points (thinned), their face ids, the faces
+    planned."""
+
+    points: np.ndarray
+    faces: np.ndarray
+    planned: tuple
 
 
 @dataclass
@@ -52,6 +124,10 @@ class PlanResult:
         The rebuilt mesh of a 3-axis fallback (None: the surface is the ruled patch's).
     obstacles : Obstacles or None
         The rest of a whole part (``--faces``), which the tool was measured against.
+    faces : list of PartFace
+        A whole part: every face, planned or not, and why (empty for a one-face cloud).
+    part : PartView or None
+        A whole part: its points by face, for the picture.
     """
 
     report: dict
@@ -66,6 +142,8 @@ class PlanResult:
     timings: dict = field(default_factory=dict)
     mesh: trimesh.Trimesh | None = None
     obstacles: Obstacles | None = None
+    faces: list = field(default_factory=list)
+    part: PartView | None = None
 
 
 @dataclass

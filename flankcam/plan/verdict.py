@@ -17,10 +17,14 @@ from flankcam.errors import NotRuledError
 EXIT_OK = 0
 EXIT_OUT_OF_TOLERANCE = 4
 EXIT_NOT_RULED = NotRuledError.exit_code
+#: A whole part: the faces in the program within tolerance, but a face asked for (or a ruled
+#: face of the part) is not in it — the report says which and why.
+EXIT_PARTLY_PLANNED = 6
 
 VERDICTS = {
     EXIT_OK: "planned within tolerance",
     EXIT_OUT_OF_TOLERANCE: "planned, OUT OF TOLERANCE",
+    EXIT_PARTLY_PLANNED: "partly planned",
 }
 
 
@@ -94,6 +98,8 @@ class Verdict:
     summary: dict
     exit_code: int
     notes: tuple
+    #: a whole part: the faces not in the program
+    missing: tuple = ()
 
     @property
     def within_tolerance(self):
@@ -101,7 +107,11 @@ class Verdict:
 
     @property
     def text(self):
-        return verdict_text(self.exit_code, self.summary)
+        text = verdict_text(self.exit_code, self.summary)
+        if self.missing:
+            text += (f" (face{'s' if len(self.missing) > 1 else ''} "
+                     f"{', '.join(map(str, self.missing))} not in the program)")
+        return text
 
 
 def judge(dev, overcut_tol, undercut_tol, gouge=False):
@@ -110,3 +120,25 @@ def judge(dev, overcut_tol, undercut_tol, gouge=False):
     ok = summary["within_tolerance"] and not gouge
     return Verdict(summary, EXIT_OK if ok else EXIT_OUT_OF_TOLERANCE,
                    tuple(tolerance_notes(summary)))
+
+
+def part_verdict(verdicts, exit_code, missing=()):
+    """The verdict of a program of several faces: ``verdicts`` {face: Verdict}; each side of
+    the headline from the face that is worst on it (its point carries the face), the fraction
+    of overcut samples over all faces."""
+    faces = sorted(verdicts)
+    s = {f: verdicts[f].summary for f in faces}
+    over = max(faces, key=lambda f: s[f]["max_overcut_mm"] or 0.0)
+    under = max(faces, key=lambda f: s[f]["max_undercut_mm"] or 0.0)
+    worst = max(faces, key=lambda f: abs(s[f]["worst"]["deviation_mm"] or 0.0))
+    summary = dict(s[over])
+    for key in ("max_undercut_mm", "mean_undercut_mm", "undercut_within_tolerance"):
+        summary[key] = s[under][key]
+    summary["overcut_fraction"] = r6(float(np.mean([s[f]["overcut_fraction"] for f in faces])))
+    summary["within_tolerance"] = all(s[f]["within_tolerance"] for f in faces)
+    summary["deepest_overcut"] = dict(s[over]["deepest_overcut"], face=over)
+    summary["thickest_undercut"] = dict(s[under]["thickest_undercut"], face=under)
+    summary["worst"] = dict(s[worst]["worst"], face=worst)
+    summary["faces"] = faces
+    notes = tuple(f"face {f}: {line}" for f in faces for line in verdicts[f].notes)
+    return Verdict(summary, exit_code, notes, tuple(missing))

@@ -99,6 +99,9 @@ class Operation:
     #: machine Z of the retract after this operation (mm, joint): the post's ``safe_z``, or
     #: the joint Z the operation ends at when that is higher — a retract never moves down
     retract_z: float | None = None
+    #: the 1-based program line the writer began the operation at (set by the writer): what
+    #: maps the controller's motion, line by line, back to the operation
+    first_line: int | None = None
 
 
 @dataclass
@@ -359,6 +362,12 @@ def plan_toolpath(
             continue
         starts.append(i + 1 if j > i else i)
     bounds = list(zip(starts, starts[1:] + [n], strict=True))
+    # the path may name its parts ("face 3" of a whole part): [station, name] from that station
+    op_names = sorted((int(i), str(nm)) for i, nm in toolpath.meta.get("operation_names", ()))
+
+    def named(station):
+        return next((nm for i, nm in reversed(op_names) if i <= station), "start")
+
     operations = []
     report = {
         "stations": n,
@@ -459,7 +468,7 @@ def plan_toolpath(
                         kin, False, "backoff", back, angles[p1 - 1], feeds[i_last], -1, tcp, gauge
                     )
                 )
-            operations.append(Operation(moves, "start" if seg == 0 else "reconfiguration"))
+            operations.append(Operation(moves, named(a) if seg == 0 else "reconfiguration"))
         prev = angles[-1]
 
     for i in np.flatnonzero(chooser.singular):

@@ -286,6 +286,7 @@ class GcodeWriter(_Writer):
         tcp_active = False
         for k, op in enumerate(self.plan.operations):
             first = op.moves[0]
+            op.first_line = len(self.out.lines) + 1
             self.out.comment(
                 f"operation {k + 1} ({op.reason}): "
                 + " ".join(
@@ -329,6 +330,7 @@ class HeidenhainWriter(_Writer):
         tcp_active = False
         for k, op in enumerate(self.plan.operations):
             first = op.moves[0]
+            op.first_line = len(self.out.lines) + 1
             self.out.comment(f"operation {k + 1} ({op.reason})")
             if tcp_active:
                 self.template(self.d.tcp_off)

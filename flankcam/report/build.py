@@ -75,8 +75,12 @@ def grid(dev):
 
 
 def build_report(*, source, raw_points, fitted_points, rec, patch, params, tool, post_def,
-                 origin, verdict, machining, deviation, notes):
+                 origin, verdict, machining, deviation, notes, faces=None):
     """The report dict (see docs/report.md for the keys).
+
+    ``faces``: a whole part's rows, one per face (``PartFace.to_dict``); the single-face
+    sections (recognition, machining, the deviation grid) are then those of the face planned
+    when there is one, else of the face with the deepest overcut (``machining.face_detailed``).
 
     ``verdict``: the plan's verdict (:class:`flankcam.plan.verdict.Verdict`: ``summary``, the
     deviation headline; ``exit_code``; ``text``).
@@ -144,4 +148,6 @@ def build_report(*, source, raw_points, fitted_points, rec, patch, params, tool,
         "deviation_grid": grid(deviation),
         "notes": list(notes),
     }
+    if faces is not None:
+        report["faces"] = _clean(faces)
     return report

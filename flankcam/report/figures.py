@@ -136,28 +136,35 @@ def view3d_png(cloud_points, surface_grid, tips, axes, axis_length, max_points=2
     return _png(fig)
 
 
-def part_png(face_points, rest_points, rest_faces, face, title=None):
-    """The whole part coloured by face (the other faces' points, one colour each) with the
-    face cut marked: PNG bytes."""
+def part_png(points, faces, planned, title=None):
+    """The whole part coloured by face (one colour each, pale) with the faces planned marked in
+    red to orange, in program order: PNG bytes."""
     import matplotlib.pyplot as plt
 
     fig = plt.figure(figsize=(7.5, 5.2), dpi=110)
     ax = fig.add_subplot(projection="3d")
-    step = max(1, len(rest_points) // 30000)
+    faces = np.asarray(faces)
+    rest = ~np.isin(faces, list(planned))
+    step = max(1, int(rest.sum()) // 30000)
     cmap = plt.get_cmap("tab10")
-    colours = cmap((np.asarray(rest_faces[::step]) % 9) + 1)  # tab10's red (3) left for the cut
-    colours[np.asarray(rest_faces[::step]) % 9 + 1 == 3] = cmap(0)
-    ax.scatter(*rest_points[::step].T, s=1.2, c=colours, alpha=0.6, linewidths=0)
-    fstep = max(1, len(face_points) // 8000)
-    ax.scatter(*face_points[::fstep].T, s=5.0, c="#d62728", linewidths=0, depthshade=False,
-               zorder=10, label=f"face {face}, planned")
-    allp = np.vstack([rest_points, face_points])
-    ext = allp.max(axis=0) - allp.min(axis=0)
+    rp, rf = points[rest][::step], faces[rest][::step]
+    colours = cmap((rf % 9) + 1)  # tab10's red (3) left for the faces planned
+    colours[rf % 9 + 1 == 3] = cmap(0)
+    ax.scatter(*rp.T, s=1.2, c=colours, alpha=0.5, linewidths=0)
+    warm = plt.get_cmap("autumn")
+    for k, f in enumerate(planned):
+        fp = points[faces == f]
+        fstep = max(1, len(fp) // 8000)
+        colour = "#d62728" if k == 0 else warm(0.15 + 0.6 * k / max(1, len(planned) - 1))
+        ax.scatter(*fp[::fstep].T, s=5.0, c=[colour], linewidths=0, depthshade=False,
+                   zorder=10, label=f"face {f}, operation {k + 1}")
+    ext = points.max(axis=0) - points.min(axis=0)
     ax.set_box_aspect(np.maximum(ext, 0.2 * max(float(np.max(ext)), 1e-3)))
     ax.set_xlabel("X, mm")
     ax.set_ylabel("Y, mm")
     ax.set_zlabel("Z, mm")
-    ax.set_title(title or "the part by face (colours), the face planned in red", fontsize=10)
+    ax.set_title(title or "the part by face (colours), the faces planned in red to orange",
+                 fontsize=10)
     ax.view_init(elev=30, azim=-60)
     ax.legend(fontsize=7, loc="upper left", markerscale=4)
     fig.subplots_adjust(left=0.0, right=0.95, bottom=0.03, top=0.95)
@@ -194,7 +201,7 @@ def render_pictures(result):
         grid = grid[:: max(1, grid.shape[0] // 25), :: max(1, grid.shape[1] // 25)]
         length = float(rep["tool"].get("flute_length_mm") or 10.0)
     out["view3d"] = view3d_png(result.cloud.points, grid, tp.tips[cut], tp.axes[cut], length)
-    rest = getattr(result, "obstacles", None)
-    if rest is not None and len(rest.points):
-        out["part"] = part_png(result.cloud.points, rest.points, rest.faces, rest.face)
+    part = getattr(result, "part", None)
+    if part is not None:
+        out["part"] = part_png(part.points, part.faces, part.planned)
     return out

@@ -316,6 +316,39 @@ def _machining(r):
     return "".join(out)
 
 
+def _faces(r):
+    faces = r.get("faces")
+    if not faces:
+        return ""
+    planned = [q for q in faces if q["status"] == "planned"]
+    detailed = r["machining"].get("face_detailed")
+    rows = []
+    for q in faces:
+        status = q["status"]
+        if status == "planned":
+            status = f"<b>planned</b>, operation {q['operation']}"
+        elif status == "not planned":
+            status = "<span class=sig>not planned</span>"
+        co = q.get("closest_obstacle")
+        rows.append([
+            str(q["face"]), _e(q["kind"] or "–"), str(q["points"]), _n(q["area_mm2"], 1),
+            _n(q.get("filter_radius_mm")), status, _e(q.get("strategy") or "–"),
+            _n(q.get("max_overcut_mm")), _n(q.get("max_undercut_mm")),
+            "–" if co is None else f"face {co['face']}, {_n(co['distance_mm'], 3)} mm "
+                                   f"({_e(co['part'])})",
+            _e(q.get("reason") or "")])
+    return (f"<h2>Faces of the part — {len(planned)} of {len(faces)} in the program</h2>"
+            "<p class=small>Every face of the segmentation: its kind (the recognizer's verdict "
+            "on its own points), the §3 filter radius used on it, what the plan did with it "
+            "and why; overcut / undercut on the controller's motion of the whole program; the "
+            "closest point of another face to the tool (flute, shank or holder) while the "
+            "face is cut. The sections below detail face "
+            f"{_e(detailed)}.</p>"
+            + _table(["face", "kind", "points", "area, mm²", "filter r, mm", "status",
+                      "strategy", "overcut, mm", "undercut, mm", "closest obstacle",
+                      "why"], rows, left=(1, 5, 6, 9, 10)))
+
+
 def _filter(r):
     f = r.get("filter")
     if not f:
@@ -344,11 +377,12 @@ def render_html(report, pictures, date=None):
             + _img(pictures, "deviation", "deviation heat map over (u, v)")
             + _img(pictures, "along_u", "deviation along u")
             + _img(pictures, "view3d", "3D view of cloud, surface and tool axes")
-            + _img(pictures, "part", "the whole part by face, the face planned marked"))
+            + _img(pictures, "part", "the whole part by face, the faces planned marked"))
     files = r.get("files") or {}
     files_html = ("<h2>Files</h2>" + _kv([(k, f"<code>{_e(v)}</code>") for k, v in files.items()])
                   if files else "")
-    body = (_header(r, date) + warn + _headline(r) + pics + _recognition(r) + _machining(r)
+    body = (_header(r, date) + warn + _headline(r) + _faces(r) + pics + _recognition(r)
+            + _machining(r)
             + _filter(r) + files_html
             + "<p class=small>Every number on this page is in the report JSON "
               "(<code>.report.json</code>); the date appears only here.</p>")

@@ -1,0 +1,557 @@
+"""A whole part in one program: every ruled face the tool can reach, each its own operation,
+linked through the safe height, with the rest of the part an obstacle for the flute, the
+shank and the holder over the controller's motion.
+
+For each face of the segmentation (:func:`flankcam.segment.segment_cloud`), in order:
+
+1. **chosen** — the faces asked for (``--faces``), or every face of at least 1 % of the
+   part's area; smaller ones are listed, not planned;
+2. **recognised** on its own points, filtered by the §3 filter at the radius its own points
+   call for (the knee of the face's own curve: a blade is not decimated at the radius of the
+   whole part), and judged: a face that is not ruled, or a flat face the tool sees from
+   above, is *left for another operation*; a face whose tool side is not determined, or which
+   the tool cannot follow (larger than the face, the planner refuses it), is *not planned*;
+3. **planned** with one cutter (the flute long enough for the longest rule of them all) and
+   one safe height (above the whole part);
+4. the faces are **ordered** nearest first (where the last one's path ends, and how far the
+   tool axis turns), each face's path an operation of the one program;
+5. the program is **measured** on the controller's motion: each operation's motion against
+   every point that is not on its face (a neighbouring face may be touched within the overcut
+   tolerance, the others not at all); a face whose operation enters another face is taken out
+   of the program, reported with where and by how much, and the rest posted again; then
+   every face's deviation against the whole motion (what the machine cuts on it), and every
+   link move against the whole part.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from bisect import bisect_right
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from flankcam.errors import (
+    InputError,
+    NotRuledError,
+    PostError,
+    RecognitionError,
+    ToolpathError,
+    UsageError,
+)
+from flankcam.filter import screen_and_filter
+from flankcam.model import Cloud, Cutter, Recognition, ToolPath
+from flankcam.plan.faces import face_kind, not_ruled_evidence
+from flankcam.plan.flank import (
+    DEVIATION_SAMPLES,
+    default_flute,
+    face_box,
+    longest_rule,
+)
+from flankcam.plan.machine import (
+    Obstacles,
+    bottom_centre,
+    link_moves,
+    obstacle_clearance,
+    post_with_plan,
+    program_name,
+    tool_stack,
+)
+from flankcam.plan.results import PartFace, PartView, PlanResult, strip_timings
+from flankcam.plan.verdict import (
+    EXIT_OK,
+    EXIT_OUT_OF_TOLERANCE,
+    EXIT_PARTLY_PLANNED,
+    judge,
+    part_verdict,
+    r6,
+)
+from flankcam.post import parse_program
+from flankcam.progress import Progress, stage
+from flankcam.recognize.recognition import MIN_POINTS, recognize
+from flankcam.report import build_report
+from flankcam.segment import thin
+from flankcam.toolpath import envelope_deviation, plan_toolpath
+from flankcam.toolpath.path import relink_lateral
+
+#: By default, faces smaller than this share of the part's area are listed, not planned.
+MIN_AREA_SHARE = 0.01
+#: A flat face whose tool-side normal is within this angle of +Z is left for face milling.
+FLAT_FROM_ABOVE_DEG = 30.0
+#: Axis turn weighted like this many mm of travel per radian when the faces are ordered.
+TURN_WEIGHT_MM = 50.0
+
+
+def obstacle_cell(tool_radius):
+    """The obstacles are thinned to one point per cube of this side (mm): R/4, at most 0.5."""
+    return min(0.5, tool_radius / 4.0)
+
+
+def choose(seg, faces):
+    """The faces asked for, checked; None: all of them."""
+    if faces is None:
+        return None
+    for f in faces:
+        if f >= seg.faces:
+            raise UsageError(f"no face {f}: the cloud has {seg.faces} faces "
+                             f"(0–{seg.faces - 1}; `flankcam segment` lists them)")
+    return set(faces)
+
+
+def prepare_face(row, raw, mask, opts, viewpoint, warn):
+    """Filter and recognise one face; sets ``row``'s kind and status. Returns (patch, points,
+    filter result) or None when the face is not for flank milling."""
+    normals = None if raw.normals is None else raw.normals[mask]
+    cloud = Cloud(raw.points[mask], normals, raw.source)
+    if len(cloud) < MIN_POINTS:
+        row.set("not recognised", "left",
+                f"{len(cloud)} points, fewer than the {MIN_POINTS} a fit needs")
+        return None
+    try:
+        fres = screen_and_filter(cloud, use_filter=opts.use_filter, accuracy=opts.accuracy,
+                                 seed=opts.seed, warn=lambda line: warn(f"face {row.face}: {line}"))
+        pts = cloud if fres is None else fres.cloud
+        if fres is not None:
+            row.filter_radius_mm = r6(fres.radius)
+        rec = recognize(pts, method=opts.method, viewpoint=viewpoint, require_tool_side=False,
+                        seed=opts.seed)
+        patch = rec.patches[0]
+    except (RecognitionError, InputError) as exc:
+        row.set("not recognised", "left", str(exc))
+        return None
+    row.kind = face_kind(patch, pts.points)
+    row.patch, row.cloud, row.recognition, row.raw = patch, pts, rec, cloud
+    row.filter = None if fres is None else strip_timings(fres.to_dict())
+    if not patch.ruled:
+        row.evidence = not_ruled_evidence(patch)
+        row.set(row.kind, "left", f"not ruled ({row.evidence}): for a 3-axis ball-end finish, "
+                f"`plan --faces {row.face} --fallback 3axis`")
+        return None
+    if patch.statistics.get("tool_side", {}).get("source") == "undetermined":
+        row.set(row.kind, "not planned", "the tool side of this face is not determined: give "
+                "--viewpoint X,Y,Z or a scan with normals")
+        return None
+    n = patch.normal(0.5, 0.5)
+    if row.kind == "plane" and n[2] > math.cos(math.radians(FLAT_FROM_ABOVE_DEG)):
+        row.set(row.kind, "left", f"a flat face the tool sees from above (normal n_z = "
+                f"{n[2]:.2f}): a face-milling operation, not flank milling")
+        return None
+    row.set(row.kind, "planned", None)
+    return patch, pts, fres
+
+
+#: A station is lifted at most this share of the flute along its axis to clear the faces
+#: below it; an obstacle higher up the flute is not cleared by lifting (it is reported).
+LIFT_SHARE = 0.5
+#: The clearance a lifted station keeps above the faces below it, mm.
+LIFT_MARGIN_MM = 0.02
+
+
+def lift_clear(tp, tree, points, faces, face, safe_z):
+    """The path with each pass raised along the tool axis where the flute's lower half would
+    enter another face of the part (a floor under a tilted wall: the end face of the cutter
+    dips R·sin(tilt) below its tip): per cut station the lift that puts every such point
+    ``LIFT_MARGIN_MM`` below the end face, the largest of the station and its two neighbours
+    on either side, carried to the approach, retract and the axial rapids of its pass.
+    Returns (ToolPath, {lifted face: max lift mm}) — the path unchanged when nothing is in
+    the way. The strip of the face below a lifted end face is left (it shows as undercut)."""
+    R, L = float(tp.cutter.radius), float(tp.cutter.flute_length)
+    kinds = tp.kinds
+    cut = np.flatnonzero(np.array([k == "cut" for k in kinds]))
+    if not len(cut):
+        return tp, {}
+    lift = np.zeros(len(tp))
+    reach = math.hypot(R + LIFT_MARGIN_MM, LIFT_SHARE * L)
+    by_face = {}
+    for i in cut:
+        tip, a = tp.tips[i], tp.axes[i]
+        near = tree.query_ball_point(tip + 0.5 * LIFT_SHARE * L * a, reach)
+        near = [j for j in near if faces[j] != face]
+        if not near:
+            continue
+        d = points[near] - tip
+        h = d @ a
+        rho = np.linalg.norm(d - h[:, None] * a, axis=1)
+        inside = (rho < R + LIFT_MARGIN_MM) & (h > -LIFT_MARGIN_MM) & (h < LIFT_SHARE * L)
+        if np.any(inside):
+            k = int(np.argmax(np.where(inside, h, -np.inf)))
+            lift[i] = float(h[k]) + LIFT_MARGIN_MM
+            f = int(faces[near[k]])
+            by_face[f] = max(by_face.get(f, 0.0), lift[i])
+    if not by_face:
+        return tp, {}
+    # the largest over two stations either side: the tip moves linearly between them
+    padded = np.r_[np.zeros(2), lift[cut], np.zeros(2)]
+    lift[cut] = np.max(np.lib.stride_tricks.sliding_window_view(padded, 5), axis=1)
+    # approach, retract and the axial rapids take the lift of the nearest cut station of
+    # their pass; the rapids at the safe height stay there
+    for i in np.flatnonzero(np.array([k != "cut" for k in kinds])):
+        if tp.tips[i][2] >= safe_z - 1e-6:
+            continue
+        j = cut[np.argmin(np.abs(cut - i))]
+        lift[i] = lift[j]
+    tips = tp.tips + lift[:, None] * tp.axes
+    meta = dict(tp.meta, lifted_mm={str(f): r6(v) for f, v in sorted(by_face.items())})
+    return ToolPath(tips, tp.axes, kinds, tp.feeds, tp.cutter, tp.rpm, tp.u, tp.strategy,
+                    meta), by_face
+
+
+def order_faces(paths):
+    """Nearest first from the first face: [(face, ToolPath)] reordered."""
+    left = list(paths)
+    out = [left.pop(0)]
+    while left:
+        end_tip, end_axis = out[-1][1].tips[-1], out[-1][1].axes[-1]
+
+        def cost(item, tip=end_tip, axis=end_axis):
+            tp = item[1]
+            turn = math.acos(min(1.0, max(-1.0, float(axis @ tp.axes[0]))))
+            return float(np.linalg.norm(tp.tips[0] - tip)) + TURN_WEIGHT_MM * turn
+
+        out.append(left.pop(min(range(len(left)), key=lambda k: cost(left[k]))))
+    return out
+
+
+def combine(paths):
+    """One CL path of several faces' paths, each named as its own operation ("face N");
+    returns (ToolPath, per-station face id)."""
+    tips, axes, kinds, feeds, us, names, owner = [], [], [], [], [], [], []
+    start = 0
+    for face, tp in paths:
+        tips.append(tp.tips)
+        axes.append(tp.axes)
+        kinds.extend(tp.kinds)
+        feeds.append(tp.feeds)
+        us.append(tp.u)
+        names.append([start, f"face {face}"])
+        owner.extend([face] * len(tp))
+        start += len(tp)
+    first = paths[0][1]
+    strategies = sorted({tp.strategy for _f, tp in paths})
+    combined = ToolPath(np.vstack(tips), np.vstack(axes), tuple(kinds), np.concatenate(feeds),
+                        first.cutter, first.rpm, np.concatenate(us), ",".join(strategies),
+                        {"operation_names": names})
+    return combined, np.array(owner)
+
+
+def motion_faces(parsed, motion, pp, owner):
+    """The face each dense station of the controller's motion belongs to (by the program line
+    it comes from: each face's operations begin at the line the writer recorded)."""
+    if pp is not None:
+        starts = []
+        for op in pp.operations:
+            station = next((m.station for m in op.moves if m.station >= 0), None)
+            if station is not None and op.first_line is not None:
+                starts.append((op.first_line, int(owner[station])))
+    else:  # CL data: one station per GOTO, in order
+        if len(parsed.toolpath) != len(owner):
+            raise ToolpathError("the CL program's stations do not match the planned path")
+        starts = [(int(ln), int(f)) for k, (ln, f) in enumerate(zip(parsed.lines, owner,
+                                                                      strict=True))
+                  if k == 0 or owner[k] != owner[k - 1]]
+    lines = [s for s, _f in starts]
+    where = np.asarray(motion.meta["lines"])
+    return np.array([starts[max(0, bisect_right(lines, int(ln)) - 1)][1] for ln in where])
+
+
+def sub_motion(motion, idx):
+    """The dense stations ``idx`` (contiguous) of a motion, as a ToolPath with their blocks."""
+    blocks = np.asarray(motion.meta.get("blocks", np.arange(len(motion))))[idx]
+    kinds = tuple(motion.kinds[i] for i in idx)
+    return ToolPath(motion.tips[idx], motion.axes[idx], kinds, motion.feeds[idx],
+                    motion.cutter, meta={"blocks": blocks.tolist()})
+
+
+def post_faces(paths, patches, post_def, origin, opts, name, rows, notes):
+    """Post the faces' paths as one program; a face whose path the machine cannot follow
+    (a joint past its travel) is relinked from its tool side, else taken out. Returns
+    (paths, text, facts, post plan, per-station owner)."""
+    while paths:
+        toolpath, owner = combine(paths)
+        try:
+            text, facts, pp = post_with_plan(toolpath, post_def, origin, opts.post_options, name)
+            return paths, text, facts, pp, owner
+        except PostError as whole:
+            culprits, relinked = [], False
+            for k, (face, tp) in enumerate(paths):
+                try:
+                    post_with_plan(tp, post_def, origin, opts.post_options, name)
+                except PostError as above:
+                    lateral = relink_lateral(tp, patches[face], opts.clearance)
+                    try:
+                        post_with_plan(lateral, post_def, origin, opts.post_options, name)
+                        paths[k] = (face, lateral)
+                        relinked = True
+                        notes.append(f"face {face}: links from the tool side at cutting depth: "
+                                     f"from above, {above}")
+                    except PostError as side:
+                        culprits.append(face)
+                        rows[face].set(rows[face].kind, "not planned",
+                                       f"the machine cannot follow it: from above, {above}; "
+                                       f"from the tool side, {side}")
+            if not culprits and not relinked:
+                # every face posts alone, but not together: an internal error to chase
+                raise PostError(
+                    f"the faces post one by one but not as one program: {whole}") from None
+            paths = [(f, tp) for f, tp in paths if f not in culprits]
+    return paths, None, None, None, None
+
+
+def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, timings, progress,
+              warn, t_start, on_not_ruled=None):
+    """Plan the faces of a segmented whole part in one program (see the module docstring).
+    Returns a PlanResult with ``faces`` (one PartFace per face of the part).
+
+    ``on_not_ruled(row)``: what to do when the one face asked for is not ruled (the 3-axis
+    fallback); without it, that face is refused with NotRuledError."""
+    R, tol = opts.tool_radius, opts.overcut_tol
+    wanted = choose(seg, None if opts.faces == "all" else opts.faces)
+    params.setdefault("faces", "all")
+    params.update(shank_radius_mm=opts.shank_radius, holder_radius_mm=opts.holder_radius,
+                  holder_length_mm=opts.holder_length)
+    labelled = seg.labels >= 0
+    total_area = float(sum(seg.area(f) for f in range(seg.faces)))
+    rows = {}
+    prepared = {}
+    t = time.perf_counter()
+    bar = Progress("faces", seg.faces, enabled=progress)
+    for f in range(seg.faces):
+        mask = seg.labels == f
+        row = PartFace(face=f, points=int(mask.sum()), area_mm2=r6(seg.area(f)))
+        rows[f] = row
+        if wanted is not None and f not in wanted:
+            row.set(None, "obstacle", "not asked for (--faces)")
+        elif wanted is None and seg.area(f) < MIN_AREA_SHARE * total_area:
+            row.set(None, "left", f"{100 * seg.area(f) / total_area:.2f} % of the part's area, "
+                    f"under {100 * MIN_AREA_SHARE:g} % (plan it with --faces {f})")
+        else:
+            got = prepare_face(row, raw, mask, opts, viewpoint, warn)
+            if got is not None:
+                prepared[f] = got
+        bar.update(f + 1)
+    timings["recognize_s"] = time.perf_counter() - t
+    asked = [f for f in sorted(rows) if rows[f].status != "obstacle"]
+    if len(asked) == 1 and rows[asked[0]].kind == "not ruled":
+        # one face asked for, not ruled: refused as such (exit 5), or its 3-axis finish
+        row = rows[asked[0]]
+        if on_not_ruled is None:
+            raise NotRuledError(f"{source}: face {row.face} is not a ruled surface "
+                                f"({row.evidence}"
+                                "), so it cannot be flank milled; use --fallback 3axis for a "
+                                "ball-end 3-axis finishing path")
+        return on_not_ruled(row)
+    if not prepared:
+        raise ToolpathError(f"{source}: no face to flank-mill: " + "; ".join(
+            f"face {f} {rows[f].reason}" for f in asked))
+
+    # one cutter, one safe height for the whole program
+    patches = {f: p for f, (p, _pts, _fres) in prepared.items()}
+    flute_assumed = opts.flute_length is None
+    longest = max(longest_rule(p) for p in patches.values())
+    flute = max(default_flute(p) for p in patches.values()) if flute_assumed else opts.flute_length
+    if flute_assumed:
+        notes.append(f"no --flute-length: assumed a flute of {flute:.1f} mm, just long enough "
+                     f"for the longest rule of the faces planned ({longest:.3f} mm)")
+    try:
+        cutter = Cutter(R, flute, opts.tool_length)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    stack = tool_stack(cutter, opts.shank_radius, opts.holder_radius, opts.holder_length)
+    part_pts = raw.points[labelled]
+    keep = thin(part_pts, obstacle_cell(R))
+    thin_pts, thin_faces = part_pts[keep], seg.labels[labelled][keep]
+    lo, hi = part_pts.min(axis=0), part_pts.max(axis=0)
+    origin = bottom_centre(lo, hi) if opts.origin is None else np.asarray(opts.origin)
+    sin_tilt = 0.0
+    for p in patches.values():
+        ra, rb = p.rule(np.linspace(0.0, 1.0, 201))
+        d = (rb - ra) / np.linalg.norm(rb - ra, axis=1, keepdims=True)
+        sin_tilt = max(sin_tilt, float(np.sqrt(np.maximum(1.0 - d[:, 2] ** 2, 0.0)).max()))
+    safe_z = float(hi[2]) + opts.clearance + R * min(1.0, 1.1 * sin_tilt) + 0.1
+
+    t = time.perf_counter()
+    tree = cKDTree(thin_pts)
+    paths, reports = [], {}
+    bar = Progress("toolpaths", len(prepared), enabled=progress)
+    for k, (f, (patch, pts, _fres)) in enumerate(sorted(prepared.items())):
+        flo, fhi = face_box(patch)
+        if R > float(np.max(fhi - flo)):
+            rows[f].set(rows[f].kind, "not planned", f"--tool-radius {R:g} mm is larger than "
+                        f"the face ({float(np.max(fhi - flo)):.1f} mm across at most)")
+            continue
+        common = dict(overcut_tol=tol, chord_tol=opts.chord_tol, stepdown=opts.stepdown,
+                      stock=opts.stock, passes=opts.passes, feed=opts.feed, rpm=opts.rpm,
+                      safe_z=safe_z, clearance=opts.clearance, points=pts.points,
+                      confidence=opts.confidence, on_overcut="report",
+                      samples=DEVIATION_SAMPLES)
+        try:
+            tp, rep = plan_toolpath(patch, cutter, opts.strategy, **common)
+        except UsageError as exc:  # what the path of this face cannot do (e.g. its safe height)
+            rows[f].set(rows[f].kind, "not planned", str(exc))
+            continue
+        except ToolpathError as exc:
+            if opts.strategy != "auto" or patch.developable:
+                rows[f].set(rows[f].kind, "not planned", str(exc))
+                continue
+            # the optimiser gave up on this face: the double-point offset, said so
+            try:
+                tp, rep = plan_toolpath(patch, cutter, "dpo", **common)
+            except (ToolpathError, UsageError) as again:
+                rows[f].set(rows[f].kind, "not planned", f"{exc}; dpo: {again}")
+                continue
+            notes.append(f"face {f}: the optimized strategy failed ({exc}); planned with dpo "
+                         "(double-point offset) instead")
+        rows[f].strategy = rep["strategy"]
+        tp, lifted = lift_clear(tp, tree, thin_pts, thin_faces, f, safe_z)
+        if lifted:
+            rows[f].lifted_mm = {int(g): r6(v) for g, v in sorted(lifted.items())}
+            notes.append(f"face {f}: the tool is lifted along its axis up to "
+                         f"{max(lifted.values()):.3f} mm to clear face"
+                         f"{'s' if len(lifted) > 1 else ''} "
+                         f"{', '.join(map(str, sorted(lifted)))} below it: the strip of the "
+                         "face under the lifted end face is left for another operation "
+                         "(undercut)")
+        paths.append((f, tp))
+        reports[f] = rep
+        bar.update(k + 1)
+    timings["toolpath_s"] = time.perf_counter() - t
+    if not paths:
+        raise ToolpathError(f"{source}: no face can be flank-milled: " + "; ".join(
+            f"face {f} {rows[f].reason}" for f in asked if rows[f].reason))
+    paths = order_faces(paths)
+
+    # post, measure each operation against the rest of the part, take out what collides
+    t = time.perf_counter()
+    name = program_name(source)
+    neighbours = {f: set() for f in rows}
+    for a, b, _len, _edge in seg.adjacency:
+        neighbours[a].add(b)
+        neighbours[b].add(a)
+    clear = {}
+    while True:
+        with stage("post", progress):
+            paths, text, facts, pp, owner = post_faces(paths, patches, post_def, origin, opts,
+                                                       name, rows, notes)
+        if not paths:
+            raise ToolpathError(f"{source}: no face can be flank-milled: " + "; ".join(
+                f"face {f} {rows[f].reason}" for f in asked if rows[f].reason))
+        parsed = parse_program(text, post_def, origin=origin, cutter=cutter,
+                               source="<program>")
+        motion = parsed.motion()
+        where = motion_faces(parsed, motion, pp, owner)
+        hit = []
+        with stage("obstacles", progress):
+            for f, _tp in paths:
+                idx = np.flatnonzero(where == f)
+                rest = thin_faces != f
+                obs = Obstacles(thin_pts[rest], thin_faces[rest], frozenset(neighbours[f]), f,
+                                seg.faces)
+                clear[f] = obstacle_clearance(sub_motion(motion, idx), stack, obs, tol)
+                if clear[f]["collision"]:
+                    hit.append(f)
+        if not hit:
+            break
+        for f in hit:
+            worst = clear[f]["faces_hit"][0]
+            rows[f].set(rows[f].kind, "not planned",
+                        f"the {worst['part']} would enter face {worst['face']} by "
+                        f"{worst['depth_mm']:.3f} mm at "
+                        f"{', '.join(f'{c:.3f}' for c in worst['point'])}")
+            rows[f].obstacles = {k: v for k, v in clear[f].items() if k != "notes"}
+            rows[f].motion = sub_motion(motion, np.flatnonzero(where == f))
+        paths = [(f, tp) for f, tp in paths if f not in hit]
+        if not paths:
+            raise ToolpathError(f"{source}: no face can be flank-milled: " + "; ".join(
+                f"face {f} {rows[f].reason}" for f in asked if rows[f].reason))
+    timings["post_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    planned = [f for f, _tp in paths]
+    fit_rms = max(float(patches[f].statistics.get("fit", {}).get("rms") or 0.0)
+                  for f in planned)
+    with stage("deviation", progress):
+        for k, f in enumerate(planned):
+            row = rows[f]
+            row.operation = k + 1
+            row.deviation = envelope_deviation(patches[f], motion, nu=DEVIATION_SAMPLES[0],
+                                               nv=DEVIATION_SAMPLES[1])
+            row.verdict = judge(row.deviation, tol, opts.undercut_tol)
+            row.obstacles = {k2: v for k2, v in clear[f].items() if k2 != "notes"}
+            row.motion = sub_motion(motion, np.flatnonzero(where == f))
+        links = link_moves(motion, thin_pts, opts.clearance, tol + 3.0 * fit_rms)
+    timings["deviation_s"] = time.perf_counter() - t
+
+    # the program's verdict: each side from its worst face; "partly planned" when a ruled
+    # face, or a face asked for, is missing
+    worst = max(planned, key=lambda f: (rows[f].deviation.max_overcut,
+                                        rows[f].deviation.max_undercut))
+    out_of_tol = [f for f in planned if not rows[f].verdict.within_tolerance]
+    missing = [f for f in asked if rows[f].status == "not planned"
+               or (wanted is not None and rows[f].status == "left")]
+    if out_of_tol or links["gouge"]:
+        exit_code = EXIT_OUT_OF_TOLERANCE
+    elif missing:
+        exit_code = EXIT_PARTLY_PLANNED
+    else:
+        exit_code = EXIT_OK
+    verdict = part_verdict({f: rows[f].verdict for f in planned}, exit_code, missing)
+    notes.extend(verdict.notes)
+    notes.extend(links["notes"])
+    small = []
+    for f in asked:
+        r = rows[f]
+        if r.status == "left" and r.kind is None:
+            small.append(f)
+        elif r.status != "planned":
+            notes.append(f"face {f} ({r.kind or 'not recognised'}) {r.status}: {r.reason}")
+    if small:
+        share = sum(rows[f].area_mm2 for f in small) / total_area
+        notes.append(f"{len(small)} face(s) each under {100 * MIN_AREA_SHARE:g} % of the part's "
+                     f"area ({100 * share:.1f} % together: edges, tips, slivers) left: "
+                     f"{', '.join(map(str, small))} (plan one with --faces N)")
+    patch = patches[worst]
+    rec = Recognition(tuple(patches[f] for f in planned), opts.method, source, {},
+                      {"faces": planned})
+    tp_clean = strip_timings(reports[worst])
+    machining = {
+        "kind": f"flank (5-axis), {len(planned)} face(s) of the part in one program",
+        "strategy": tp_clean["strategy"],
+        "comparison": [],
+        "comparison_basis": None,
+        "stations": tp_clean["stations"],
+        "path_points": tp_clean["path_points"],
+        "passes": tp_clean["passes"],
+        "planned_envelope": tp_clean["envelope"],
+        "per_position": tp_clean["per_position"],
+        "max_overcut_with_band_mm": tp_clean.get("max_overcut_with_band_mm"),
+        "planning_overcut_limit_mm": tp_clean.get("planning_overcut_limit_mm"),
+        "optimizer": tp_clean.get("optimizer"),
+        "intervals": tp_clean.get("intervals"),
+        "program": facts,
+        "program_path_points": int(len(parsed.toolpath)),
+        "motion": {"model": post_def.interpolation if facts.get("tcp") else "joint-linear",
+                   "dense_points": int(len(motion)),
+                   "dense_tol_mm": motion.meta.get("dense_tol_mm")},
+        "links": {k: v for k, v in links.items() if k != "notes"},
+        "singular_axis": None,
+        "face_detailed": int(worst),
+        "order": planned,
+    }
+    if len(planned) == 1:
+        machining["obstacles"] = rows[worst].obstacles
+    tool = {"radius_mm": R, "diameter_mm": 2 * R, "flute_length_mm": flute,
+            "flute_assumed": flute_assumed, "gauge_length_mm": float(cutter.gauge_length),
+            "number": int(cutter.number), "longest_rule_mm": r6(longest)}
+    fitted = sum(len(prepared[f][1]) for f in planned)
+    report = build_report(
+        source=source, raw_points=len(raw), fitted_points=fitted, rec=rec, patch=patch,
+        params=params, tool=tool, post_def=post_def, origin=origin, verdict=verdict,
+        machining=machining, deviation=rows[worst].deviation, notes=notes,
+        faces=[rows[f].to_dict() for f in sorted(rows)])
+    timings["total_s"] = time.perf_counter() - t_start
+    view = PartView(thin_pts, thin_faces, tuple(planned))
+    result = PlanResult(report, text, combine(paths)[0], patch, rec, prepared[worst][1],
+                        rows[worst].deviation, exit_code, timings=timings,
+                        faces=[rows[f] for f in sorted(rows)], part=view)
+    return result
