@@ -69,6 +69,7 @@ from flankcam.plan.verdict import (
 )
 from flankcam.post import parse_program
 from flankcam.progress import Progress, stage
+from flankcam.recognize.output import patch_mesh
 from flankcam.recognize.recognition import MIN_POINTS, recognize
 from flankcam.report import build_report
 from flankcam.segment import thin
@@ -551,7 +552,12 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
         faces=[rows[f].to_dict() for f in sorted(rows)])
     timings["total_s"] = time.perf_counter() - t_start
     view = PartView(thin_pts, thin_faces, tuple(planned))
+    # the rebuilt surface of every face planned, in one mesh (the .surface.stl)
+    import trimesh
+
+    mesh = (None if len(planned) == 1 else
+            trimesh.util.concatenate([patch_mesh(patches[f]) for f in planned]))
     result = PlanResult(report, text, combine(paths)[0], patch, rec, prepared[worst][1],
                         rows[worst].deviation, exit_code, timings=timings,
-                        faces=[rows[f] for f in sorted(rows)], part=view)
+                        mesh=mesh, faces=[rows[f] for f in sorted(rows)], part=view)
     return result

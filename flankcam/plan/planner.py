@@ -144,13 +144,13 @@ def plan(cloud, options=None, *, progress=False, warn=None, **changes):
     seg = None
     t = time.perf_counter()
     if opts.faces is not None or len(raw) >= 2 * MIN_POINTS:
+        check_spread(raw)  # coincident or collinear points are refused before anything else
         with stage("segment", progress):
             seg = segment_cloud(raw, viewpoint=viewpoint)
         if opts.faces is None and not is_whole_part(seg):
             seg = None
     timings["segment_s"] = time.perf_counter() - t
     if seg is not None:
-        check_spread(raw)
         notes = [f"a whole part: {seg.faces} faces (flankcam segment, at the scan's spacing "
                  f"{seg.spacing:.3f} mm), each face filtered and recognised on its own; the "
                  "other faces are obstacles for the flute, the shank and the holder"]

@@ -29,6 +29,13 @@ def format_plan_summary(report):
                      f"{'yes' if rec['developable'] else 'no'} ({rec['method']}; fit RMS "
                      f"{_mm(ev['fit_rms_mm'])}; {r['part']['points_fitted']} of "
                      f"{r['part']['points_read']} points)")
+    for q in r.get("faces") or []:
+        if q["status"] == "obstacle" or (q["status"] == "left" and q["kind"] is None):
+            continue
+        what = (f"operation {q['operation']}, {q['strategy']}, overcut "
+                f"{_mm(q['max_overcut_mm'])}, undercut {_mm(q['max_undercut_mm'])}"
+                if q["status"] == "planned" else q["status"])
+        lines.append(f"  face {q['face']:<9} {q['kind']}: {what}")
     passes = m.get("passes") or []
     lines.append(f"  machining      {m['kind']}, strategy {m['strategy']}, "
                  f"{m.get('stations', '–')} stations, {len(passes)} pass(es)")
