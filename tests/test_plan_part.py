@@ -89,16 +89,14 @@ def freeform(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def whole(freeform):
-    """The free-form part planned whole (no --faces); the undercut tolerance wide, so that
-    the strips left at the base (where the tool is lifted) do not decide the exit code."""
+    """The free-form part planned whole (no --faces)."""
     folder, part, ids = freeform
     out, err = io.StringIO(), io.StringIO()
     here = os.getcwd()
     os.chdir(folder)
     try:
         with redirect_stdout(out), redirect_stderr(err):
-            code = main(["plan", "part.xyz", "--tool-radius", "6", "--no-compare",
-                         "--undercut-tol", "30"])
+            code = main(["plan", "part.xyz", "--tool-radius", "6", "--no-compare"])
     finally:
         os.chdir(here)
     report = json.loads((folder / "part.report.json").read_text())
@@ -133,13 +131,19 @@ def test_every_ruled_face_is_planned_in_one_program_the_rest_said_why(freeform, 
     assert sorted({f for _ln, f in ops}) == sorted(planned)
     assert [rows[f]["operation"] for f in r["machining"]["order"]] == list(
         range(1, len(planned) + 1))
-    # the walls are lifted clear of the base: their end face dips R·sin(tilt) under the tip
-    assert rows[twisted]["lifted_mm"][str(base)] > 0.5
+    # the walls are lifted clear of the base (their end face dips R·sin(tilt) under the tip);
+    # the strip under the lifted end face is left, its material reported and not judged
+    for wall in (twisted, cone):
+        lift = rows[wall]["lifted_mm"][str(base)]
+        strip = rows[wall]["left_strip"]
+        assert lift > 0.5 and strip["height_mm"] == pytest.approx(lift)
+        assert strip["max_undercut_mm"] > 0.5 > rows[wall]["max_undercut_mm"]
+        assert strip["samples"] > 0
     # the report's rows: verdict, strategy, deviation, the closest obstacle
     for f in planned:
         q = rows[f]
         assert q["strategy"] in ("developable", "optimized", "dpo")
-        assert q["max_overcut_mm"] <= 0.01 + 1e-9
+        assert q["max_overcut_mm"] <= 0.01 + 1e-9 and q["within_tolerance"]
         assert q["closest_obstacle"]["distance_mm"] >= -0.01 - 1e-9
     html = (folder / "part.report.html").read_text()
     assert f"Faces of the part — {len(planned)} of {len(rows)} in the program" in html

@@ -73,7 +73,7 @@ from flankcam.recognize.output import patch_mesh
 from flankcam.recognize.recognition import MIN_POINTS, recognize
 from flankcam.report import build_report
 from flankcam.segment import thin
-from flankcam.toolpath import envelope_deviation, plan_toolpath
+from flankcam.toolpath import DeviationMap, envelope_deviation, plan_toolpath
 from flankcam.toolpath.path import relink_lateral
 
 #: By default, faces smaller than this share of the part's area are listed, not planned.
@@ -155,14 +155,15 @@ def lift_clear(tp, tree, points, faces, face, safe_z):
     dips R·sin(tilt) below its tip): per cut station the lift that puts every such point
     ``LIFT_MARGIN_MM`` below the end face, the largest of the station and its two neighbours
     on either side, carried to the approach, retract and the axial rapids of its pass.
-    Returns (ToolPath, {lifted face: max lift mm}) — the path unchanged when nothing is in
-    the way. The strip of the face below a lifted end face is left (it shows as undercut)."""
+    Returns (ToolPath, {lifted face: max lift mm}, per-station lift mm) — the path unchanged
+    when nothing is in the way. The strip of the face below a lifted end face is left
+    (:func:`left_strip`)."""
     R, L = float(tp.cutter.radius), float(tp.cutter.flute_length)
     kinds = tp.kinds
     cut = np.flatnonzero(np.array([k == "cut" for k in kinds]))
-    if not len(cut):
-        return tp, {}
     lift = np.zeros(len(tp))
+    if not len(cut):
+        return tp, {}, lift
     reach = math.hypot(R + LIFT_MARGIN_MM, LIFT_SHARE * L)
     by_face = {}
     for i in cut:
@@ -181,7 +182,7 @@ def lift_clear(tp, tree, points, faces, face, safe_z):
             f = int(faces[near[k]])
             by_face[f] = max(by_face.get(f, 0.0), lift[i])
     if not by_face:
-        return tp, {}
+        return tp, {}, lift
     # the largest over two stations either side: the tip moves linearly between them
     padded = np.r_[np.zeros(2), lift[cut], np.zeros(2)]
     lift[cut] = np.max(np.lib.stride_tricks.sliding_window_view(padded, 5), axis=1)
@@ -195,7 +196,34 @@ def lift_clear(tp, tree, points, faces, face, safe_z):
     tips = tp.tips + lift[:, None] * tp.axes
     meta = dict(tp.meta, lifted_mm={str(f): r6(v) for f, v in sorted(by_face.items())})
     return ToolPath(tips, tp.axes, kinds, tp.feeds, tp.cutter, tp.rpm, tp.u, tp.strategy,
-                    meta), by_face
+                    meta), by_face, lift
+
+
+def left_strip(dev, tp, lift):
+    """The samples of a deviation map under the end face of a lifted station: for each
+    sample rule u, the last pass's cut station nearest in u; a sample below its end face
+    (axial coordinate < 0) where that station is lifted is in the strip left for another
+    operation. Returns the (nu, nv) bool mask."""
+    kinds = np.array([k == "cut" for k in tp.kinds])
+    cut = np.flatnonzero(kinds & np.isfinite(tp.u))
+    mask = np.zeros(dev.deviation.shape, bool)
+    if not len(cut) or not np.any(lift[cut] > 0):
+        return mask
+    # the last pass: the last run of consecutive cut stations
+    breaks = np.flatnonzero(np.diff(cut) > 1)
+    last = cut[breaks[-1] + 1:] if len(breaks) else cut
+    order = last[np.argsort(tp.u[last])]
+    su = tp.u[order]
+    for i, u in enumerate(dev.u):
+        k = int(np.clip(np.searchsorted(su, u), 0, len(su) - 1))
+        if k > 0 and abs(su[k - 1] - u) < abs(su[k] - u):
+            k -= 1
+        j = order[k]
+        if lift[j] <= 0:
+            continue
+        s = (dev.points[i] - tp.tips[j]) @ tp.axes[j]
+        mask[i] = s < 0.0
+    return mask
 
 
 def order_faces(paths):
@@ -373,7 +401,7 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
 
     t = time.perf_counter()
     tree = cKDTree(thin_pts)
-    paths, reports = [], {}
+    paths, reports, lifts = [], {}, {}
     bar = Progress("toolpaths", len(prepared), enabled=progress)
     for k, (f, (patch, pts, _fres)) in enumerate(sorted(prepared.items())):
         flo, fhi = face_box(patch)
@@ -404,15 +432,15 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
             notes.append(f"face {f}: the optimized strategy failed ({exc}); planned with dpo "
                          "(double-point offset) instead")
         rows[f].strategy = rep["strategy"]
-        tp, lifted = lift_clear(tp, tree, thin_pts, thin_faces, f, safe_z)
+        tp, lifted, lifts[f] = lift_clear(tp, tree, thin_pts, thin_faces, f, safe_z)
         if lifted:
             rows[f].lifted_mm = {int(g): r6(v) for g, v in sorted(lifted.items())}
             notes.append(f"face {f}: the tool is lifted along its axis up to "
                          f"{max(lifted.values()):.3f} mm to clear face"
                          f"{'s' if len(lifted) > 1 else ''} "
                          f"{', '.join(map(str, sorted(lifted)))} below it: the strip of the "
-                         "face under the lifted end face is left for another operation "
-                         "(undercut)")
+                         "face under the lifted end face is left for another operation: the "
+                         "material left there is reported, not judged")
         paths.append((f, tp))
         reports[f] = rep
         bar.update(k + 1)
@@ -477,7 +505,18 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
             row.operation = k + 1
             row.deviation = envelope_deviation(patches[f], motion, nu=DEVIATION_SAMPLES[0],
                                                nv=DEVIATION_SAMPLES[1])
-            row.verdict = judge(row.deviation, tol, opts.undercut_tol)
+            # the strip under a lifted end face is left for another operation: its material
+            # is reported, not judged (an overcut there still is)
+            strip = left_strip(row.deviation, dict(paths)[f], lifts[f])
+            judged = row.deviation
+            if strip.any():
+                d = row.deviation.deviation
+                row.left_strip = {"samples": int(strip.sum()),
+                                  "max_undercut_mm": r6(float(max(0.0, d[strip].max()))),
+                                  "height_mm": r6(float(max(lifts[f])))}
+                judged = DeviationMap(judged.u, judged.v, np.where(strip, np.minimum(d, 0.0), d),
+                                      judged.points, judged.method)
+            row.verdict = judge(judged, tol, opts.undercut_tol)
             row.obstacles = {k2: v for k2, v in clear[f].items() if k2 != "notes"}
             row.motion = sub_motion(motion, np.flatnonzero(where == f))
         links = link_moves(motion, thin_pts, opts.clearance, tol + 3.0 * fit_rms)

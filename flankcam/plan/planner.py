@@ -63,6 +63,21 @@ def check_3axis_side(cloud, viewpoint, source):
                 f"(its top is z = {top:.3f} mm): the 3-axis fallback cuts from +Z")
 
 
+#: A large cloud is first segmented on a random sample of this many points: a one-face
+#: scan is told from a part in a second, and only a part is segmented at full resolution.
+DETECT_POINTS = 60000
+
+
+def looks_like_part(raw, viewpoint, seed):
+    """Whether a sample of the cloud segments into a whole part (:func:`is_whole_part`)."""
+    if len(raw) <= DETECT_POINTS:
+        return True  # segmented in full straight away
+    pick = np.sort(np.random.default_rng(seed).choice(len(raw), DETECT_POINTS, replace=False))
+    normals = None if raw.normals is None else raw.normals[pick]
+    return is_whole_part(segment_cloud(Cloud(raw.points[pick], normals, raw.source),
+                                       viewpoint=viewpoint))
+
+
 def is_whole_part(seg):
     """Two faces or more, each at least 1 % of the part's area (a stray patch of noise or a
     sliver of the next face does not make a one-face scan a part)."""
@@ -146,8 +161,9 @@ def plan(cloud, options=None, *, progress=False, warn=None, **changes):
     if opts.faces is not None or len(raw) >= 2 * MIN_POINTS:
         check_spread(raw)  # coincident or collinear points are refused before anything else
         with stage("segment", progress):
-            seg = segment_cloud(raw, viewpoint=viewpoint)
-        if opts.faces is None and not is_whole_part(seg):
+            if opts.faces is not None or looks_like_part(raw, viewpoint, opts.seed):
+                seg = segment_cloud(raw, viewpoint=viewpoint)
+        if opts.faces is None and seg is not None and not is_whole_part(seg):
             seg = None
     timings["segment_s"] = time.perf_counter() - t
     if seg is not None:

@@ -49,6 +49,9 @@ class PartFace:
     filter: dict | None = None
     #: how far the tool was lifted along its axis to clear each face below it, mm
     lifted_mm: dict | None = None
+    #: the strip under the lifted end face, left for another operation: samples of the
+    #: deviation map in it, the material left there, the largest lift
+    left_strip: dict | None = None
     patch: RuledPatch | None = None
     cloud: Cloud | None = None
     raw: Cloud | None = None
@@ -70,7 +73,8 @@ class PartFace:
                "strategy": self.strategy if self.status == "planned" else None,
                "operation": self.operation,
                "lifted_mm": None if self.lifted_mm is None else {
-                   str(f): v for f, v in self.lifted_mm.items()}}
+                   str(f): v for f, v in self.lifted_mm.items()},
+               "left_strip": self.left_strip}
         if self.verdict is not None and self.status == "planned":
             s = self.verdict.summary
             out.update(max_overcut_mm=s["max_overcut_mm"], max_undercut_mm=s["max_undercut_mm"],

@@ -333,7 +333,11 @@ def _faces(r):
         rows.append([
             str(q["face"]), _e(q["kind"] or "–"), str(q["points"]), _n(q["area_mm2"], 1),
             _n(q.get("filter_radius_mm")), status, _e(q.get("strategy") or "–"),
-            _n(q.get("max_overcut_mm")), _n(q.get("max_undercut_mm")),
+            _n(q.get("max_overcut_mm")),
+            _n(q.get("max_undercut_mm")) + (
+                f" <span class=small>(strip left under the lifted tool: "
+                f"{_n(q['left_strip']['max_undercut_mm'])})</span>" if q.get("left_strip")
+                else ""),
             "–" if co is None else f"face {co['face']}, {_n(co['distance_mm'], 3)} mm "
                                    f"({_e(co['part'])})",
             _e(q.get("reason") or "")])
