@@ -41,7 +41,7 @@ from flankcam.errors import (
     UsageError,
 )
 from flankcam.filter import screen_and_filter
-from flankcam.model import Cloud, Cutter, Recognition, ToolPath
+from flankcam.model import Cloud, Cutter, Rail, Recognition, RuledPatch, ToolPath
 from flankcam.plan.faces import face_kind, not_ruled_evidence
 from flankcam.plan.flank import (
     DEVIATION_SAMPLES,
@@ -80,6 +80,9 @@ from flankcam.toolpath.path import relink_lateral
 MIN_AREA_SHARE = 0.01
 #: A flat face whose tool-side normal is within this angle of +Z is left for face milling.
 FLAT_FROM_ABOVE_DEG = 30.0
+#: By default, a face whose rules lean more than this from the vertical is left (the tool
+#: would lie nearly flat along it, under the rest of the part).
+MAX_RULE_TILT_DEG = 60.0
 #: Axis turn weighted like this many mm of travel per radian when the faces are ordered.
 TURN_WEIGHT_MM = 50.0
 
@@ -100,9 +103,10 @@ def choose(seg, faces):
     return set(faces)
 
 
-def prepare_face(row, raw, mask, opts, viewpoint, warn):
+def prepare_face(row, raw, mask, opts, viewpoint, warn, asked=False):
     """Filter and recognise one face; sets ``row``'s kind and status. Returns (patch, points,
-    filter result) or None when the face is not for flank milling."""
+    filter result) or None when the face is not for flank milling. ``asked``: the face was
+    asked for by id (a steep lean of its rules does not leave it out)."""
     normals = None if raw.normals is None else raw.normals[mask]
     cloud = Cloud(raw.points[mask], normals, raw.source)
     if len(cloud) < MIN_POINTS:
@@ -137,6 +141,23 @@ def prepare_face(row, raw, mask, opts, viewpoint, warn):
     if row.kind == "plane" and n[2] > math.cos(math.radians(FLAT_FROM_ABOVE_DEG)):
         row.set(row.kind, "left", f"a flat face the tool sees from above (normal n_z = "
                 f"{n[2]:.2f}): a face-milling operation, not flank milling")
+        return None
+    if row.kind == "plane":
+        patch = plane_up_the_fall_line(patch, pts.points)
+        row.patch = patch
+    across = float(np.linalg.norm(pts.points.max(axis=0) - pts.points.min(axis=0)))
+    if longest_rule(patch) > 1.5 * across:
+        row.set(row.kind, "not planned", f"the rebuilt surface runs far beyond its points "
+                f"(rules up to {longest_rule(patch):.1f} mm on a face {across:.1f} mm across): "
+                "its fit is not trusted for a tool path")
+        return None
+    a, b = patch.rule(np.linspace(0.0, 1.0, 101))
+    dz = np.abs(b[:, 2] - a[:, 2]) / np.linalg.norm(b - a, axis=1)
+    tilt = math.degrees(math.acos(min(1.0, float(dz.min()))))
+    if not asked and tilt > MAX_RULE_TILT_DEG:
+        row.set(row.kind, "left", f"its rules lean up to {tilt:.0f}° from the vertical, more "
+                f"than {MAX_RULE_TILT_DEG:g}°: the tool would lie nearly flat (plan it with "
+                f"--faces {row.face})")
         return None
     row.set(row.kind, "planned", None)
     return patch, pts, fres
@@ -199,6 +220,84 @@ def lift_clear(tp, tree, points, faces, face, safe_z):
                     meta), by_face, lift
 
 
+#: A pass is trimmed at its ends only, within this share of its stations at either end.
+TRIM_SHARE = 0.25
+
+
+def trim_clear(tp, tree, points, faces, face, safe_z, clearance, tol):
+    """The path with each pass shortened at its ends where the flute, beside the face, would
+    enter another face by more than ``tol`` (the lead-in of a wall running on into the corner
+    beyond its end): the stations from the pass's end to the last such one within
+    ``TRIM_SHARE`` of the pass are dropped, and the pass relinked down and up its new end
+    stations' axes as before. Returns (ToolPath, the index in ``tp`` of each station kept,
+    −1 for the new links); ``meta["trimmed_stations"]`` counts the stations dropped."""
+    R, L = float(tp.cutter.radius), float(tp.cutter.flute_length)
+    kinds = list(tp.kinds)
+    reach = math.hypot(R, 0.5 * L)
+
+    def enters(i):
+        tip, a = tp.tips[i], tp.axes[i]
+        near = [j for j in tree.query_ball_point(tip + 0.5 * L * a, reach) if faces[j] != face]
+        if not near:
+            return False
+        d = points[near] - tip
+        h = d @ a
+        rho = np.linalg.norm(d - h[:, None] * a, axis=1)
+        return bool(np.any((h > tol) & (h < L - tol) & (rho < R - tol)))
+
+    tips, axes, out_kinds, feeds, us, origin = [], [], [], [], [], []
+    dropped = 0
+    i = 0
+    n = len(tp)
+    while i < n:
+        if kinds[i] != "approach":
+            tips.append(tp.tips[i])
+            axes.append(tp.axes[i])
+            out_kinds.append(kinds[i])
+            feeds.append(tp.feeds[i])
+            us.append(tp.u[i])
+            origin.append(i)
+            i += 1
+            continue
+        # a pass: approach i, cuts, retract r; the two rapids before it were already copied
+        r = i + 1
+        while r < n and kinds[r] == "cut":
+            r += 1
+        stations = np.arange(i, r)
+        bad = np.array([enters(k) for k in stations])
+        m = len(stations)
+        edge = max(1, int(TRIM_SHARE * m))
+        head = np.flatnonzero(bad[:edge])
+        tail = np.flatnonzero(bad[m - edge:])
+        k0 = int(head[-1]) + 1 if len(head) else 0
+        k1 = m - edge + int(tail[0]) if len(tail) else m
+        keep = stations[k0:k1]
+        if len(keep) < 3 or (k0 == 0 and k1 == m) or r >= n or kinds[r] != "retract":
+            keep = stations
+        dropped += m - len(keep)
+        pt, pa = tp.tips[keep], tp.axes[keep]
+        first_clear = pt[0] + clearance * pa[0]
+        last_clear = pt[-1] + clearance * pa[-1]
+        above_first = first_clear + (safe_z - first_clear[2]) / pa[0, 2] * pa[0]
+        above_last = last_clear + (safe_z - last_clear[2]) / pa[-1, 2] * pa[-1]
+        # replace the two rapids copied before the pass, then the pass and its way out
+        del tips[-2:], axes[-2:], out_kinds[-2:], feeds[-2:], us[-2:], origin[-2:]
+        plunge, feed = tp.feeds[i], tp.feeds[min(i + 1, r - 1)]
+        tips += [above_first, first_clear, *pt, last_clear, above_last]
+        axes += [pa[0], pa[0], *pa, pa[-1], pa[-1]]
+        out_kinds += ["rapid", "rapid", "approach"] + ["cut"] * (len(keep) - 1) + [
+            "retract", "rapid"]
+        feeds += [0.0, 0.0, plunge] + [feed] * (len(keep) - 1) + [tp.feeds[r], 0.0]
+        us += [np.nan, np.nan, *tp.u[keep], np.nan, np.nan]
+        origin += [-1, -1, *keep, -1, -1]
+        i = r + 2  # past the retract and the rapid up
+    if not dropped:
+        return tp, np.arange(len(tp))
+    return ToolPath(np.array(tips), np.array(axes), tuple(out_kinds), np.array(feeds),
+                    tp.cutter, tp.rpm, np.array(us), tp.strategy,
+                    dict(tp.meta, trimmed_stations=int(dropped))), np.array(origin)
+
+
 def left_strip(dev, tp, lift):
     """The samples of a deviation map under the end face of a lifted station: for each
     sample rule u, the last pass's cut station nearest in u; a sample below its end face
@@ -224,6 +323,45 @@ def left_strip(dev, tp, lift):
         s = (dev.points[i] - tp.tips[j]) @ tp.axes[j]
         mask[i] = s < 0.0
     return mask
+
+
+def plane_up_the_fall_line(patch, points):
+    """A plane face rebuilt with its rules up its fall line (the steepest direction in it):
+    any line of a plane is a rule, and the recognizer's may run along a wall; flank milling
+    wants the tool axis as upright as the plane allows. The rails are the lines fitted to the
+    face's lower and upper boundary (its lowest and highest points across ten bins along the
+    wall). Returns the patch, or ``patch`` itself when the plane is nearly horizontal."""
+    n_tool = patch.normal(0.5, 0.5)
+    c = points.mean(axis=0)
+    n = np.linalg.svd(points - c, full_matrices=False)[2][-1]
+    n = n if n @ n_tool > 0 else -n
+    d = np.array([0.0, 0.0, 1.0]) - n[2] * n
+    if np.linalg.norm(d) < 0.2:
+        return patch
+    d /= np.linalg.norm(d)
+    e = np.cross(n, d)
+    q = points - c
+    pe, pd = q @ e, q @ d
+    edges = np.linspace(pe.min(), pe.max(), 11)
+    mids, low, high = [], [], []
+    for k in range(10):
+        m = (pe >= edges[k]) & (pe <= edges[k + 1])
+        if m.sum() >= 3:
+            mids.append(0.5 * (edges[k] + edges[k + 1]))
+            low.append(np.percentile(pd[m], 1.0))
+            high.append(np.percentile(pd[m], 99.0))
+    if len(mids) < 2:
+        return patch
+    lo_fit = np.polyfit(mids, low, 1)
+    hi_fit = np.polyfit(mids, high, 1)
+    ends = np.array([pe.min(), pe.max()])
+
+    def rail(fit):
+        return Rail("bezier", c + ends[:, None] * e + np.polyval(fit, ends)[:, None] * d, 1)
+
+    sign = 1.0 if np.cross(e, d) @ n > 0 else -1.0
+    return RuledPatch((rail(lo_fit), rail(hi_fit)), sign, True, True,
+                      dict(patch.statistics), patch.source)
 
 
 def order_faces(paths):
@@ -355,7 +493,7 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
             row.set(None, "left", f"{100 * seg.area(f) / total_area:.2f} % of the part's area, "
                     f"under {100 * MIN_AREA_SHARE:g} % (plan it with --faces {f})")
         else:
-            got = prepare_face(row, raw, mask, opts, viewpoint, warn)
+            got = prepare_face(row, raw, mask, opts, viewpoint, warn, asked=wanted is not None)
             if got is not None:
                 prepared[f] = got
         bar.update(f + 1)
@@ -415,8 +553,16 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
                       confidence=opts.confidence, on_overcut="report",
                       samples=DEVIATION_SAMPLES)
         try:
-            tp, rep = plan_toolpath(patch, cutter, opts.strategy, **common)
-        except UsageError as exc:  # what the path of this face cannot do (e.g. its safe height)
+            try:
+                tp, rep = plan_toolpath(patch, cutter, opts.strategy, **common)
+            except UsageError as exc:
+                if "below the clearance points" not in str(exc):
+                    raise
+                # its passes end above the part's safe height (the path runs on past the
+                # face's ends): its own rapids a flute higher, as a one-face plan has them
+                common["safe_z"] = max(safe_z, float(fhi[2]) + opts.clearance + flute)
+                tp, rep = plan_toolpath(patch, cutter, opts.strategy, **common)
+        except UsageError as exc:  # what the path of this face cannot do
             rows[f].set(rows[f].kind, "not planned", str(exc))
             continue
         except ToolpathError as exc:
@@ -432,7 +578,14 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
             notes.append(f"face {f}: the optimized strategy failed ({exc}); planned with dpo "
                          "(double-point offset) instead")
         rows[f].strategy = rep["strategy"]
-        tp, lifted, lifts[f] = lift_clear(tp, tree, thin_pts, thin_faces, f, safe_z)
+        tp, lifted, lift = lift_clear(tp, tree, thin_pts, thin_faces, f, common["safe_z"])
+        tp, origin_of = trim_clear(tp, tree, thin_pts, thin_faces, f, common["safe_z"],
+                                   opts.clearance, tol)
+        lifts[f] = np.where(origin_of >= 0, lift[np.maximum(origin_of, 0)], 0.0)
+        dropped = int(tp.meta.get("trimmed_stations", 0))
+        if dropped:
+            notes.append(f"face {f}: {dropped} station(s) at the ends of its passes dropped, "
+                         "where the flute would run on into the next face")
         if lifted:
             rows[f].lifted_mm = {int(g): r6(v) for g, v in sorted(lifted.items())}
             notes.append(f"face {f}: the tool is lifted along its axis up to "
