@@ -430,32 +430,69 @@ class Recognition:
 # --------------------------------------------------------------------------- tools and paths
 
 
+#: The cutter shapes (the end: flat or a ball of the tool radius; the side: a cylinder, or a
+#: cone of half-angle ``taper_deg`` widening towards the spindle).
+CUTTER_SHAPES = ("flat", "ball", "taper-ball", "taper-flat")
+
+
 @dataclass(frozen=True)
 class Cutter:
-    """A flat-end cylindrical cutter (the only shape flank milling uses so far).
+    """A cutter as its profile: a solid of revolution about the tool axis.
+
+    The profile is the radius r(h) at height h above the tip (the lowest point on the axis),
+    0 ≤ h ≤ flute_length; with R the tool radius and α the taper half-angle:
+
+    - ``flat``        r(h) = R (the cylinder; ``Cutter(R, flute, gauge)`` as always),
+    - ``taper-flat``  r(h) = R + h·tan α (R the radius of the flat end),
+    - ``ball``        r(h) = √(R² − (R − h)²) below the ball's equator h = R, R above,
+    - ``taper-ball``  the ball of radius R centred at h = R, then the cone tangent to it from
+      h_t = R·(1 − sin α) (radius R·cos α there): r(h) = R/cos α + (h − R)·tan α above h_t.
+
+    The side above h_t is one straight line in the (r, h) half-plane, ``flank_radius(h)``; a
+    taper-ball is also the set of points within R of the cone of half-angle α with its apex at
+    the ball centre (the offset view the positioning uses).
 
     Attributes
     ----------
     radius : float
-        R, mm (> 0).
+        R, mm (> 0): the cylinder's radius, the flat end's or the ball's.
     flute_length : float
-        Cutting length measured from the tip along the axis, mm.
+        Cutting length measured from the tip along the axis, mm (≥ R for a ball end).
     gauge_length : float
         Tip to spindle gauge line, mm (the machine's tool length), ≥ flute_length.
     number : int
         Tool number in the program (T word).
+    shape : str
+        One of ``CUTTER_SHAPES``.
+    taper_deg : float
+        Half-angle α of the side, degrees: 0 for ``flat`` and ``ball``, in (0, 30] tapered.
     """
 
     radius: float
     flute_length: float
     gauge_length: float | None = None
     number: int = 1
+    shape: str = "flat"
+    taper_deg: float = 0.0
 
     def __post_init__(self):
         if not (np.isfinite(self.radius) and self.radius > 0):
             raise ValueError(f"`radius` must be > 0 mm, got {self.radius}")
         if not (np.isfinite(self.flute_length) and self.flute_length > 0):
             raise ValueError(f"`flute_length` must be > 0 mm, got {self.flute_length}")
+        if self.shape not in CUTTER_SHAPES:
+            raise ValueError(f"`shape` must be one of {CUTTER_SHAPES}, got {self.shape!r}")
+        taper = float(self.taper_deg)
+        if self.shape.startswith("taper-"):
+            if not (np.isfinite(taper) and 0.0 < taper <= 30.0):
+                raise ValueError(f"`taper_deg` of a {self.shape} cutter must be in (0, 30] "
+                                 f"degrees, got {self.taper_deg}")
+        elif taper != 0.0:
+            raise ValueError(f"`taper_deg` of a {self.shape} cutter must be 0, got "
+                             f"{self.taper_deg} (a tapered side is shape 'taper-{self.shape}')")
+        if self.ball and self.flute_length < self.radius:
+            raise ValueError(f"`flute_length` ({self.flute_length} mm) of a ball end must be ≥ "
+                             f"the ball radius ({self.radius} mm)")
         gauge = self.gauge_length
         if gauge is None:
             gauge = self.flute_length + 2.0 * self.radius + 20.0
@@ -464,6 +501,58 @@ class Cutter:
             raise ValueError(
                 f"`gauge_length` ({gauge} mm) must be ≥ `flute_length` ({self.flute_length} mm)"
             )
+
+    @property
+    def ball(self):
+        """True for a ball end (``ball``, ``taper-ball``)."""
+        return self.shape in ("ball", "taper-ball")
+
+    @property
+    def cylinder(self):
+        """True for the flat-end cylinder, the only shape of the programs before tapers."""
+        return self.shape == "flat"
+
+    @property
+    def taper(self):
+        """α, radians."""
+        return float(np.radians(self.taper_deg))
+
+    @property
+    def side_height(self):
+        """h_t, mm: where the end (flat face or ball) meets the straight side: R·(1 − sin α)
+        for a ball end, 0 for a flat one."""
+        return self.radius * (1.0 - np.sin(self.taper)) if self.ball else 0.0
+
+    @property
+    def ball_centre_height(self):
+        """Height of the ball centre above the tip, mm (0 for a flat end: the tip centre)."""
+        return float(self.radius) if self.ball else 0.0
+
+    def flank_radius(self, h):
+        """The straight side's radius at height h, continued past its ends, mm:
+        R/cos α + (h − R)·tan α for a ball end, R + h·tan α for a flat one."""
+        h = np.asarray(h, dtype=np.float64)
+        a, R = self.taper, self.radius
+        if self.ball:
+            return R / np.cos(a) + (h - R) * np.tan(a)
+        return R + h * np.tan(a)
+
+    def radius_at(self, h):
+        """r(h): the profile's radius at height h above the tip, mm, h in [0, flute_length]
+        (NaN outside)."""
+        h = np.asarray(h, dtype=np.float64)
+        R = self.radius
+        side = self.flank_radius(h)
+        if self.ball:
+            cap = np.sqrt(np.maximum(R * R - (R - h) ** 2, 0.0))
+            side = np.where(h < self.side_height, cap, side)
+        return np.where((h >= 0.0) & (h <= self.flute_length), side, np.nan)
+
+    def describe(self):
+        """One line naming the cutter, e.g. ``taper-ball R3 5° flutes 40 mm``."""
+        taper = f" {self.taper_deg:g}°" if self.taper_deg else ""
+        return (f"{self.shape} R{self.radius:g}{taper} flutes {self.flute_length:g} mm, "
+                f"gauge {self.gauge_length:g} mm")
 
 
 MOVE_KINDS = ("rapid", "approach", "cut", "retract")

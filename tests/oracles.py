@@ -38,3 +38,23 @@ def gap_to_surface(surface, toolpath, cutter, nu=97, nv=25):
     gap = cylinder_gap(surface(u.ravel(), v.ravel()), tips, axes, cutter.radius,
                        cutter.flute_length)
     return max(0.0, -float(gap.min())), max(0.0, float(gap.max()))
+
+
+def taper_ball_gap(points, tips, axes, radius, taper):
+    """Signed distance of each point to the union of taper-ball cutters (tip, unit axis), mm
+    (negative = inside a cutter: overcut), from the cutter as the points within R of its core
+    cone: apex at the ball centre c = tip + R·axis, half-angle α, opening towards the spindle
+    (the flutes' top is not modelled: keep the points below it). The distance of a point at
+    height z above c and ρ from the axis to the solid core cone is 0 inside it, |(ρ, z)| when
+    its nearest point is the apex (ρ·sin α + z·cos α ≤ 0), else ρ·cos α − z·sin α."""
+    sa, ca = np.sin(taper), np.cos(taper)
+    best = np.full(len(points), np.inf)
+    for k in range(0, len(tips), 200):
+        c, a = tips[k:k + 200] + radius * axes[k:k + 200], axes[k:k + 200]
+        d = points[:, None, :] - c[None]
+        z = np.einsum("pkj,kj->pk", d, a)
+        rho = np.linalg.norm(d - z[..., None] * a[None], axis=2)
+        core = np.where(rho * sa + z * ca <= 0.0, np.hypot(rho, z),
+                        np.maximum(rho * ca - z * sa, 0.0))
+        best = np.minimum(best, (core - radius).min(axis=1))
+    return best

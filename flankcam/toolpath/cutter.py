@@ -1,7 +1,8 @@
 """The cutter as a solid of revolution: its profile and the signed distance to it.
 
-Contact and distance logic live once here (opencamlib's habit: a cutter is its profile), so a
-tapered or bull-nose cutter is another profile with the same two methods.
+Contact and distance logic live once here (opencamlib's habit: a cutter is its profile): the
+flat-end cylinder is :class:`CylinderProfile`, every other shape (ball, tapered) a
+:class:`Profile` with the same methods.
 """
 
 from __future__ import annotations
@@ -54,10 +55,65 @@ class CylinderProfile:
         return np.where(excess <= 0.0, radial, outside)
 
 
+    @property
+    def kernel_args(self):
+        """(radius, length, taper, ball) of the compiled kernels (``toolpath.swept``)."""
+        return self.radius, self.length, 0.0, False
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Any cutter of :data:`~flankcam.model.CUTTER_SHAPES` as its (rho, h) profile: the end
+    (flat face or ball), the straight side at half-angle α, the flutes' top.
+
+    The distance is :func:`flankcam.toolpath.swept.profile_signed` (one definition, compiled):
+    outside the Euclidean distance to the solid, inside minus the distance to the cutting side
+    (ball arc and side); for α = 0 and a flat end it equals :class:`CylinderProfile`'s.
+
+    Attributes
+    ----------
+    radius : float
+        R (flat end or ball), mm.
+    length : float
+        Flute length, mm.
+    taper : float
+        α, radians.
+    ball : bool
+    """
+
+    radius: float
+    length: float
+    taper: float
+    ball: bool
+
+    @property
+    def kernel_args(self):
+        """(radius, length, taper, ball) of the compiled kernels."""
+        return self.radius, self.length, self.taper, self.ball
+
+    def signed_distance(self, rho, h):
+        """Signed distance of tool-frame points (rho, h) to the cutter, mm (negative inside)."""
+        return self.signed_distance_grad(rho, h)[0]
+
+    def signed_distance_grad(self, rho, h):
+        """(value, d/d rho, d/d h), each shaped like ``rho``; the gradient is the profile's
+        unit normal at the nearest boundary point."""
+        from flankcam.toolpath import swept  # compiled kernels (numba), loaded on first use
+
+        rho, h = np.broadcast_arrays(np.asarray(rho, dtype=np.float64),
+                                     np.asarray(h, dtype=np.float64))
+        out = swept.profile_grid(np.ascontiguousarray(rho).ravel(),
+                                 np.ascontiguousarray(h).ravel(), *self.kernel_args)
+        return tuple(o.reshape(rho.shape) for o in out)
+
+
 def profile_of(cutter):
-    """The :class:`CylinderProfile` of a :class:`~flankcam.model.Cutter`."""
+    """The profile of a :class:`~flankcam.model.Cutter`: :class:`CylinderProfile` for the
+    flat-end cylinder (its numbers unchanged), :class:`Profile` for every other shape."""
     check_cutter(cutter)
-    return CylinderProfile(float(cutter.radius), float(cutter.flute_length))
+    if cutter.cylinder:
+        return CylinderProfile(float(cutter.radius), float(cutter.flute_length))
+    return Profile(float(cutter.radius), float(cutter.flute_length), cutter.taper, cutter.ball)
 
 
 def check_cutter(cutter):

@@ -204,8 +204,9 @@ def swept_distance(points, toolpath, kinds=None, interpolation="slerp", step=Non
     from flankcam.toolpath import swept  # compiled kernels (numba), loaded on first use
 
     p = len(tau)
+    radius, length, taper, ball = profile.kernel_args
     best, arg = swept.coarse(points, np.ascontiguousarray(ptips), np.ascontiguousarray(paxes),
-                             profile.radius, profile.length)
+                             radius, length, taper, ball)
     if not refine or p < 2:
         return best
 
@@ -223,7 +224,7 @@ def swept_distance(points, toolpath, kinds=None, interpolation="slerp", step=Non
     hi = np.where(usable(mid, hi), hi, mid)
     near = swept.golden(points, lo, hi, np.ascontiguousarray(toolpath.tips, dtype=np.float64),
                         np.ascontiguousarray(toolpath.axes, dtype=np.float64),
-                        interpolation == "slerp", profile.radius, profile.length, _GOLDEN)
+                        interpolation == "slerp", radius, length, _GOLDEN, taper, ball)
     return np.minimum(best, near)
 
 

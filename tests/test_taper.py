@@ -1,0 +1,86 @@
+"""Ball and tapered cutters: the profile."""
+
+import numpy as np
+import oracles
+import pytest
+
+from flankcam.model import CUTTER_SHAPES, Cutter
+from flankcam.toolpath.cutter import Profile, profile_of
+
+TAPER = Cutter(3.0, 40.0, shape="taper-ball", taper_deg=5.0)
+
+
+def test_cylinder_is_unchanged():
+    c = Cutter(6.0, 50.0, 80.0)
+    assert (c.shape, c.taper_deg, c.gauge_length) == ("flat", 0.0, 80.0)
+    assert c == Cutter(6.0, 50.0, 80.0, 1, "flat", 0.0)
+    assert type(profile_of(c)).__name__ == "CylinderProfile"
+
+
+@pytest.mark.parametrize("shape, taper", [("flat", 0.0), ("ball", 0.0), ("taper-ball", 7.0),
+                                          ("taper-flat", 4.0)])
+def test_radius_along_the_axis(shape, taper):
+    R, L = 2.5, 30.0
+    c = Cutter(R, L, shape=shape, taper_deg=taper)
+    h = np.linspace(0.0, L, 301)
+    a = np.radians(taper)
+    if shape.endswith("ball"):
+        # the ball to where the cone (or the cylinder) is tangent to it, then that line
+        ht = R * (1 - np.sin(a))
+        want = np.where(h < ht, np.sqrt(np.maximum(R**2 - (R - h) ** 2, 0)),
+                        R * np.cos(a) + (h - ht) * np.tan(a))
+    else:
+        want = R + h * np.tan(a)
+    assert np.allclose(c.radius_at(h), want, atol=1e-12)
+    assert np.isnan(c.radius_at(L + 1.0))
+    # the profile is continuous (the cone meets the ball at its tangent circle)
+    ht = c.side_height
+    assert abs(c.radius_at(ht + 1e-9) - c.radius_at(max(ht - 1e-9, 0.0))) < 1e-6
+
+
+@pytest.mark.parametrize("bad", [dict(shape="bull"), dict(shape="taper-ball"),
+                                 dict(shape="flat", taper_deg=3.0),
+                                 dict(shape="taper-flat", taper_deg=45.0)])
+def test_cutter_shape_checked(bad):
+    with pytest.raises(ValueError):
+        Cutter(3.0, 20.0, **bad)
+    assert "taper-ball" in CUTTER_SHAPES
+
+
+def test_profile_distance_against_the_core_cone():
+    """The compiled profile distance against the cutter seen as the points within R of its
+    core cone (oracles.taper_ball_gap), at points around the ball and the side."""
+    rng = np.random.default_rng(3)
+    R, a = 3.0, np.radians(5.0)
+    prof = profile_of(TAPER)
+    assert isinstance(prof, Profile)
+    rho = rng.uniform(0.0, 8.0, 4000)
+    h = rng.uniform(-3.0, 30.0, 4000)
+    got = prof.signed_distance(rho, h)
+    pts = np.stack([rho, np.zeros_like(rho), h], axis=1)
+    want = oracles.taper_ball_gap(pts, np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), R, a)
+    # inside the core cone the oracle only knows "deeper than R"
+    core = (h > R) & (rho <= (h - R) * np.tan(a))
+    assert np.allclose(got[~core], want[~core], atol=1e-9)
+    # the gradient is the profile's unit normal: a finite difference of the distance
+    _, gr, gh = prof.signed_distance_grad(rho, h)
+    eps = 1e-6
+    num_r = (prof.signed_distance(rho + eps, h) - prof.signed_distance(rho - eps, h)) / (2 * eps)
+    num_h = (prof.signed_distance(rho, h + eps) - prof.signed_distance(rho, h - eps)) / (2 * eps)
+    smooth = np.abs(num_r**2 + num_h**2 - 1.0) < 1e-4  # away from the medial axis
+    assert smooth.mean() > 0.95
+    assert np.allclose(gr[smooth], num_r[smooth], atol=1e-5)
+    assert np.allclose(gh[smooth], num_h[smooth], atol=1e-5)
+
+
+def test_general_profile_reduces_to_the_cylinder():
+    """The general kernel with α = 0 and a flat end gives the cylinder's numbers (which the
+    cylinder itself keeps computing its own way, so its programs stay as they were)."""
+    from flankcam.toolpath import swept
+    from flankcam.toolpath.cutter import CylinderProfile
+
+    rng = np.random.default_rng(5)
+    rho, h = rng.uniform(0, 8, 500), rng.uniform(-5, 25, 500)
+    want = CylinderProfile(3.0, 20.0).signed_distance(rho, h)
+    got = swept.profile_grid(rho, h, 3.0, 20.0, 0.0, False)[0]
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
