@@ -82,3 +82,37 @@ def cubic_blade(height=40.0, twist=1.0):
     tip[:, 2] = height
     return _oriented(_bezier(hub), _bezier(tip), np.array([0.0, 1.0, 0.0]), False,
                      f"cubic blade h{height:g} twist {twist:g}")
+
+
+def _circle_rail(radius, start, stop, z, centre=(0.0, 0.0), segments=48):
+    """A clamped cubic B-spline interpolating the circular arc at ``segments + 1`` points
+    (radial error ~1e-9·radius at 48 segments over 100°)."""
+    from scipy.interpolate import make_interp_spline
+
+    s = np.linspace(0.0, 1.0, segments + 1)
+    ang = start + (stop - start) * s
+    pts = np.stack([centre[0] + radius * np.cos(ang), centre[1] + radius * np.sin(ang),
+                    np.full_like(ang, z)], axis=1)
+    spl = make_interp_spline(s, pts, k=3)
+    return Rail("bspline", spl.c, 3, spl.t)
+
+
+def drafted_cone(radius=40.0, height=25.0, draft_deg=5.0, sweep_deg=100.0):
+    """The outside of a cone of revolution about the z axis, drafted by ``draft_deg`` (the
+    wall leans in by that angle going up): radius ``radius`` at z = 0, radius
+    − height·tan(draft) at z = height; rails exact circles to ~1e-8 mm (B-splines), every rule
+    through the apex; tool on the outside. Returns (patch, exact) with exact(u, v) the cone's
+    own point of the same angle and height."""
+    half = np.radians(sweep_deg) / 2.0
+    top = radius - height * np.tan(np.radians(draft_deg))
+    a = _circle_rail(radius, -half, half, 0.0)
+    b = _circle_rail(top, -half, half, height)
+    patch = _oriented(a, b, np.array([1.0, 0.0, 0.0]), True,
+                      f"drafted cone R{radius:g} draft {draft_deg:g}°")
+
+    def exact(theta, z):
+        theta, z = np.broadcast_arrays(theta, z)
+        r = radius - z * np.tan(np.radians(draft_deg))
+        return np.stack([r * np.cos(theta), r * np.sin(theta), z], axis=-1)
+
+    return patch, exact

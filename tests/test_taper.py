@@ -1,11 +1,14 @@
-"""Ball and tapered cutters: the profile."""
+"""Ball and tapered cutters: the profile, exact contact on a drafted cone, the optimiser."""
 
 import numpy as np
 import oracles
 import pytest
+import shapes
 
 from flankcam.model import CUTTER_SHAPES, Cutter
 from flankcam.toolpath.cutter import Profile, profile_of
+from flankcam.toolpath.deviation import envelope_deviation
+from flankcam.toolpath.path import plan_toolpath
 
 TAPER = Cutter(3.0, 40.0, shape="taper-ball", taper_deg=5.0)
 
@@ -71,6 +74,58 @@ def test_profile_distance_against_the_core_cone():
     assert smooth.mean() > 0.95
     assert np.allclose(gr[smooth], num_r[smooth], atol=1e-5)
     assert np.allclose(gh[smooth], num_h[smooth], atol=1e-5)
+
+
+def test_drafted_cone_wall_is_exact():
+    """A cone of revolution drafted by the cutter's taper: the tool axis comes out vertical
+    and the exact cone lies on the swept taper-ball to within 1 µm + the chord tolerance, by
+    the core-cone oracle (the tool seen as the points within R of a cone)."""
+    patch, exact = shapes.drafted_cone(draft_deg=TAPER.taper_deg)
+    chord = 0.002
+    # the rule from tool height R up: all of it on the cone, above the ball's tangent circle
+    tp, rep = plan_toolpath(patch, TAPER, "auto", chord_tol=chord, tip_offset=-3.0)
+    assert rep["strategy"] == "developable"
+    cut = np.array([k == "cut" for k in tp.kinds])
+    on = cut & (tp.u >= 0) & (tp.u <= 1)  # over-travel runs on the rails' extrapolation
+    # draft = taper: vertical, to the B-spline rails' tangent error at their ends (~1e-6 rad)
+    assert np.allclose(tp.axes[on], [0.0, 0.0, 1.0], atol=2e-6)
+    half = np.radians(50.0)
+    th, z = np.meshgrid(np.linspace(-half, half, 181), np.linspace(0.0, 25.0, 26),
+                        indexing="ij")
+    pts = exact(th.ravel(), z.ravel())
+    tips, axes = oracles.cut_motion(tp, steps=20)
+    gap = oracles.taper_ball_gap(pts, tips, axes, TAPER.radius, TAPER.taper)
+    assert np.max(np.abs(gap)) <= 0.001 + chord
+    # every station touches its own rule exactly (no chord in it)
+    st = tp.tips[cut], tp.axes[cut]
+    inner = (tp.u[cut] >= 0) & (tp.u[cut] <= 1)
+    ang = np.arctan2(st[0][inner, 1], st[0][inner, 0])
+    rule = exact(ang[:, None], np.linspace(0.0, 25.0, 11)[None, :]).reshape(-1, 3)
+    for k in range(0, len(ang), max(1, len(ang) // 7)):
+        own = oracles.taper_ball_gap(rule[11 * k:11 * k + 11], st[0][inner][k:k + 1],
+                                     st[1][inner][k:k + 1], 3.0, TAPER.taper)
+        assert np.abs(own).max() < 1e-6
+    # flankcam's own measure agrees with the oracle
+    assert rep["envelope"]["max_abs_mm"] <= 0.001 + chord
+    env = envelope_deviation(patch, tp, nu=121, nv=11)
+    assert env.max_abs <= 0.001 + chord
+
+
+def test_taper_flat_drafted_cone_wall():
+    """The same wall with a taper-flat cutter (the side's generator on the rule from the tip
+    up): zero error by the tool as a cone frustum, its apex below the tip."""
+    cut = Cutter(3.0, 40.0, shape="taper-flat", taper_deg=5.0)
+    patch, exact = shapes.drafted_cone(draft_deg=5.0)
+    tp, rep = plan_toolpath(patch, cut, "auto", chord_tol=0.002)
+    a = cut.taper
+    th, z = np.meshgrid(np.linspace(-0.8, 0.8, 121), np.linspace(0.5, 25.0, 20), indexing="ij")
+    pts = exact(th.ravel(), z.ravel())
+    tips, axes = oracles.cut_motion(tp, steps=20)
+    # a cone of half-angle α with its apex R/tan α below the tip is the frustum's side
+    apex = tips - (3.0 / np.tan(a)) * axes
+    gap = oracles.taper_ball_gap(pts, apex - 0.0 * axes, axes, 0.0, a)
+    assert np.max(np.abs(gap)) <= 0.001 + 0.002
+    assert rep["envelope"]["max_abs_mm"] <= 0.001 + 0.002
 
 
 def test_general_profile_reduces_to_the_cylinder():

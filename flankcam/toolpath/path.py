@@ -333,7 +333,6 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
 
     # Stations by chord tolerance and the axis lines of the strategy.
     t1 = time.perf_counter()
-    seed_fn = ANALYTIC["dpo" if strategy == "optimized" else strategy]
     # Over-travel continues the strategy's own motion past both ends on the rails' natural
     # continuation (polynomial / B-spline extrapolation), so the end rules are cut by the same
     # kind of pose as the inside ones.
@@ -342,14 +341,29 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
     start = np.linspace(0.0, 1.0, 9)
     if overtravel > 0:
         start = np.concatenate([[u_ends[0]], start, [u_ends[1]]])
-    u = adaptive_stations(patch, lambda q: seed_fn(patch, q, R), chord_tol, max_stations, start)
+    shaped = not cutter.cylinder
+    if shaped:
+        # A ball or tapered cutter: the strategy places the tip too (the radius varies along
+        # the axis), from the same constructions (flankcam.toolpath.taper).
+        from flankcam.toolpath.taper import TAPER_ANALYTIC
+
+        def analytic(name, q):
+            return TAPER_ANALYTIC[name](patch, q, cutter, tip_offset, up)
+    else:
+        def analytic(name, q):
+            return ANALYTIC[name](patch, q, R)
+
+    seed_name = "dpo" if strategy == "optimized" else strategy
+    u = adaptive_stations(patch, lambda q: analytic(seed_name, q), chord_tol, max_stations,
+                          start)
 
     def lines_for(stations, tol_plan):
         if strategy == "optimized":
             return optimized_lines(patch, stations, R, tol_plan, band_fn, algorithm=algorithm,
                                    maxeval=maxeval, chord_tol=chord_tol,
-                                   max_stations=max_stations)
-        return ANALYTIC[strategy](patch, stations, R)
+                                   max_stations=max_stations,
+                                   shaped=(cutter, tip_offset, up) if shaped else None)
+        return analytic(strategy, stations)
 
     lines = lines_for(u, overcut_tol)
     timings["positioning_s"] = time.perf_counter() - t1
@@ -358,17 +372,27 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
         u = lines.u
         d = lines.directions * up
         low = patch.rule(u)[0 if up > 0 else 1]
-        tips = line_foot(low, lines.points, d) + tip_offset * d
+        if lines.tips is not None:
+            tips = np.asarray(lines.tips, dtype=np.float64)
+        else:
+            tips = line_foot(low, lines.points, d) + tip_offset * d
         ctips, caxes, cu = tips, d, u
         # Radial offset direction per CL point: the mid-rule normal made perpendicular to the axis.
         radial = _perp_unit(patch.normal(np.clip(u, 0.0, 1.0), 0.5), caxes)
+        # Stock is left along the face normal and step-down levels slide the cutter along its
+        # contact generator: for the cylinder (α = 0) the radial direction and the axis.
+        if cutter.taper > 0.0:
+            ca, sa = np.cos(cutter.taper), np.sin(cutter.taper)
+            stock_dir, level_dir = sa * caxes + ca * radial, ca * caxes - sa * radial
+        else:
+            stock_dir, level_dir = radial, caxes
         top = float(np.max(np.concatenate([a_s[:, 2], b_s[:, 2]])))
         sz = top + clearance + cutter.flute_length if safe_z is None else float(safe_z)
         offsets = [stock * (passes - 1 - k) / passes for k in range(passes)]
         segs, pass_meta = [], []
         for off in offsets:
             for lev in levels:
-                pt = ctips + off * radial + lev * caxes
+                pt = ctips + off * stock_dir + lev * level_dir
                 if link == "lateral":
                     segs.append(_lateral_pass_moves(pt, caxes, cu, clearance, radial, feed,
                                                     plunge))

@@ -20,37 +20,16 @@ side; R is the cutter radius.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from flankcam.errors import ToolpathError, UsageError
+from flankcam.toolpath.cutter import profile_of
+from flankcam.toolpath.lines import AxisLines
+from flankcam.toolpath.taper import TAPER_ANALYTIC
 
 ALGORITHMS = ("LD_SLSQP", "LD_MMA", "LN_COBYLA")
-
-
-@dataclass(frozen=True)
-class AxisLines:
-    """Cutter axis lines, one per station.
-
-    Attributes
-    ----------
-    u : (n,) float
-        Station parameters.
-    points : (n, 3) float
-        A point of each axis line, mm.
-    directions : (n, 3) float
-        Unit axis directions, oriented from rail a towards rail b.
-    strategy : str
-    meta : dict
-        JSON-ready facts (per-station optimiser results for ``optimized``).
-    """
-
-    u: np.ndarray
-    points: np.ndarray
-    directions: np.ndarray
-    strategy: str
-    meta: dict = field(default_factory=dict)
 
 
 def _unit(v):
@@ -223,10 +202,78 @@ class _StationProblem:
         return e, np.einsum("jq,jqp->jp", wts, g)
 
 
-def _station_problems(patch, u, radius, window, nv, nk):
-    """One :class:`_StationProblem` per station, all surface samples drawn in one call."""
+class _ProfileStationProblem(_StationProblem):
+    """:class:`_StationProblem` for a ball or tapered cutter: the same pose x, the cutter's
+    point at tool height ``height`` on the axis at c(x) (its tip at c − height·τ, τ = up·t the
+    axis tip → spindle), the gap the profile's signed distance s(rho, h) instead of rho − R.
+
+    Gradients from the profile's normal (s_rho, s_h) at the nearest boundary point, with
+    q = P − c, a = q·τ, h = a + height, r = q − a·τ, û = r/|r|:
+    ∂s/∂c = −(s_rho·û + s_h·τ) and ∂s/∂m = up·(s_h·|r| − s_rho·a)·û/|m|.
+    """
+
+    def __init__(self, pts, c0, t0, e1, e2, lref, profile, height, up, u=float("nan")):
+        super().__init__(pts, c0, t0, e1, e2, lref, profile.radius, u)
+        self.profile, self.height, self.up = profile, height, up
+
+    def deviation(self, x, want_grad=True):
+        c, m = self.line(x)
+        nm = np.linalg.norm(m)
+        tau = self.up * m / nm
+        q = self.pts - c
+        a = q @ tau
+        r = q - a[..., None] * tau
+        rho = np.linalg.norm(r, axis=-1)
+        f, s_rho, s_h = self.profile.signed_distance_grad(rho, a + self.height)
+        k = np.clip(np.argmin(f, axis=1), 1, f.shape[1] - 2)
+        jj = self.jj
+        fm, f0, fp = f[jj, k - 1], f[jj, k], f[jj, k + 1]
+        den = fm - 2.0 * f0 + fp
+        s = np.where(den > 1e-15, (fm - fp) / (2.0 * np.where(den > 1e-15, den, 1.0)), 0.0)
+        s = np.clip(s, -1.0, 1.0)
+        wts = np.stack([0.5 * s * (s - 1.0), 1.0 - s * s, 0.5 * s * (s + 1.0)], axis=1)
+        e = np.einsum("jq,jq->j", wts, np.stack([fm, f0, fp], axis=1))
+        if not want_grad:
+            return e, None
+        kk = np.stack([k - 1, k, k + 1], axis=1)
+        sel = (jj[:, None], kk)
+        uh = r[sel] / np.maximum(rho[sel], 1e-300)[..., None]
+        sr, sh = s_rho[sel], s_h[sel]
+        tilt = self.up * (sh * rho[sel] - sr * a[sel]) / nm
+        g = np.empty((len(jj), 3, 3))
+        g[..., 0] = -(sr * (uh @ self.e2) + sh * (tau @ self.e2))
+        g[..., 1] = tilt * (uh @ self.e1) / self.lref
+        g[..., 2] = tilt * (uh @ self.e2) / self.lref
+        return e, np.einsum("jq,jqp->jp", wts, g)
+
+
+def _shaped_seeds(patch, u, shaped):
+    """The spo, dpo and rails poses of a ball or tapered cutter, ``shaped`` = (cutter,
+    tip_offset, up)."""
+    cutter, tip_offset, up = shaped
+    return [TAPER_ANALYTIC[k](patch, u, cutter, tip_offset, up) for k in ("spo", "dpo", "rails")]
+
+
+def _shaped_height(patch, shaped):
+    """The tool height of the optimiser's axis point c: the mean rule's middle, mm."""
+    cutter, tip_offset, _up = shaped
+    a, b = patch.rule(np.linspace(0.0, 1.0, 21))
+    mean = float(np.mean(np.linalg.norm(b - a, axis=1)))
+    return max(-tip_offset + 0.5 * mean * np.cos(cutter.taper), 0.0)
+
+
+def _station_problems(patch, u, radius, window, nv, nk, shaped=None):
+    """One :class:`_StationProblem` per station, all surface samples drawn in one call
+    (a :class:`_ProfileStationProblem` when ``shaped`` = (cutter, tip_offset, up) is given)."""
     u = np.asarray(u, dtype=np.float64)
-    seed = spo_lines(patch, u, radius)
+    if shaped is None:
+        seed = spo_lines(patch, u, radius)
+    else:
+        height = _shaped_height(patch, shaped)
+        spo = _shaped_seeds(patch, u, shaped)[0]
+        seed = AxisLines(u, spo.tips + height * shaped[2] * spo.directions, spo.directions,
+                         "spo")
+        profile = profile_of(shaped[0])
     su, _sv = patch.derivatives(u, 0.5)
     speed = np.linalg.norm(su, axis=1)
     du = window / np.maximum(speed, 1e-12)
@@ -244,6 +291,13 @@ def _station_problems(patch, u, radius, window, nv, nk):
     e1 = su - np.einsum("ij,ij->i", su, t0)[:, None] * t0
     e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
     e2 = np.cross(t0, e1)
+    if shaped is not None:
+        return [
+            _ProfileStationProblem(pts[i], seed.points[i], t0[i], e1[i], e2[i],
+                                   max(lengths[i], 1e-6), profile, height, shaped[2],
+                                   float(u[i]))
+            for i in range(len(u))
+        ]
     return [
         _StationProblem(pts[i], seed.points[i], t0[i], e1[i], e2[i], max(lengths[i], 1e-6),
                         radius, float(u[i]))
@@ -393,7 +447,7 @@ def line_gap(ends, p0, d0, p1, d1, f, pm, dm):
 
 def optimized_lines(patch, u, radius, overcut_tol, band=None, *, algorithm="LD_SLSQP",
                     maxeval=300, window=None, nv=9, nk=25, chord_tol=None, max_stations=5000,
-                    smooth=True):
+                    smooth=True, shaped=None):
     """Optimised cutter poses (nlopt), one per station, plus chord refinement.
 
     Per station i the pose x = (translation along the normal, two tilts; the translation along
@@ -431,6 +485,10 @@ def optimized_lines(patch, u, radius, overcut_tol, band=None, *, algorithm="LD_S
         Curves across the rule and samples along each curve in the window.
     chord_tol : float or None
         Chord tolerance for station insertion (None: keep the stations given).
+    shaped : (Cutter, float, float) or None
+        A ball or tapered cutter: (cutter, tip_offset, up), with up = +1 when the tip sits on
+        rail a; the poses are then its own (:mod:`flankcam.toolpath.taper` seeds, the profile's
+        distance) and the result carries the tips. None: the cylinder of radius ``radius``.
 
     Returns
     -------
@@ -448,11 +506,16 @@ def optimized_lines(patch, u, radius, overcut_tol, band=None, *, algorithm="LD_S
     band_fn = band if band is not None else (lambda uu: np.zeros_like(np.asarray(uu, float)))
 
     def problems_at(uu):
-        return _station_problems(patch, uu, radius, window, nv, nk)
+        return _station_problems(patch, uu, radius, window, nv, nk, shaped)
+
+    def seed_lines(uu):
+        if shaped is None:
+            return [f(patch, uu, radius) for f in (spo_lines, dpo_lines, rails_lines)]
+        return _shaped_seeds(patch, uu, shaped)
 
     def seeds_at(probs, uu):
         out = []
-        seeds = [f(patch, uu, radius) for f in (spo_lines, dpo_lines, rails_lines)]
+        seeds = seed_lines(uu)
         for i, p in enumerate(probs):
             out.append([(s.strategy, p.to_x(s.points[i], s.directions[i])) for s in seeds])
         return out
@@ -480,7 +543,7 @@ def optimized_lines(patch, u, radius, overcut_tol, band=None, *, algorithm="LD_S
 
     smoothed = 0
     if smooth and len(u) >= 3:
-        seed = spo_lines(patch, u, radius)
+        seed = seed_lines(u)[0]
         jump_seed = _jumps(patch, u, seed.points, seed.directions)
         for _sweep in range(2):
             jump = _jumps(patch, u, lines_p, lines_d)
@@ -546,7 +609,7 @@ def optimized_lines(patch, u, radius, overcut_tol, band=None, *, algorithm="LD_S
             todo = np.repeat(flags, np.where(flags, 2, 1))
             inserted += len(new_u)
 
-    seed_final = spo_lines(patch, u, radius)
+    seed_final = seed_lines(u)[0]
     jump = _jumps(patch, u, lines_p, lines_d)
     jump_seed = _jumps(patch, u, seed_final.points, seed_final.directions)
     meta = {
@@ -569,7 +632,10 @@ def optimized_lines(patch, u, radius, overcut_tol, band=None, *, algorithm="LD_S
             "time_s": round(time.perf_counter() - t_start, 4),
         }
     }
-    return AxisLines(u, lines_p, lines_d, "optimized", meta)
+    tips = None
+    if shaped is not None:  # lines_p are the axis points at the problems' tool height
+        tips = lines_p - _shaped_height(patch, shaped) * shaped[2] * lines_d
+    return AxisLines(u, lines_p, lines_d, "optimized", meta, tips=tips)
 
 
 def _jumps(patch, u, points, directions):
