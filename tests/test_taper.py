@@ -139,3 +139,89 @@ def test_general_profile_reduces_to_the_cylinder():
     want = CylinderProfile(3.0, 20.0).signed_distance(rho, h)
     got = swept.profile_grid(rho, h, 3.0, 20.0, 0.0, False)[0]
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("shape", ["taper-ball", "taper-flat", "ball"])
+def test_shaped_station_gradient_matches_finite_differences(shape):
+    from flankcam.toolpath.strategies import _station_problems
+
+    cut = Cutter(3.0, 40.0, shape=shape, taper_deg=0.0 if shape == "ball" else 6.0)
+    patch = shapes.cubic_blade()
+    for prob in _station_problems(patch, np.array([0.3, 0.6]), 3.0, 3.0, 9, 17,
+                                  shaped=(cut, -3.0, 1.0)):
+        x = np.array([0.02, -0.1, 0.05])
+        _, g = prob.deviation(x)
+        eps = 1e-6
+        for k in range(3):
+            dx = np.zeros(3)
+            dx[k] = eps
+            num = (prob.deviation(x + dx)[0] - prob.deviation(x - dx)[0]) / (2 * eps)
+            assert np.allclose(num, g[:, k], atol=1e-6)
+
+
+def _twisted_exact(length=40.0, height=30.0, shift=10.0):
+    """The twisted wall's own formula, S = (L·u, shift·(2u − 1)·v, H·v) (tests/shapes.py)."""
+    def exact(u, v):
+        return np.stack([length * u, shift * (2 * u - 1) * v, height * v], axis=-1)
+    return exact
+
+
+def _blade_exact(patch):
+    """The cubic blade between its two Bézier rails, by scipy's Bernstein polynomials."""
+    from scipy.interpolate import BPoly
+
+    a, b = (BPoly(r.control_points[:, None, :], [0.0, 1.0]) for r in patch.rails)
+
+    def exact(u, v):
+        return (1 - v)[:, None] * a(u) + v[:, None] * b(u)
+    return exact
+
+
+@pytest.mark.parametrize("which", ["twisted wall", "cubic blade"])
+def test_optimized_taper_beats_spo_fourfold_on_a_twisted_blade(which):
+    """The same taper-ball on a hyperbolic paraboloid and on a twisted blade: the optimiser
+    within the overcut tolerance and at most a quarter of the single point offset's error, by
+    the oracle (exact surface, the cutter as the points within R of its core cone, the cut
+    moves stepped)."""
+    if which == "twisted wall":
+        patch, exact = shapes.twisted_wall(length=40.0, shift=10.0), _twisted_exact()
+    else:
+        patch = shapes.cubic_blade()
+        exact = _blade_exact(patch)
+    tol = 0.005
+    cut = Cutter(3.0, 50.0, shape="taper-ball", taper_deg=5.0)
+    u, v = np.meshgrid(np.linspace(0, 1, 81), np.linspace(0, 1, 21), indexing="ij")
+    pts = exact(u.ravel(), v.ravel())
+    worst = {}
+    for strategy in ("spo", "optimized"):
+        tp, rep = plan_toolpath(patch, cut, strategy, overcut_tol=tol, tip_offset=-3.0,
+                                on_overcut="report")
+        tips, axes = oracles.cut_motion(tp, steps=200)  # spo's blocks turn a lot
+        gap = oracles.taper_ball_gap(pts, tips, axes, cut.radius, cut.taper)
+        worst[strategy] = (max(0.0, -gap.min()), np.abs(gap).max())
+        # flankcam's envelope (on the controller's motion, tip linear, axis slerp) agrees with
+        # the oracle's stepped motion point by point
+        env = envelope_deviation(patch, tp, u=u[:, 0], v=v[0], interpolation="nlerp")
+        # (deep in an overcut the stepped motion misses a little of the deepest penetration)
+        assert np.allclose(env.deviation.ravel(), gap, atol=5e-5, rtol=0.01)
+    assert worst["spo"][0] > 2 * tol  # spo gouges a twisted face
+    assert worst["optimized"][0] <= tol + 2e-4
+    assert worst["optimized"][1] <= worst["spo"][1] / 4.0
+
+
+def test_ball_contact_near_the_lower_rail_is_in_the_envelope():
+    """With the tip at the lower rail (tip_offset 0) the rule's foot lies below the tangent
+    circle, where only the ball can reach: the envelope there is the distance to the ball, as
+    the oracle computes it; above the circle the cone touches the wall."""
+    patch = shapes.plane_wall(length=60.0, height=20.0)
+    cut = Cutter(3.0, 40.0, shape="taper-ball", taper_deg=8.0)
+    tp, rep = plan_toolpath(patch, cut, "developable", tip_offset=0.0, on_overcut="report")
+    v = np.linspace(0.0, 0.2, 41)
+    uu = np.full_like(v, 0.5)
+    env = envelope_deviation(patch, tp, u=[0.5], v=v)
+    tips, axes = oracles.cut_motion(tp, steps=20)
+    want = oracles.taper_ball_gap(patch.point(uu, v), tips, axes, cut.radius, cut.taper)
+    assert np.allclose(env.deviation[0], want, atol=1e-6)
+    assert want[0] > 0.1  # the foot of the rule: the ball's bottom is not at the wall
+    above = v * 20.0 * np.cos(cut.taper) > cut.side_height + 1e-9  # tool height on the rule
+    assert np.all(np.abs(want[above]) < 1e-6) and np.all(want[~above] > 0)
