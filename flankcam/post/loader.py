@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from flankcam.errors import MissingDependencyError, PostError
+from flankcam.model import CUTTER_SHAPES
 from flankcam.post.interpolation import TCP_MODES
 
 try:  # Python 3.11+
@@ -55,6 +56,13 @@ TEMPLATE_FIELDS = (
     "tool_radius",
     "tool_length",
     "home_rotaries",
+    # the cutter's shape for tool_comment (a ball or tapered cutter; docs/post.md)
+    "tool_shape",
+    "tool_diameter",
+    "corner_radius",
+    "taper_deg",
+    "ball_length",
+    "tool_type",
 )
 
 
@@ -116,6 +124,8 @@ class Dialect:
     retract: tuple
     footer: tuple
     rotary_preposition: bool
+    tool_comment: tuple = ()
+    tool_types: dict = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -595,6 +605,14 @@ def _read_dialect(top, kind, extension):
     retract = prog.get("retract", "lines", ())
     footer = prog.get("footer", "lines", ())
     rotary_preposition = prog.get("rotary_preposition", bool, True)
+    tool_comment = prog.get("tool_comment", "lines", ())
+    tool_types = {}
+    for entry in prog.get("tool_types", "strlist", ()):
+        shape, eq, code = entry.partition("=")
+        if not eq or shape.strip() not in CUTTER_SHAPES or not code.strip():
+            prog.fail("tool_types", f"entries 'shape=code' with a shape from {CUTTER_SHAPES}",
+                      entry)
+        tool_types[shape.strip()] = code.strip()
     prog.finish()
     return Dialect(
         kind=kind,
@@ -622,4 +640,6 @@ def _read_dialect(top, kind, extension):
         retract=retract,
         footer=footer,
         rotary_preposition=rotary_preposition,
+        tool_comment=tool_comment,
+        tool_types=tool_types,
     )

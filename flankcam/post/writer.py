@@ -145,12 +145,28 @@ class _Writer:
             "tool_radius": self.num(c.radius * self.scale, self.lin_dec),
             "tool_length": self.num(c.gauge_length * self.scale, self.lin_dec),
             "home_rotaries": " ".join(home),
+            "tool_shape": c.shape.upper(),
+            "tool_diameter": self.num(2.0 * c.radius * self.scale, self.lin_dec),
+            "corner_radius": self.num((c.radius if c.ball else 0.0) * self.scale, self.lin_dec),
+            "taper_deg": self.num(c.taper_deg, self.d.angle_decimals),
+            "ball_length": self.num((c.gauge_length - c.ball_centre_height) * self.scale,
+                                    self.lin_dec),
+            "tool_type": self.d.tool_types.get(c.shape, c.shape.upper()),
         }
 
     def template(self, lines):
         values = self.template_values()
         for line in lines:
             self.out.add(render_template(line, values))
+
+    def tool_comment(self):
+        """The post's ``tool_comment`` lines after the tool change, for a ball or tapered
+        cutter only (the cylinder's programs stay as they were)."""
+        if self.plan.cutter.cylinder:
+            return
+        values = self.template_values()
+        for line in self.d.tool_comment:
+            self.out.comment(render_template(line, values))
 
     # ---------------------------------------------------------------- program
 
@@ -169,10 +185,18 @@ class _Writer:
         self.out.comment(
             f"origin: program zero G54 = cloud point X{o[0]:.4f} Y{o[1]:.4f} Z{o[2]:.4f} mm"
         )
-        self.out.comment(
-            f"tool T{c.number}: flat end mill D{2 * c.radius:.4f} flute {c.flute_length:.4f} "
-            f"gauge {c.gauge_length:.4f} mm, S{p.rpm:.0f}"
-        )
+        if c.cylinder:
+            self.out.comment(
+                f"tool T{c.number}: flat end mill D{2 * c.radius:.4f} flute {c.flute_length:.4f} "
+                f"gauge {c.gauge_length:.4f} mm, S{p.rpm:.0f}"
+            )
+        else:
+            taper = f" taper {c.taper_deg:.4f} deg" if c.taper_deg else ""
+            self.out.comment(
+                f"tool T{c.number}: {c.shape} end mill R{c.radius:.4f}{taper} flute "
+                f"{c.flute_length:.4f} gauge {c.gauge_length:.4f} mm to the tip "
+                f"(top diameter {2 * float(c.radius_at(c.flute_length)):.4f}), S{p.rpm:.0f}"
+            )
         self.out.comment(
             f"units {units}; TCP {'on' if p.tcp else 'off'}; "
             f"operations {len(p.operations)}, moves {len(p.moves)}"
@@ -283,6 +307,7 @@ class GcodeWriter(_Writer):
         self.template(self.d.tcp_off)
         self.template(self.d.retract)
         self.template(self.d.tool_change)
+        self.tool_comment()
         tcp_active = False
         for k, op in enumerate(self.plan.operations):
             first = op.moves[0]
@@ -324,6 +349,7 @@ class HeidenhainWriter(_Writer):
         self.template(self.d.header)
         self.header_comments()
         self.template(self.d.tool_change)
+        self.tool_comment()
         self.template(self.d.tcp_off)
         self.template(self.d.retract)
         tcp_active = False

@@ -5,7 +5,7 @@ Written records, in order::
     PARTNO/<name>
     UNITS/MM
     MULTAX/ON
-    CUTTER/d,r,e,f,a,b,h        (flat end mill: d = 2R, r = 0, e = R, f = a = b = 0, h = flutes)
+    CUTTER/d,r,e,f,a,b,h        (the 7-parameter cutter, see :func:`apt_cutter`)
     LOADTL/<tool number>
     SPINDL/RPM,<rpm>,CLW
     RAPID                       (before each rapid GOTO; non-modal)
@@ -37,6 +37,47 @@ def _fmt(x, pattern=_NUM):
     return "0.000000" if s in ("-0.000000",) else ("0.000000000" if s == "-0.000000000" else s)
 
 
+def apt_cutter(cutter):
+    """The seven numbers of APT's ``CUTTER/d,r,e,f,α,β,h`` for a cutter (mm, degrees).
+
+    APT's cutter is a bottom line at angle α from the tip plane, a side line at angle β from
+    the axis and a corner circle of radius r centred e from the axis and f above the tip;
+    d is the diameter where the bottom and side lines (extended) meet, h the height:
+
+    - flat        (2R, 0, R, 0, 0, 0, h)
+    - taper-flat  (2R, 0, R, 0, 0, α, h)
+    - ball        (2R, R, 0, R, 0, 0, h)
+    - taper-ball  (2R(1 − sin α)/cos α, R, 0, R, 0, α, h): the cone tangent to the ball meets
+      the tip plane at radius R/cos α − R·tan α.
+    """
+    R, h, a = float(cutter.radius), float(cutter.flute_length), float(cutter.taper_deg)
+    if cutter.ball:
+        d = 2.0 * R * (1.0 - np.sin(cutter.taper)) / np.cos(cutter.taper)
+        return (d if a else 2.0 * R, R, 0.0, R, 0.0, a, h)
+    return (2.0 * R, 0.0, R, 0.0, 0.0, a, h)
+
+
+def cutter_from_apt(values, number=1, gauge=None):
+    """A :class:`Cutter` from ``CUTTER/`` numbers (the inverse of :func:`apt_cutter`): a corner
+    circle on the axis (e = 0, f = r > 0) is a ball end, β > 0 a taper; a missing h is 4·R.
+
+    Raises ValueError for a shape flankcam has no cutter for (a bull nose, a tip angle)."""
+    vals = list(values) + [0.0] * (7 - len(values))
+    d, r, e, f, alpha, beta, h = vals[:7]
+    if alpha != 0.0:
+        raise ValueError(f"CUTTER with a tip angle α = {alpha}°: no such flankcam cutter")
+    if r > 0.0:
+        if abs(e) > 1e-9 or abs(f - r) > 1e-6 * max(r, 1.0):
+            raise ValueError(f"CUTTER with a corner radius r = {r} off the axis (a bull nose, "
+                             f"e = {e}, f = {f}): no such flankcam cutter")
+        radius, shape = r, "taper-ball" if beta > 0 else "ball"
+    else:
+        radius, shape = 0.5 * d, "taper-flat" if beta > 0 else "flat"
+    flute = h if h > 0 else 4.0 * radius
+    return Cutter(radius, flute, gauge if gauge is not None and gauge >= flute else None,
+                  number, shape, float(beta) if beta > 0 else 0.0)
+
+
 def format_apt(toolpath, partno="FLANKCAM"):
     """APT CLDATA text of a CL path.
 
@@ -59,8 +100,7 @@ def format_apt(toolpath, partno="FLANKCAM"):
         f"PARTNO/{partno}",
         "UNITS/MM",
         "MULTAX/ON",
-        "CUTTER/" + ",".join(_fmt(x) for x in (2 * c.radius, 0, c.radius, 0, 0, 0,
-                                               c.flute_length)),
+        "CUTTER/" + ",".join(_fmt(x) for x in apt_cutter(c)),
         f"$$ FLANKCAM GAUGE_LENGTH={_fmt(c.gauge_length)}",
         f"LOADTL/{int(c.number)}",
         f"SPINDL/RPM,{_fmt(toolpath.rpm)},CLW",
@@ -141,7 +181,7 @@ def parse_apt(text, source="<apt>"):
         Naming the source and line of a malformed record.
     """
     tips, axes, kinds, feeds = [], [], [], []
-    radius = flute = gauge = None
+    cutter_vals = gauge = None
     number, rpm, feed = 1, 0.0, 0.0
     multax, rapid_next, kind, strategy = False, False, "cut", ""
     units_seen = False
@@ -174,8 +214,7 @@ def parse_apt(text, source="<apt>"):
             vals = _numbers(args, where)
             if not vals or vals[0] <= 0:
                 raise InputError(f"{where}: CUTTER needs a diameter > 0")
-            radius = 0.5 * vals[0]
-            flute = vals[6] if len(vals) >= 7 and vals[6] > 0 else None
+            cutter_vals = vals
         elif head == "LOADTL":
             number = int(_numbers(args[:1], where, 1)[0])
         elif head == "SPINDL":
@@ -215,14 +254,12 @@ def parse_apt(text, source="<apt>"):
         # Other records (PARTNO, COOLNT, PPRINT, TLAXIS, END, ...) carry nothing for the path.
     if not units_seen:
         raise InputError(f"{source}: no UNITS/MM record (flankcam reads millimetre CLDATA only)")
-    if radius is None:
+    if cutter_vals is None:
         raise InputError(f"{source}: no CUTTER record")
     if not tips:
         raise InputError(f"{source}: no GOTO record")
-    flute = flute if flute is not None else 4.0 * radius
     try:
-        cutter = Cutter(radius, flute, gauge if gauge is not None and gauge >= flute else None,
-                        number)
+        cutter = cutter_from_apt(cutter_vals, number, gauge)
     except ValueError as exc:
         raise InputError(f"{source}: {exc}") from None
     return ToolPath(np.array(tips), np.array(axes), kinds, np.array(feeds), cutter, rpm,
