@@ -50,11 +50,16 @@ def plan_3axis(raw, pts, rec, patch, opts, *, params, notes, post_def, timings, 
                                 "above)")
         lo, hi = vertices.min(axis=0), vertices.max(axis=0)
         flute = float(opts.flute_length or max(2.0 * r, float(hi[2] - lo[2]) + r))
+        # a tapered cutter drops as its own opencamlib shape (BallConeCutter / CylConeCutter);
+        # flat or ball: the ball of radius r, as always
+        taper = opts.taper_deg if opts.cutter.startswith("taper-") else 0.0
         try:
-            cutter = Cutter(r, flute, opts.tool_length)
+            cutter = Cutter(r, flute, opts.tool_length, **(
+                dict(shape=opts.cutter, taper_deg=taper) if taper else {}))
         except ValueError as exc:
             raise UsageError(str(exc)) from None
-        lines = drop_lines(vertices, faces, r, stepover, min(0.25, r / 8.0), flute)
+        lines = drop_lines(vertices, faces, r, stepover, min(0.25, r / 8.0), flute,
+                           cutter=cutter if taper else None)
         lines = [thin_line(cl, chord) for cl in lines]
         safe_z = float(hi[2]) + opts.clearance
         toolpath = build_toolpath(lines, cutter, opts.feed, opts.rpm, safe_z, opts.clearance)

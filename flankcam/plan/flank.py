@@ -9,7 +9,6 @@ import time
 import numpy as np
 
 from flankcam.errors import PostError, ToolpathError, UsageError
-from flankcam.model import Cutter
 from flankcam.plan.machine import (
     SINGULAR_NOTE_DEG,
     bottom_centre,
@@ -76,10 +75,8 @@ def plan_flank(raw, pts, rec, patch, opts, *, params, notes, post_def, timings, 
     if flute_assumed:
         notes.append(f"no --flute-length: assumed a flute of {flute:.1f} mm, just long enough "
                      f"for the longest rule ({L_rule:.3f} mm)")
-    try:
-        cutter = Cutter(R, flute, opts.tool_length)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
+    cutter = opts.cutter_for(flute, flute_assumed)
+    flute = cutter.flute_length  # a ball end's assumed flute includes the ball's height
     stack = None
     if obstacles is not None:  # a holder too long is refused before the long stages
         stack = tool_stack(cutter, opts.shank_radius, opts.holder_radius, opts.holder_length)

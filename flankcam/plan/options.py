@@ -16,7 +16,7 @@ import re
 from dataclasses import MISSING, dataclass, field, fields, replace
 
 from flankcam.errors import UsageError
-from flankcam.model import RECOGNITION_METHODS, STRATEGIES
+from flankcam.model import CUTTER_SHAPES, RECOGNITION_METHODS, STRATEGIES
 
 #: The shipped post used when none is given.
 DEFAULT_POST = "linuxcnc-xyzac-trt"
@@ -160,6 +160,13 @@ class PlanOptions:
     tool_length: float | None = field(default=None, metadata=_cli(
         "--tool-length", "positive", "gauge length tip to spindle, mm (default flute + 2R + 20)",
         "G"))
+    cutter: str = field(default="flat", metadata=_cli(
+        "--cutter", "choice", "cutter shape (default flat): the end flat or a ball of radius "
+        "--tool-radius, the side a cylinder or, taper-*, a cone of half-angle --taper-deg",
+        choices=CUTTER_SHAPES))
+    taper_deg: float = field(default=0.0, metadata=_cli(
+        "--taper-deg", "nonneg", "taper half-angle of a taper-ball or taper-flat cutter, "
+        "degrees in (0, 30] (default 0)", "A"))
     strategy: str = field(default="auto", metadata=_cli(
         "--strategy", "choice", "positioning (default auto: developable offset or optimized)",
         choices=PLAN_STRATEGIES))
@@ -255,6 +262,14 @@ class PlanOptions:
         set_(self, "undercut_tol", check_tolerance("undercut_tol", self.undercut_tol))
         set_(self, "stock", check_tolerance("stock", self.stock))
         _choice("strategy", self.strategy, PLAN_STRATEGIES)
+        _choice("cutter", self.cutter, CUTTER_SHAPES)
+        taper = self.taper_deg
+        if isinstance(taper, bool) or not isinstance(taper, int | float) or not (
+                (0.0 < taper <= 30.0) if self.cutter.startswith("taper-") else taper == 0.0):
+            want = "in (0, 30] degrees" if self.cutter.startswith("taper-") else (
+                f"0 for --cutter {self.cutter} (a tapered side is taper-{self.cutter})")
+            raise UsageError(f"--taper-deg must be {want}, got {taper!r}")
+        set_(self, "taper_deg", float(taper))
         _choice("method", self.method, RECOGNITION_METHODS)
         if self.fallback is not None:
             _choice("fallback", self.fallback, FALLBACKS)
@@ -301,6 +316,23 @@ class PlanOptions:
             raise UsageError("--shank-radius, --holder-radius and --holder-length need --faces "
                              "(a whole-part cloud, whose other faces they must clear)")
 
+    def cutter_for(self, flute, assumed=False):
+        """The :class:`~flankcam.model.Cutter` of these options with flute length ``flute``.
+
+        An ``assumed`` flute (just long enough for the longest rule) is lengthened for a ball
+        end by the ball's height below its tangent circle, R·(1 − sin α), rounded up to 0.1 mm:
+        the toolpath puts the rule's foot there (the ball below the lower rail)."""
+        from flankcam.model import Cutter
+
+        shaped = dict(shape=self.cutter, taper_deg=self.taper_deg)
+        if assumed and self.cutter in ("ball", "taper-ball"):
+            sink = self.tool_radius * (1.0 - math.sin(math.radians(self.taper_deg)))
+            flute = math.ceil((flute + sink) * 10.0 - 1e-9) / 10.0
+        try:
+            return Cutter(self.tool_radius, flute, self.tool_length, **shaped)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+
     def replace(self, **changes):
         """A copy with some options changed (checked again)."""
         return replace(self, **changes)
@@ -325,6 +357,8 @@ class PlanOptions:
             "fallback": self.fallback, "ball_radius_mm": self.ball_radius,
             "stepover_mm": self.stepover, "fixture_turn": None,
             "post_options": self.post_options.given(),
+            **({} if self.cutter == "flat" else {"cutter": self.cutter,
+                                                 "taper_deg": self.taper_deg}),
             **({} if self.faces is None else {
                 "faces": list(self.faces), "shank_radius_mm": self.shank_radius,
                 "holder_radius_mm": self.holder_radius, "holder_length_mm": self.holder_length}),

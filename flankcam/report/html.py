@@ -83,13 +83,34 @@ def _img(pictures, key, alt):
     return f'<img id="{key}" alt="{_e(alt)}" src="data:image/png;base64,{b64}">'
 
 
+def _shaped_tool(tool, shape, taper, flute):
+    """The tool line of a ball or tapered cutter: its name and its profile, the radius r(h) at
+    heights h above the tip (the tip, where the end meets the side, the flutes' middle and
+    top), from :class:`~flankcam.model.Cutter`."""
+    from flankcam.model import Cutter
+
+    R = float(tool.get("ball_radius_mm") or tool["radius_mm"])
+    c = Cutter(R, float(tool["flute_length_mm"]), float(tool["gauge_length_mm"]),
+               int(tool.get("number", 1)), shape, float(taper))
+    hs = sorted({0.0, float(c.side_height), float(c.ball_centre_height),
+                 0.5 * c.flute_length, float(c.flute_length)})
+    profile = ", ".join(f"r({_n(h, 3)}) = {_n(float(c.radius_at(h)), 3)}" for h in hs)
+    angle = f", taper {_n(taper, 3)}° half-angle" if taper else ""
+    return (f"{_e(shape)} end mill R {_n(R, 3)} mm{angle}, flute {flute} mm, gauge length "
+            f"{_n(c.gauge_length, 3)} mm to the tip, T{c.number}; profile (mm, h above the "
+            f"tip): {profile}")
+
+
 def _header(r, date):
     tool = r["tool"]
     post = r["post"]
     assumed = tool.get("flute_note", "just long enough for the longest rule")
     flute = _n(tool.get("flute_length_mm"), 3) + (f" (assumed: {_e(assumed)})"
                                                   if tool.get("flute_assumed") else "")
-    if "ball_radius_mm" in tool:
+    shape = r.get("parameters", {}).get("cutter")
+    if shape:
+        tool_txt = _shaped_tool(tool, shape, r["parameters"].get("taper_deg", 0.0), flute)
+    elif "ball_radius_mm" in tool:
         tool_txt = f"ball end mill R {_n(tool['ball_radius_mm'], 3)} mm, flute {flute} mm"
     else:
         tool_txt = (f"flat end mill R {_n(tool['radius_mm'], 3)} mm (D {_n(tool['diameter_mm'], 3)}"

@@ -101,10 +101,36 @@ def _poses(toolpath, kinds, substeps):
     return t, a, np.array(owner, dtype=np.int64)
 
 
+def ocl_cutter(ocl, cutter):
+    """opencamlib's cutter of the same shape as ``cutter`` (opencamlib takes diameters).
+
+    flat → ``CylCutter``, ball → ``BallCutter``, taper-ball → ``BallConeCutter(2R, D, α)``
+    (the cone tangent to the ball: opencamlib's angle is the half-angle from the axis, its
+    tangent circle R·cos α at height R·(1 − sin α), as :class:`~flankcam.model.Cutter`'s),
+    taper-flat → ``CylConeCutter(2R, D, α)``; D the diameter at the flutes' top.
+    """
+    d, length = 2.0 * float(cutter.radius), float(cutter.flute_length)
+    if cutter.shape == "flat":
+        return ocl.CylCutter(d, length)
+    if cutter.shape == "ball":
+        return ocl.BallCutter(d, length)
+    top = 2.0 * float(cutter.radius_at(cutter.flute_length))
+    if cutter.shape == "taper-ball":
+        return ocl.BallConeCutter(d, top, cutter.taper)
+    return ocl.CylConeCutter(d, top, cutter.taper)
+
+
+def footprint_radius(cutter):
+    """The largest radius of the cutter's flutes, mm (R for the cylinder and the ball)."""
+    return float(cutter.radius) if not cutter.taper else float(cutter.radius_at(
+        cutter.flute_length))
+
+
 def _drop(ocl, tips, axes, cutter, triangles_at):
     """Drop-cutter height z* per pose; ``triangles_at(k)`` gives pose k's check triangles."""
     e1, e2 = tool_frame(axes) if len(axes) else (axes, axes)
-    tool = ocl.CylCutter(2.0 * cutter.radius, cutter.flute_length)  # takes the diameter
+    tool = ocl_cutter(ocl, cutter)
+    foot = footprint_radius(cutter)
     below = -10.0 * (cutter.flute_length + cutter.radius)
     out = np.full(len(tips), below)
     contact = ["NONE"] * len(tips)
@@ -112,8 +138,8 @@ def _drop(ocl, tips, axes, cutter, triangles_at):
         rot = np.stack([e1[k], e2[k], axes[k]])
         local = (triangles_at(k) - tips[k]) @ rot.T
         # Only triangles that reach the cutter's footprint matter.
-        near = np.min(np.hypot(local[..., 0], local[..., 1]), axis=1) <= cutter.radius + 1e-9
-        near |= _crosses_disc(local, cutter.radius)
+        near = np.min(np.hypot(local[..., 0], local[..., 1]), axis=1) <= foot + 1e-9
+        near |= _crosses_disc(local, foot)
         if not near.any():
             continue
         surf = ocl.STLSurf()

@@ -187,7 +187,7 @@ def relink_lateral(toolpath, patch, clearance):
 
 
 def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol=0.005,
-                  overtravel=None, tip_offset=0.0, stepdown=None, stock=0.0, passes=1,
+                  overtravel=None, tip_offset=None, stepdown=None, stock=0.0, passes=1,
                   feed=1000.0, plunge_feed=None, rpm=10000.0, safe_z=None, clearance=5.0,
                   points=None, confidence=0.95, band_policy="shift", floor_z=None,
                   check_surfaces=None, on_overcut="raise", algorithm="LD_SLSQP", maxeval=300,
@@ -199,7 +199,8 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
     patch : RuledPatch
         Design surface, normal on the tool side.
     cutter : Cutter
-        Cylindrical end mill (radius R, flute length).
+        Any shape of :data:`~flankcam.model.CUTTER_SHAPES` (the flat-end cylinder, a ball end,
+        a tapered side: :mod:`flankcam.toolpath.taper`).
     strategy : {"auto", "developable", "spo", "dpo", "rails", "optimized"}
         "auto" takes the exact offset on a developable patch, else "optimized".
     overcut_tol : float
@@ -208,8 +209,11 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
         Largest distance between the interpolated motion and the planned pose, mm, (0, 1].
     overtravel : float, optional
         Lead-in / lead-out past both ends of the patch, mm (default R).
-    tip_offset : float
-        Tip position along the axis from the lower rail end, mm (negative: below it).
+    tip_offset : float, optional
+        Tip position along the axis from the lower rail end, mm (negative: below it). Default
+        0 for a flat end; for a ball end −R·(1 − sin α): the rule's foot on the ball's tangent
+        circle, so the whole rule lies on the side and the ball runs below the lower rail (the
+        hub). Above that height the rule's foot is left to the ball (undercut).
     stepdown : float, optional
         Axial depth per pass, mm, in (0, flute]; needed when the rule is longer than the flutes.
     link : {"above", "lateral"}
@@ -263,6 +267,8 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
     overcut_tol = _number("overcut_tol", overcut_tol, 0.0, 1.0)
     chord_tol = _number("chord_tol", chord_tol, 0.0, 1.0, lo_open=True)
     overtravel = R if overtravel is None else _number("overtravel", overtravel, 0.0, 1000.0)
+    if tip_offset is None:
+        tip_offset = -float(cutter.side_height) if cutter.ball else 0.0
     tip_offset = _number("tip_offset", tip_offset, -cutter.flute_length, cutter.flute_length)
     stock = _number("stock", stock, 0.0, 100.0)
     passes = _integer("passes", passes, 1)

@@ -28,7 +28,7 @@ import numpy as np
 
 from flankcam.errors import ToolpathError
 from flankcam.model import ToolPath
-from flankcam.toolpath.gouge import load_opencamlib
+from flankcam.toolpath.gouge import load_opencamlib, ocl_cutter
 
 
 def _ocl():
@@ -82,15 +82,23 @@ def steep_fraction(vertices, faces, max_deg=75.0):
     return float(np.mean(n[:, 2] < np.cos(np.radians(max_deg))))
 
 
-def drop_lines(vertices, faces, ball_radius, stepover, sampling, flute_length):
-    """Zig-zag CL points of a ball cutter dropped on the mesh: list of (k, 3) arrays."""
+def drop_lines(vertices, faces, ball_radius, stepover, sampling, flute_length, cutter=None):
+    """Zig-zag CL points of a ball cutter dropped on the mesh: list of (k, 3) arrays.
+
+    ``cutter``: a tapered :class:`~flankcam.model.Cutter` drops as its own opencamlib shape
+    (``BallConeCutter`` / ``CylConeCutter``, :func:`~flankcam.toolpath.gouge.ocl_cutter`), so
+    its flank meets steep parts of the mesh; None (or an untapered one): the ball of
+    ``ball_radius``."""
     ocl = _ocl()
     if len(faces) == 0:
         raise ToolpathError("3-axis fallback: the mesh has no triangles")
     surf = ocl.STLSurf()
     for t in vertices[faces]:
         surf.addTriangle(ocl.Triangle(ocl.Point(*t[0]), ocl.Point(*t[1]), ocl.Point(*t[2])))
-    cutter = ocl.BallCutter(2.0 * ball_radius, flute_length)  # takes the diameter
+    if cutter is not None and cutter.taper > 0:
+        cutter = ocl_cutter(ocl, cutter)
+    else:
+        cutter = ocl.BallCutter(2.0 * ball_radius, flute_length)  # takes the diameter
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
     n_lines = int(np.ceil((hi[1] - lo[1]) / stepover - 1e-9)) + 1
     ys = np.linspace(lo[1], hi[1], n_lines)  # first and last on the edges, ≤ stepover apart
@@ -201,6 +209,17 @@ def ball_deviation(vertices, shape, toolpath, ball_radius, spacing=None, step=No
     from flankcam.toolpath import DeviationMap
 
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    if toolpath.cutter.taper > 0:
+        # a tapered cutter is not a ball: the swept envelope of its profile over the feed moves
+        from flankcam.toolpath.deviation import swept_distance
+
+        spacing = ball_radius / 8.0 if spacing is None else spacing
+        nu = int(np.clip(np.ceil((hi[0] - lo[0]) / spacing) + 1, 2, 400))
+        nv = int(np.clip(np.ceil((hi[1] - lo[1]) / spacing) + 1, 2, 400))
+        uu, vv, pts = sample_grid_mesh(vertices, shape, nu, nv)
+        dev = swept_distance(pts.reshape(-1, 3), toolpath, kinds=("approach", "cut",
+                                                                   "retract"), step=step)
+        return DeviationMap(uu, vv, dev.reshape(nu, nv), pts, "3-axis tapered envelope")
     spacing = ball_radius / 8.0 if spacing is None else spacing
     nu = int(np.clip(np.ceil((hi[0] - lo[0]) / spacing) + 1, 2, 400))
     nv = int(np.clip(np.ceil((hi[1] - lo[1]) / spacing) + 1, 2, 400))
