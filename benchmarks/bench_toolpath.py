@@ -10,7 +10,12 @@ Prints, for analytic patches (no recognition involved):
 6. every case posted to every machine post and read back: the deviation on the great-circle
    model of the blocks (what the report used to say) and on the controller's own motion (what
    it says now), and the pole-crossing twisted wall end to end, unrefined and refined, measured
-   on the machine's motion against the true surface.
+   on the machine's motion against the true surface;
+7. issue 17: the strategy table of a taper-ball (R 3, 5° half-angle) next to the cylinder's
+   (R 3) on the same patches — a cone of revolution drafted by the taper (the exact contact:
+   target ≤ 1 µm + chord), the twisted walls and blades (target optimized ≤ 1/4 of spo).
+
+``--only 7`` runs one section.
 """
 
 from __future__ import annotations
@@ -201,18 +206,84 @@ def machine_motion():
                   f"{links['axial_closest_mm']:.3f} mm, gouge {links['gouge']}")
 
 
+TAPER = Cutter(3.0, 50.0, shape="taper-ball", taper_deg=5.0)
+CYLINDER_3 = Cutter(3.0, 50.0)
+
+
+def tapered():
+    import oracles  # tests/oracles.py: the taper-ball as the points within R of its core cone
+
+    tip = -TAPER.side_height  # the rule's foot on the ball's tangent circle (the default)
+    print(f"\n== 7. issue 17: taper-ball R {TAPER.radius:g} mm, {TAPER.taper_deg:g}° half-angle "
+          f"(tip_offset {tip:.3f} mm) next to the cylinder R {CYLINDER_3.radius:g} mm; "
+          f"overcut_tol {OVERCUT_TOL}, chord_tol {CHORD_TOL} mm; envelope mm on a "
+          f"{SAMPLES[0]}×{SAMPLES[1]} grid")
+    patch, exact = shapes.drafted_cone(draft_deg=TAPER.taper_deg)
+    print(f"{patch.source} (developable, draft = taper), strategy auto:")
+    for cut in (CYLINDER_3, TAPER):
+        tp, rep = plan_toolpath(patch, cut, "auto", chord_tol=CHORD_TOL, samples=SAMPLES)
+        env = rep["envelope"]
+        line = (f"  {cut.shape:11s} stations {rep['stations']:4d}  overcut "
+                f"{env['max_overcut_mm']:.6f}  undercut {env['max_undercut_mm']:.6f}")
+        if cut.taper:
+            th, z = np.meshgrid(np.radians(np.linspace(-50, 50, 201)), np.linspace(0, 25, 26),
+                                indexing="ij")
+            tips, axes = oracles.cut_motion(tp, steps=20)
+            gap = oracles.taper_ball_gap(exact(th.ravel(), z.ravel()), tips, axes,
+                                         cut.radius, cut.taper)
+            cut_axes = tp.axes[[k == "cut" for k in tp.kinds]]
+            tilt = np.degrees(np.arccos(np.clip(cut_axes[:, 2], -1, 1))).max()
+            line += (f"  | oracle |dev| {np.abs(gap).max():.6f} ≤ {0.001 + CHORD_TOL:.4f}: "
+                     f"{'PASS' if np.abs(gap).max() <= 0.001 + CHORD_TOL else 'FAIL'}, "
+                     f"axis tilt ≤ {tilt:.1e}°")
+        print(line)
+    head = (f"{'case':28s} {'strategy':10s} | {'cylinder R3: over':>17s} {'under':>8s} "
+            f"{'max':>8s} | {'taper-ball R3 5°: over':>22s} {'under':>8s} {'max':>8s} "
+            f"{'time s':>6s}")
+    print(head)
+    verdicts = []
+    for patch in cases():
+        rows = {}
+        for name in ("spo", "dpo", "rails", "optimized"):
+            cells = []
+            for cut in (CYLINDER_3, TAPER):
+                t = time.perf_counter()
+                _, rep = plan_toolpath(patch, cut, name, overcut_tol=OVERCUT_TOL,
+                                       chord_tol=CHORD_TOL, on_overcut="report",
+                                       samples=SAMPLES)
+                dt = time.perf_counter() - t
+                e = rep["envelope"]
+                rows[cut.shape, name] = e
+                cells.append(f"{e['max_overcut_mm']:9.5f} {e['max_undercut_mm']:8.5f} "
+                             f"{e['max_abs_mm']:8.5f}")
+            print(f"{patch.source:28s} {name:10s} | {cells[0]:>35s} | {cells[1]:>40s} "
+                  f"{dt:6.2f}")
+        out = []
+        for shape in ("flat", "taper-ball"):
+            ratio = rows[shape, "optimized"]["max_abs_mm"] / rows[shape, "spo"]["max_abs_mm"]
+            over = rows[shape, "optimized"]["max_overcut_mm"]
+            out.append(f"{shape} optimized/spo {ratio:.3f}, overcut {over:.5f}")
+            if shape == "taper-ball":
+                verdicts.append(ratio <= 0.25 and over <= OVERCUT_TOL + 1e-6)
+        print(f"{'':28s} {'; '.join(out)}: {'PASS' if verdicts[-1] else 'FAIL'} "
+              f"(taper: ratio ≤ 0.25, overcut ≤ {OVERCUT_TOL})")
+    print(f"taper-ball, all non-developable cases: {'PASS' if all(verdicts) else 'FAIL'} "
+          f"({sum(verdicts)}/{len(verdicts)})")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--algorithm-stations", type=int, default=6,
                     help="stations for the algorithm comparison (MMA is slow: ~3 s each)")
+    ap.add_argument("--only", type=int, choices=range(1, 8), help="run one section")
     args = ap.parse_args()
     t = time.perf_counter()
-    developable(CHORD_TOL)
-    table()
-    envelope_vs_position()
-    algorithms(args.algorithm_stations)
-    speed()
-    machine_motion()
+    sections = {1: lambda: developable(CHORD_TOL), 2: table, 3: envelope_vs_position,
+                4: lambda: algorithms(args.algorithm_stations), 5: speed, 6: machine_motion,
+                7: tapered}
+    for k, run in sections.items():
+        if args.only in (None, k):
+            run()
     print(f"\ntotal {time.perf_counter() - t:.1f} s")
 
 

@@ -586,13 +586,6 @@ def optimized_lines(patch, u, radius, overcut_tol, band=None, *, algorithm="LD_S
                 c, d, res = run(k, p, [("reference", x_ref)], x_ref, mtol[q], f"{k}+½")
                 gap = float(line_gap((a_m[q], s_m[q], b_m[q]), lines_p[k], lines_d[k],
                                      lines_p[k + 1], lines_d[k + 1], 0.5, c, d))
-                if shaped is not None:
-                    # A cone's deviation is not its axis line's alone (the radius varies along
-                    # the axis, and the envelope of a turning cone strays further from each
-                    # pose's): the swept deviation of the motion from station k to k + 1 on the
-                    # middle rule's sample curves against the optimum's own.
-                    gap = max(gap, _motion_gap(p, shaped, shaped_height, lines_p[k:k + 2],
-                                               lines_d[k:k + 2], c, d))
                 if gap > chord_tol:
                     split[q] = True
                     new_p.append(c)
@@ -644,22 +637,6 @@ def optimized_lines(patch, u, radius, overcut_tol, band=None, *, algorithm="LD_S
     if shaped is not None:  # lines_p are the axis points at the problems' tool height
         tips = lines_p - shaped_height * shaped[2] * lines_d
     return AxisLines(u, lines_p, lines_d, "optimized", meta, tips=tips)
-
-
-def _motion_gap(problem, shaped, height, points, directions, c, d):
-    """max |e_motion − e_opt| on the problem's sample curves at its own rule: e_motion the
-    swept distance of the cutter moving between the two poses (points at tool ``height`` on
-    the axes), e_opt the local deviation of the optimum (c, d); mm."""
-    from flankcam.model import ToolPath
-    from flankcam.toolpath.deviation import swept_distance
-
-    cutter, _tip_offset, up = shaped
-    tips = points - height * up * directions
-    tp = ToolPath(tips, up * directions, ("cut", "cut"), np.zeros(2), cutter)
-    mid = problem.pts.shape[1] // 2
-    e_m = swept_distance(problem.pts[:, mid], tp)
-    e_o, _ = problem.deviation(problem.to_x(c, d), want_grad=False)
-    return float(np.max(np.abs(e_m - e_o)))
 
 
 def _jumps(patch, u, points, directions):
