@@ -88,3 +88,58 @@ def test_cylinder_programs_carry_no_tool_comment():
         assert "TAPER" not in text.upper() and "to the tip" not in text
         if name != "apt-cl":
             assert "flat end mill D6.0000 flute 40.0000 gauge 100.0000 mm" in text
+
+
+def _plan(patch, cut, strategy, **kw):
+    """A path with rapids at the part's top + 5 + R, as plan makes them (inside the sample
+    machine's travel)."""
+    g = np.linspace(0.0, 1.0, 41)
+    top = float(patch.point(g[:, None], g[None, :])[..., 2].max())
+    return plan_toolpath(patch, cut, strategy, safe_z=top + 5.0 + cut.radius, **kw)[0]
+
+
+def _machine_motion(tp, post, patch):
+    """The program for ``post`` read back and moved as the controller moves it."""
+    from flankcam.plan import default_origin
+    from flankcam.post import parse_program
+
+    origin = default_origin(patch)
+    text = post_program(tp, post, origin=origin)
+    return parse_program(text, post, origin=origin, cutter=tp.cutter).motion()
+
+
+def test_drafted_wall_exact_on_the_controllers_motion():
+    """The drafted cone's taper-ball program, read back and moved as LinuxCNC's TCP moves it:
+    within 1 µm + chord + the post's lin_tol of the exact cone, by the core-cone oracle."""
+    import oracles
+
+    patch, exact = shapes.drafted_cone(draft_deg=5.0)
+    cut = Cutter(3.0, 30.0, shape="taper-ball", taper_deg=5.0)
+    chord, lin_tol = 0.002, 0.002
+    tp = _plan(patch, cut, "auto", chord_tol=chord)
+    motion = _machine_motion(tp, "linuxcnc-xyzac-trt", patch)
+    th, z = np.meshgrid(np.radians(np.linspace(-50, 50, 121)), np.linspace(0.0, 25.0, 21),
+                        indexing="ij")
+    tips, axes = oracles.cut_motion(motion, steps=4)
+    gap = oracles.taper_ball_gap(exact(th.ravel(), z.ravel()), tips, axes, 3.0, cut.taper)
+    assert np.abs(gap).max() <= 0.001 + chord + lin_tol
+
+
+def test_twisted_blade_optimized_beats_spo_on_the_controllers_motion():
+    import oracles
+
+    patch = shapes.cubic_blade()
+    from scipy.interpolate import BPoly
+
+    a, b = (BPoly(r.control_points[:, None, :], [0.0, 1.0]) for r in patch.rails)
+    u, v = np.meshgrid(np.linspace(0, 1, 81), np.linspace(0, 1, 21), indexing="ij")
+    pts = (1 - v.ravel())[:, None] * a(u.ravel()) + v.ravel()[:, None] * b(u.ravel())
+    cut = Cutter(3.0, 45.0, shape="taper-ball", taper_deg=5.0)
+    worst = {}
+    for strategy in ("spo", "optimized"):
+        tp = _plan(patch, cut, strategy, overcut_tol=0.005, on_overcut="report")
+        motion = _machine_motion(tp, "linuxcnc-xyzac-trt", patch)
+        tips, axes = oracles.cut_motion(motion, steps=4)
+        gap = oracles.taper_ball_gap(pts, tips, axes, 3.0, cut.taper)
+        worst[strategy] = np.abs(gap).max()
+    assert worst["optimized"] <= worst["spo"] / 4.0, worst
