@@ -9,7 +9,6 @@ import time
 import numpy as np
 
 from flankcam.errors import PostError, ToolpathError, UsageError
-from flankcam.model import Cutter
 from flankcam.plan.machine import (
     SINGULAR_NOTE_DEG,
     bottom_centre,
@@ -70,13 +69,13 @@ def plan_flank(raw, pts, rec, patch, opts, *, params, notes, post_def, timings, 
     L_rule = longest_rule(patch)
     flute_assumed = opts.flute_length is None
     flute = default_flute(patch) if flute_assumed else opts.flute_length
+    cutter = opts.cutter_for(flute, flute_assumed)
+    flute = cutter.flute_length  # a ball end's assumed flute includes the ball's height
     if flute_assumed:
         notes.append(f"no --flute-length: assumed a flute of {flute:.1f} mm, just long enough "
-                     f"for the longest rule ({L_rule:.3f} mm)")
-    try:
-        cutter = Cutter(R, flute, opts.tool_length)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
+                     f"for the longest rule ({L_rule:.3f} mm)"
+                     + (" and the ball below it" if opts.cutter in ("ball", "taper-ball")
+                        else ""))
     lo, hi = face_box(patch)
     extent = float(np.max(hi - lo))
     if R > extent:

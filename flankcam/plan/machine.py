@@ -310,7 +310,10 @@ def tool_stack(cutter, shank_radius, holder_radius, holder_length):
         raise UsageError(f"--holder-length {holder_length:g} mm reaches down over the flute: "
                          f"the gauge length is {G:g} mm and the flute {F:g} mm; a holder at most "
                          f"{G - F:g} mm long, or a longer --tool-length")
-    stack = [("flute", 0.0, F, R)]
+    # a tapered flute measured as the cylinder of its largest radius (at its top): the
+    # clearance it reports errs on the safe side
+    flute_r = max(R, float(np.nanmax(cutter.radius_at(np.array([0.0, F])))))
+    stack = [("flute", 0.0, F, flute_r)]
     if start > F + 1e-9:
         stack.append(("shank", F, start, shank_radius or R))
     stack.append(("holder", start, G, holder_radius or 2.0 * R))

@@ -41,7 +41,7 @@ from flankcam.errors import (
     UsageError,
 )
 from flankcam.filter import screen_and_filter
-from flankcam.model import Cloud, Cutter, Rail, Recognition, RuledPatch, ToolPath
+from flankcam.model import Cloud, Rail, Recognition, RuledPatch, ToolPath
 from flankcam.plan.faces import face_kind, not_ruled_evidence
 from flankcam.plan.flank import (
     DEVIATION_SAMPLES,
@@ -517,13 +517,13 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
     flute_assumed = opts.flute_length is None
     longest = max(longest_rule(p) for p in patches.values())
     flute = max(default_flute(p) for p in patches.values()) if flute_assumed else opts.flute_length
+    cutter = opts.cutter_for(flute, flute_assumed)
+    flute = cutter.flute_length  # a ball end's assumed flute includes the ball's height
     if flute_assumed:
         notes.append(f"no --flute-length: assumed a flute of {flute:.1f} mm, just long enough "
-                     f"for the longest rule of the faces planned ({longest:.3f} mm)")
-    try:
-        cutter = Cutter(R, flute, opts.tool_length)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
+                     f"for the longest rule of the faces planned ({longest:.3f} mm)"
+                     + (" and the ball below it" if opts.cutter in ("ball", "taper-ball")
+                        else ""))
     stack = tool_stack(cutter, opts.shank_radius, opts.holder_radius, opts.holder_length)
     part_pts = raw.points[labelled]
     keep = thin(part_pts, obstacle_cell(R))

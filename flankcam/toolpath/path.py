@@ -187,7 +187,7 @@ def relink_lateral(toolpath, patch, clearance):
 
 
 def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol=0.005,
-                  overtravel=None, tip_offset=0.0, stepdown=None, stock=0.0, passes=1,
+                  overtravel=None, tip_offset=None, stepdown=None, stock=0.0, passes=1,
                   feed=1000.0, plunge_feed=None, rpm=10000.0, safe_z=None, clearance=5.0,
                   points=None, confidence=0.95, band_policy="shift", floor_z=None,
                   check_surfaces=None, on_overcut="raise", algorithm="LD_SLSQP", maxeval=300,
@@ -199,7 +199,8 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
     patch : RuledPatch
         Design surface, normal on the tool side.
     cutter : Cutter
-        Cylindrical end mill (radius R, flute length).
+        Any shape of :data:`~flankcam.model.CUTTER_SHAPES` (the flat-end cylinder, a ball end,
+        a tapered side: :mod:`flankcam.toolpath.taper`).
     strategy : {"auto", "developable", "spo", "dpo", "rails", "optimized"}
         "auto" takes the exact offset on a developable patch, else "optimized".
     overcut_tol : float
@@ -208,8 +209,11 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
         Largest distance between the interpolated motion and the planned pose, mm, (0, 1].
     overtravel : float, optional
         Lead-in / lead-out past both ends of the patch, mm (default R).
-    tip_offset : float
-        Tip position along the axis from the lower rail end, mm (negative: below it).
+    tip_offset : float, optional
+        Tip position along the axis from the lower rail end, mm (negative: below it). Default
+        0 for a flat end; for a ball end −R·(1 − sin α): the rule's foot on the ball's tangent
+        circle, so the whole rule lies on the side and the ball runs below the lower rail (the
+        hub). Above that height the rule's foot is left to the ball (undercut).
     stepdown : float, optional
         Axial depth per pass, mm, in (0, flute]; needed when the rule is longer than the flutes.
     link : {"above", "lateral"}
@@ -263,6 +267,8 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
     overcut_tol = _number("overcut_tol", overcut_tol, 0.0, 1.0)
     chord_tol = _number("chord_tol", chord_tol, 0.0, 1.0, lo_open=True)
     overtravel = R if overtravel is None else _number("overtravel", overtravel, 0.0, 1000.0)
+    if tip_offset is None:
+        tip_offset = -float(cutter.side_height) if cutter.ball else 0.0
     tip_offset = _number("tip_offset", tip_offset, -cutter.flute_length, cutter.flute_length)
     stock = _number("stock", stock, 0.0, 100.0)
     passes = _integer("passes", passes, 1)
@@ -333,7 +339,6 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
 
     # Stations by chord tolerance and the axis lines of the strategy.
     t1 = time.perf_counter()
-    seed_fn = ANALYTIC["dpo" if strategy == "optimized" else strategy]
     # Over-travel continues the strategy's own motion past both ends on the rails' natural
     # continuation (polynomial / B-spline extrapolation), so the end rules are cut by the same
     # kind of pose as the inside ones.
@@ -342,14 +347,29 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
     start = np.linspace(0.0, 1.0, 9)
     if overtravel > 0:
         start = np.concatenate([[u_ends[0]], start, [u_ends[1]]])
-    u = adaptive_stations(patch, lambda q: seed_fn(patch, q, R), chord_tol, max_stations, start)
+    shaped = not cutter.cylinder
+    if shaped:
+        # A ball or tapered cutter: the strategy places the tip too (the radius varies along
+        # the axis), from the same constructions (flankcam.toolpath.taper).
+        from flankcam.toolpath.taper import TAPER_ANALYTIC
+
+        def analytic(name, q):
+            return TAPER_ANALYTIC[name](patch, q, cutter, tip_offset, up)
+    else:
+        def analytic(name, q):
+            return ANALYTIC[name](patch, q, R)
+
+    seed_name = "dpo" if strategy == "optimized" else strategy
+    u = adaptive_stations(patch, lambda q: analytic(seed_name, q), chord_tol, max_stations,
+                          start)
 
     def lines_for(stations, tol_plan):
         if strategy == "optimized":
             return optimized_lines(patch, stations, R, tol_plan, band_fn, algorithm=algorithm,
                                    maxeval=maxeval, chord_tol=chord_tol,
-                                   max_stations=max_stations)
-        return ANALYTIC[strategy](patch, stations, R)
+                                   max_stations=max_stations,
+                                   shaped=(cutter, tip_offset, up) if shaped else None)
+        return analytic(strategy, stations)
 
     lines = lines_for(u, overcut_tol)
     timings["positioning_s"] = time.perf_counter() - t1
@@ -358,17 +378,27 @@ def plan_toolpath(patch, cutter, strategy="auto", *, overcut_tol=0.01, chord_tol
         u = lines.u
         d = lines.directions * up
         low = patch.rule(u)[0 if up > 0 else 1]
-        tips = line_foot(low, lines.points, d) + tip_offset * d
+        if lines.tips is not None:
+            tips = np.asarray(lines.tips, dtype=np.float64)
+        else:
+            tips = line_foot(low, lines.points, d) + tip_offset * d
         ctips, caxes, cu = tips, d, u
         # Radial offset direction per CL point: the mid-rule normal made perpendicular to the axis.
         radial = _perp_unit(patch.normal(np.clip(u, 0.0, 1.0), 0.5), caxes)
+        # Stock is left along the face normal and step-down levels slide the cutter along its
+        # contact generator: for the cylinder (α = 0) the radial direction and the axis.
+        if cutter.taper > 0.0:
+            ca, sa = np.cos(cutter.taper), np.sin(cutter.taper)
+            stock_dir, level_dir = sa * caxes + ca * radial, ca * caxes - sa * radial
+        else:
+            stock_dir, level_dir = radial, caxes
         top = float(np.max(np.concatenate([a_s[:, 2], b_s[:, 2]])))
         sz = top + clearance + cutter.flute_length if safe_z is None else float(safe_z)
         offsets = [stock * (passes - 1 - k) / passes for k in range(passes)]
         segs, pass_meta = [], []
         for off in offsets:
             for lev in levels:
-                pt = ctips + off * radial + lev * caxes
+                pt = ctips + off * stock_dir + lev * level_dir
                 if link == "lateral":
                     segs.append(_lateral_pass_moves(pt, caxes, cu, clearance, radial, feed,
                                                     plunge))
