@@ -79,9 +79,15 @@ def verify(program, post, surface, tool_radius=None, *, flute_length=None, tool_
             flute_length = default_flute(patch)
             notes.append(f"no --flute-length: assumed a flute of {flute_length:.1f} mm, just "
                          f"long enough for the longest rule ({longest_rule(patch):.3f} mm)")
+    shape = {} if header is None else {"shape": header["shape"],
+                                       "taper_deg": header["taper_deg"]}
+    if shape and shape["shape"] != "flat":
+        notes.append(f"cutter {shape['shape']}"
+                     + (f", taper {shape['taper_deg']:g}°" if shape["taper_deg"] else "")
+                     + " from the program header")
     try:
         cutter = Cutter(float(tool_radius), float(flute_length), tool_length,
-                        header["number"] if header else 1)
+                        header["number"] if header else 1, **shape)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     parsed = parse_program(text, post_def, origin=origin, cutter=cutter, source=str(program))
@@ -104,7 +110,8 @@ def verify(program, post, surface, tool_radius=None, *, flute_length=None, tool_
         "within_tolerance": summary["within_tolerance"],
         "deviation": summary,
         "tool": {"radius_mm": cutter.radius, "flute_length_mm": cutter.flute_length,
-                 "gauge_length_mm": cutter.gauge_length, "number": cutter.number},
+                 "gauge_length_mm": cutter.gauge_length, "number": cutter.number,
+                 "shape": cutter.shape, "taper_deg": cutter.taper_deg},
         "path_points": int(len(parsed.toolpath)),
         "notes": notes,
     }

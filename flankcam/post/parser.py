@@ -90,6 +90,9 @@ ORIGIN_COMMENT = re.compile(
     r"program zero G54 = cloud point X(" + _NUM + ") Y(" + _NUM + ") Z(" + _NUM + ")")
 TOOL_COMMENT = re.compile(
     r"tool T(\d+): flat end mill D([0-9.]+) flute ([0-9.]+) gauge ([0-9.]+) mm")
+SHAPED_TOOL_COMMENT = re.compile(
+    r"tool T(\d+): (ball|taper-ball|taper-flat) end mill R([0-9.]+)(?: taper ([0-9.]+) deg)? "
+    r"flute ([0-9.]+) gauge ([0-9.]+) mm")
 POST_COMMENT = re.compile(r"flankcam \d[^\s)]* post ([A-Za-z0-9_.+-]+)")
 #: The header is read from the first this many characters of a program.
 HEADER_CHARS = 4000
@@ -97,17 +100,32 @@ HEADER_CHARS = 4000
 
 def program_header(text):
     """What a flankcam program's header comments say: ``{"post": name, "tool": {"number",
-    "radius", "flute", "gauge"}, "origin": (3,) array}``, each None when the header does not
-    say (a program written by another system)."""
-    head = text[:HEADER_CHARS]
+    "radius", "flute", "gauge", "shape", "taper_deg"}, "origin": (3,) array}``, each None
+    when the header does not say (a program written by another system)."""
+    # the comments of the header joined: a long one is wrapped over several lines
+    pieces = []
+    for line in text[:HEADER_CHARS].splitlines():
+        m = re.search(r"\(([^)]*)\)", line) or re.search(r";(.*)$", line)
+        if m:
+            pieces.append(m.group(1).strip())
+    # (and the raw text after them: CL data's PPRINT / $$ lines carry the same words)
+    head = " ".join(pieces) + "\n" + text[:HEADER_CHARS]
     post = POST_COMMENT.search(head)
     tool = TOOL_COMMENT.search(head)
+    shaped = SHAPED_TOOL_COMMENT.search(head)
     origin = ORIGIN_COMMENT.search(head)
+    said = None
+    if tool is not None:
+        said = {"number": int(tool.group(1)), "radius": float(tool.group(2)) / 2.0,
+                "flute": float(tool.group(3)), "gauge": float(tool.group(4)),
+                "shape": "flat", "taper_deg": 0.0}
+    elif shaped is not None:
+        said = {"number": int(shaped.group(1)), "radius": float(shaped.group(3)),
+                "flute": float(shaped.group(5)), "gauge": float(shaped.group(6)),
+                "shape": shaped.group(2), "taper_deg": float(shaped.group(4) or 0.0)}
     return {
         "post": post.group(1) if post else None,
-        "tool": None if tool is None else {
-            "number": int(tool.group(1)), "radius": float(tool.group(2)) / 2.0,
-            "flute": float(tool.group(3)), "gauge": float(tool.group(4))},
+        "tool": said,
         "origin": None if origin is None else np.array([float(g) for g in origin.groups()]),
     }
 
