@@ -2,13 +2,15 @@
 recognised (:mod:`flankcam.recognize`). See :mod:`.regions` for the method."""
 
 from flankcam.segment.regions import (
+    face_sample,
     pca_normals,
     point_areas,
     point_spacing,
     principal_curvatures,
     segment_cloud,
+    spatial_order,
     thin,
 )
 
-__all__ = ["pca_normals", "point_areas", "point_spacing", "principal_curvatures",
-           "segment_cloud", "thin"]
+__all__ = ["face_sample", "pca_normals", "point_areas", "point_spacing", "principal_curvatures",
+           "segment_cloud", "spatial_order", "thin"]

@@ -87,12 +87,15 @@ def _orientation_flips(points, normals, label, viewpoint):
 CURVATURE_NOISE = 0.02 * 0.5 / 2.0**3
 
 
-def curvature_scale(points, normals, tree, spacing, sample=4000, seed=0, signed=True):
+def curvature_scale(points, normals, tree, spacing, sample=4000, seed=0, signed=True,
+                    rank=None):
     """(ρ, σ, working spacing): the noise σ, mm (median RMS of quadric fits at 4 spacings on
     a sample of points), the curvature radius ρ = max(4 s, (σ s / CURVATURE_NOISE)^⅓) and the
-    spacing the curvatures are computed at (ρ / 4)."""
+    spacing the curvatures are computed at (ρ / 4). ``rank``: where the points of the
+    caller's input order are in ``points`` (the sample is drawn in that order)."""
     rng = np.random.default_rng(seed)
     at = rng.choice(len(points), min(sample, len(points)), replace=False)
+    at = at if rank is None else rank[at]
     _, _, rms = principal_curvatures(points, normals, tree, CURVATURE_RADIUS * spacing, at=at,
                                      signed=signed)
     rms = rms[np.isfinite(rms)]
@@ -101,11 +104,46 @@ def curvature_scale(points, normals, tree, spacing, sample=4000, seed=0, signed=
     return radius, sigma, radius / CURVATURE_RADIUS
 
 
+def _cell_keys(points, cell):
+    """One int64 per cube of side ``cell`` (None when the grid is too large to address)."""
+    keys = np.floor((points - points.min(axis=0)) / cell).astype(np.int64)
+    dims = keys.max(axis=0) + 1
+    if float(dims[0]) * float(dims[1]) * float(dims[2]) >= 2.0**62:
+        return None
+    return (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
+
+
 def thin(points, cell):
     """Indices of one point per cube of side ``cell`` (the first of each, in input order)."""
-    keys = np.floor((points - points.min(axis=0)) / cell).astype(np.int64)
-    _, first = np.unique(keys, axis=0, return_index=True)
+    flat = _cell_keys(points, cell)
+    if flat is None:  # a grid too fine for one int64 key: the rows themselves
+        keys = np.floor((points - points.min(axis=0)) / cell).astype(np.int64)
+        _, first = np.unique(keys, axis=0, return_index=True)
+    else:  # one 1-D key: 3.5 s -> 0.2 s on 1M points against np.unique(axis=0)
+        _, first = np.unique(flat, return_index=True)
     return np.sort(first)
+
+
+def _spread_bits(v):
+    """The low 21 bits of v (uint64) spread to every third bit (Morton order)."""
+    v = v & np.uint64(0x1FFFFF)
+    for shift, mask in ((32, 0x1F00000000FFFF), (16, 0x1F0000FF0000FF), (8, 0x100F00F00F00F00F),
+                        (4, 0x10C30C30C30C30C3), (2, 0x1249249249249249)):
+        v = (v | (v << np.uint64(shift))) & np.uint64(mask)
+    return v
+
+
+def spatial_order(points, bits=16):
+    """A permutation that puts the points in Morton (Z-curve) order over their bounding box:
+    neighbours in space are mostly neighbours in memory. Nearest-neighbour queries of a
+    shuffled 1M-point scan run about 6× faster in this order (12.2 s -> 1.8 s for k = 13
+    on this 2-core machine, measured), and so does every kernel over the neighbour graph."""
+    lo = points.min(axis=0)
+    extent = float(np.max(points.max(axis=0) - lo)) or 1.0
+    q = ((points - lo) * ((2**bits - 1) / extent)).astype(np.uint64)
+    key = (_spread_bits(q[:, 0]) << np.uint64(2)) | (_spread_bits(q[:, 1]) << np.uint64(1)) \
+        | _spread_bits(q[:, 2])
+    return np.argsort(key, kind="stable")
 
 
 def _tangent_frames(normals):
@@ -115,8 +153,8 @@ def _tangent_frames(normals):
     return e1, np.cross(normals, e1)
 
 
-def principal_curvatures(points, normals, tree, radius, max_neighbours=64, chunk=20000,
-                         at=None, signed=True):
+def principal_curvatures(points, normals, tree, radius, max_neighbours=64, at=None,
+                         signed=True):
     """(k₁, k₂, rms) per point (of ``at``, indices; default every point): the principal
     curvatures (1/mm, k₁ ≥ k₂, positive where the surface bends away from its normal) and the
     RMS residual (mm) of the local quadric fit (see the module docstring). ``signed``: the
@@ -126,41 +164,91 @@ def principal_curvatures(points, normals, tree, radius, max_neighbours=64, chunk
     at = np.arange(len(points)) if at is None else np.asarray(at)
     all_points, all_normals = points, normals
     centres, normals = points[at], normals[at]
-    n = len(at)
     dist, idx = tree.query(centres, k=max_neighbours, distance_upper_bound=radius, workers=-1)
-    points = centres
     e1, e2 = _tangent_frames(normals)
+    return _quadric_kernel(all_points, all_normals, centres, normals, e1, e2, idx, dist,
+                           math.cos(math.radians(FIT_ANGLE_DEG)), signed)
+
+
+@njit(cache=True)
+def _quadric_kernel(all_points, all_normals, centres, normals, e1, e2, idx, dist, cos_fit,
+                    signed):
+    # compiled, one point at a time: 5.4 s -> 0.4 s on 129k points x 64 neighbours (the
+    # numpy version built (chunk, 64, 6) design arrays and batched 6 x 6 solves)
+    n, kmax = idx.shape
     k1, k2, rms = np.zeros(n), np.zeros(n), np.full(n, np.inf)
-    cos_fit = math.cos(math.radians(FIT_ANGLE_DEG))
-    for s in range(0, n, chunk):
-        sl = slice(s, min(n, s + chunk))
-        ok = np.isfinite(dist[sl])
-        j = np.where(ok, idx[sl], 0)
-        q = all_points[j] - points[sl][:, None, :]
-        cos = np.einsum("pkj,pj->pk", all_normals[j], normals[sl])
-        h = np.einsum("pkj,pj->pk", q, normals[sl])
-        if signed:
-            ok &= cos > cos_fit
-        else:  # estimated normals have no sign yet (the growth gives each face one)
-            ok &= (np.abs(cos) > cos_fit) & (np.abs(h) <= 0.5 * np.linalg.norm(q, axis=2))
-        x = np.einsum("pkj,pj->pk", q, e1[sl])
-        y = np.einsum("pkj,pj->pk", q, e2[sl])
-        h = h * ok
-        a = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], -1) * ok[..., None]
-        ata = np.einsum("pki,pkj->pij", a, a) + 1e-12 * np.eye(6)
-        coef = np.linalg.solve(ata, np.einsum("pki,pk->pi", a, h)[..., None])[..., 0]
-        r = h - np.einsum("pki,pi->pk", a, coef)
-        m = ok.sum(axis=1)
-        good = m >= 10
-        rms[sl] = np.where(good, np.sqrt((r * r).sum(axis=1) / np.maximum(m - 6, 1)), np.inf)
-        hess = np.empty((len(coef), 2, 2))
-        hess[:, 0, 0], hess[:, 0, 1] = 2 * coef[:, 0], coef[:, 1]
-        hess[:, 1, 0], hess[:, 1, 1] = coef[:, 1], 2 * coef[:, 2]
-        w = np.linalg.eigvalsh(hess)
-        # h grows along the normal: a surface curving toward the normal has h'' > 0; the
-        # curvature is positive where it bends away from the normal (a convex part seen from
-        # its outside), the usual sign for outward normals
-        k1[sl], k2[sl] = -w[:, 0], -w[:, 1]
+    ata = np.empty((6, 6))
+    atb = np.empty(6)
+    row = np.empty(6)
+    coef = np.empty(6)
+    xs, ys, hs = np.empty(kmax), np.empty(kmax), np.empty(kmax)
+    for p in range(n):
+        ata[:] = 0.0
+        atb[:] = 0.0
+        m = 0
+        for jj in range(kmax):
+            if not np.isfinite(dist[p, jj]):
+                break
+            q = idx[p, jj]
+            dx = all_points[q, 0] - centres[p, 0]
+            dy = all_points[q, 1] - centres[p, 1]
+            dz = all_points[q, 2] - centres[p, 2]
+            c = (all_normals[q, 0] * normals[p, 0] + all_normals[q, 1] * normals[p, 1]
+                 + all_normals[q, 2] * normals[p, 2])
+            h = dx * normals[p, 0] + dy * normals[p, 1] + dz * normals[p, 2]
+            if signed:
+                if not c > cos_fit:
+                    continue
+            elif not (abs(c) > cos_fit and abs(h) <= 0.5 * math.sqrt(dx * dx + dy * dy + dz * dz)):
+                continue
+            x = dx * e1[p, 0] + dy * e1[p, 1] + dz * e1[p, 2]
+            y = dx * e2[p, 0] + dy * e2[p, 1] + dz * e2[p, 2]
+            row[0], row[1], row[2], row[3], row[4], row[5] = x * x, x * y, y * y, x, y, 1.0
+            for i in range(6):
+                atb[i] += row[i] * h
+                for j in range(i, 6):
+                    ata[i, j] += row[i] * row[j]
+            xs[m], ys[m], hs[m] = x, y, h
+            m += 1
+        for i in range(6):
+            ata[i, i] += 1e-12
+            for j in range(i):
+                ata[i, j] = ata[j, i]
+        # Gaussian elimination with partial pivoting (ata is symmetric positive definite)
+        for col in range(6):
+            piv = col
+            for r in range(col + 1, 6):
+                if abs(ata[r, col]) > abs(ata[piv, col]):
+                    piv = r
+            if piv != col:
+                for j in range(6):
+                    ata[col, j], ata[piv, j] = ata[piv, j], ata[col, j]
+                atb[col], atb[piv] = atb[piv], atb[col]
+            for r in range(col + 1, 6):
+                f = ata[r, col] / ata[col, col]
+                for j in range(col, 6):
+                    ata[r, j] -= f * ata[col, j]
+                atb[r] -= f * atb[col]
+        for i in range(5, -1, -1):
+            acc = atb[i]
+            for j in range(i + 1, 6):
+                acc -= ata[i, j] * coef[j]
+            coef[i] = acc / ata[i, i]
+        if m >= 10:
+            rss = 0.0
+            for i in range(m):
+                x, y = xs[i], ys[i]
+                r = hs[i] - (coef[0] * x * x + coef[1] * x * y + coef[2] * y * y
+                             + coef[3] * x + coef[4] * y + coef[5])
+                rss += r * r
+            rms[p] = math.sqrt(rss / (m - 6))
+        # eigenvalues of the Hessian [[2a, b], [b, 2c]] of h; h grows along the normal: a
+        # surface curving toward the normal has h'' > 0, and the curvature is positive where
+        # it bends away from the normal (a convex part seen from its outside), the usual sign
+        # for outward normals
+        mean = coef[0] + coef[2]
+        half = math.sqrt((coef[0] - coef[2]) ** 2 + coef[1] * coef[1])
+        k1[p], k2[p] = -(mean - half), -(mean + half)
     return k1, k2, rms
 
 
@@ -216,10 +304,11 @@ def _grow_kernel(curv, normals, order, idx, near, cos_grow, a_tol, r_tol, signed
     return label
 
 
-def _grow(curv, normals, rms, idx, near, signed):
+def _grow(curv, normals, rms, idx, near, signed, rank=None):
     """Region labels; ``signed``: the normals are oriented (the scan's) and a neighbour must
-    agree in sign; else ``curv`` and ``normals`` are oriented per region in place."""
-    order = np.argsort(rms, kind="stable")
+    agree in sign; else ``curv`` and ``normals`` are oriented per region in place. Seeds in
+    order of ``rms``, ties (points sharing a thinned point's fit) by ``rank``."""
+    order = np.argsort(rms, kind="stable") if rank is None else np.lexsort((rank, rms))
     order = order[np.isfinite(rms[order])]
     return _grow_kernel(curv, normals, order.astype(np.int64),
                         np.ascontiguousarray(idx, dtype=np.int64), np.ascontiguousarray(near),
@@ -240,6 +329,76 @@ def _boundary_value(points, curv, inside, other, radius):
     return coef[0]
 
 
+@njit(cache=True)
+def _neighbour_masks(points, normals, idx, dist, max_dist):
+    # one pass instead of (n, k, 3) offset arrays (300 MB and ~2 s at 1M points, measured)
+    n, k = idx.shape
+    near = np.zeros((n, k), np.bool_)
+    for p in range(n):
+        for jj in range(k):
+            d = dist[p, jj]
+            if d > max_dist:
+                continue
+            q = idx[p, jj]
+            along = abs((points[q, 0] - points[p, 0]) * normals[p, 0]
+                        + (points[q, 1] - points[p, 1]) * normals[p, 1]
+                        + (points[q, 2] - points[p, 2]) * normals[p, 2])
+            near[p, jj] = along <= 0.5 * d
+    return near
+
+
+@njit(cache=True)
+def _angle_mask(normals, idx, near, cos_min, signed):
+    n, k = idx.shape
+    ok = np.zeros((n, k), np.bool_)
+    for p in range(n):
+        for jj in range(k):
+            if not near[p, jj]:
+                continue
+            q = idx[p, jj]
+            c = (normals[p, 0] * normals[q, 0] + normals[p, 1] * normals[q, 1]
+                 + normals[p, 2] * normals[q, 2])
+            ok[p, jj] = (c if signed else abs(c)) > cos_min
+    return ok
+
+
+@njit(cache=True)
+def _boundary_edges(label, idx, mask):
+    # the neighbour pairs (p, q) of two different faces: a few % of the 12 n pairs
+    n, k = idx.shape
+    count = 0
+    for p in range(n):
+        if label[p] < 0:
+            continue
+        for jj in range(k):
+            q = idx[p, jj]
+            if mask[p, jj] and label[q] >= 0 and label[q] != label[p]:
+                count += 1
+    src = np.empty(count, np.int64)
+    dst = np.empty(count, np.int64)
+    i = 0
+    for p in range(n):
+        if label[p] < 0:
+            continue
+        for jj in range(k):
+            q = idx[p, jj]
+            if mask[p, jj] and label[q] >= 0 and label[q] != label[p]:
+                src[i] = p
+                dst[i] = q
+                i += 1
+    return src, dst
+
+
+def _members(label):
+    """{region: its point indices} for every region, from one sort."""
+    order = np.argsort(label, kind="stable")
+    sorted_labels = label[order]
+    starts = np.flatnonzero(np.r_[True, sorted_labels[1:] != sorted_labels[:-1]])
+    ends = np.r_[starts[1:], len(order)]
+    return {int(sorted_labels[s]): order[s:e] for s, e in zip(starts, ends, strict=True)
+            if sorted_labels[s] >= 0}
+
+
 def _merge(points, normals, label, curv, idx, angle_ok, min_points, radius):
     """Large touching regions joined when their curvatures agree at the boundary (module
     docstring, step 3). A region whose normals face the other way along the boundary (an
@@ -247,11 +406,9 @@ def _merge(points, normals, label, curv, idx, angle_ok, min_points, radius):
     comparison; ``normals`` and ``curv`` are turned in place."""
     sizes = np.bincount(label[label >= 0])
     big = sizes >= min_points
-    src = np.repeat(np.arange(len(label)), idx.shape[1])
-    dst = idx.ravel()
+    src, dst = _boundary_edges(label, idx, angle_ok)
     la, lb = label[src], label[dst]
-    e = angle_ok.ravel() & (la >= 0) & (lb >= 0) & (la != lb)
-    e &= big[np.maximum(la, 0)] & big[np.maximum(lb, 0)]
+    e = big[la] & big[lb]
     cos = np.einsum("ij,ij->i", normals[src[e]], normals[dst[e]])
     lo, hi = np.minimum(la[e], lb[e]), np.maximum(la[e], lb[e])
     pairs = np.unique(np.stack([lo, hi], axis=1), axis=0)
@@ -264,7 +421,7 @@ def _merge(points, normals, label, curv, idx, angle_ok, min_points, radius):
             i = parent[i]
         return i
 
-    members = {int(r): np.flatnonzero(label == r) for r in np.unique(pairs)}
+    members = _members(label)
     a_tol, r_tol = MERGE_TOL
     for a, b in pairs:
         ra, rb = root(a), root(b)
@@ -281,8 +438,7 @@ def _merge(points, normals, label, curv, idx, angle_ok, min_points, radius):
         if np.all(np.abs(va - vb) <= a_tol + r_tol * np.abs(0.5 * (va + vb))):
             if not same:  # b's group turned to face as a does
                 for r in group[rb]:
-                    m = members.get(r)
-                    m = np.flatnonzero(label == r) if m is None else m
+                    m = members[r]
                     normals[m] = -normals[m]
                     curv[m] = -curv[m][:, ::-1]
             parent[rb] = ra
@@ -293,21 +449,49 @@ def _merge(points, normals, label, curv, idx, angle_ok, min_points, radius):
     return out
 
 
-def _absorb(label, idx, angle_ok):
+@njit(cache=True)
+def _absorb_kernel(label, idx, angle_ok):
+    # ring by ring: every free point takes the label most of its compatible neighbours carry
+    # (the smallest on a tie), all of a ring at once; compiled (13 s -> 0.1 s at 1M points)
+    n, k = idx.shape
     label = label.copy()
-    while True:
-        free = np.flatnonzero(label < 0)
-        if not len(free):
+    best = np.empty(n, np.int64)
+    free = np.flatnonzero(label < 0)
+    while len(free):
+        changed = 0
+        for i in range(len(free)):
+            p = free[i]
+            best[i] = -1
+            top = 0
+            for jj in range(k):
+                v = label[idx[p, jj]]
+                if not angle_ok[p, jj] or v < 0:
+                    continue
+                c = 0
+                for kk in range(k):
+                    if angle_ok[p, kk] and label[idx[p, kk]] == v:
+                        c += 1
+                if c > top or (c == top and v < best[i]):
+                    top = c
+                    best[i] = v
+            if best[i] >= 0:
+                changed += 1
+        if changed == 0:
             break
-        near = np.where(angle_ok[free], label[idx[free]], -1)
-        best = np.full(len(free), -1)
-        for i in np.flatnonzero(np.any(near >= 0, axis=1)):
-            values, counts = np.unique(near[i][near[i] >= 0], return_counts=True)
-            best[i] = values[np.argmax(counts)]
-        if not np.any(best >= 0):
-            break
-        label[free] = best
+        rest = np.empty(len(free) - changed, np.int64)
+        r = 0
+        for i in range(len(free)):
+            if best[i] >= 0:
+                label[free[i]] = best[i]
+            else:
+                rest[r] = free[i]
+                r += 1
+        free = rest
     return label
+
+
+def _absorb(label, idx, angle_ok):
+    return _absorb_kernel(label, idx, angle_ok)
 
 
 def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
@@ -331,21 +515,33 @@ def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
     """
     if not isinstance(cloud, Cloud):
         cloud = Cloud(cloud)
-    points = cloud.points
-    n = len(points)
+    n = len(cloud.points)
     if n < 100:
         raise InputError(f"{cloud.source or '<cloud>'}: {n} points; segmenting a part needs at "
                          "least 100")
-    tree = cKDTree(points)
-    spacing = float(spacing) if spacing else point_spacing(points, tree)
-    normals = cloud.normals if cloud.normals is not None else pca_normals(points, tree)
-    signed = cloud.normals is not None
-    radius, sigma, work = curvature_scale(points, normals, tree, spacing, signed=signed)
+    # every step runs on the points in Morton order (the queries and the kernels over the
+    # neighbour graph touch memory in order); random choices and ties are made in input
+    # order, so the result is the one of the input order, mapped back at the end
+    order = spatial_order(cloud.points)
+    rank = np.empty(n, np.int64)
+    rank[order] = np.arange(n)
+    points = np.ascontiguousarray(cloud.points[order])
+    scan_normals = None if cloud.normals is None else np.ascontiguousarray(cloud.normals[order])
+    tree = cKDTree(points, balanced_tree=False, compact_nodes=False)  # 6× faster to build
+    dist, idx = tree.query(points, k=NEIGHBOURS + 1, workers=-1)
+    # the point areas (π d₈² / 8) come from the same query as the neighbour graph
+    area = np.pi * dist[:, 8] ** 2 / 8
+    dist, idx = np.ascontiguousarray(dist[:, 1:]), np.ascontiguousarray(idx[:, 1:])
+    spacing = float(spacing) if spacing else float(np.sqrt(np.median(area)))
+    normals = scan_normals if scan_normals is not None else pca_normals(points, tree)
+    signed = scan_normals is not None
+    radius, sigma, work = curvature_scale(points, normals, tree, spacing, signed=signed,
+                                          rank=rank)
     if work > 1.25 * spacing:
         # a fine scan: the curvatures on one point per cube of `work`, each point taking its
         # nearest one's (the fit needs the radius, not every point within it)
-        keep = thin(points, work)
-        sub = cKDTree(points[keep])
+        keep = np.sort(rank[thin(cloud.points, work)])
+        sub = cKDTree(points[keep], balanced_tree=False, compact_nodes=False)
         k1, k2, rms = principal_curvatures(points[keep], normals[keep], sub, radius,
                                            signed=signed)
         _, near = sub.query(points, workers=-1)
@@ -354,27 +550,25 @@ def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
         k1, k2, rms = principal_curvatures(points, normals, tree, radius, signed=signed)
     curv = np.ascontiguousarray(np.stack([k1, k2], axis=1))
     normals = np.array(normals, dtype=np.float64)  # oriented per face by the growth
-    dist, idx = tree.query(points, k=NEIGHBOURS + 1, workers=-1)
-    dist, idx = dist[:, 1:], idx[:, 1:]
     # neighbours farther than 3 spacings are not neighbours (an outlier joins no face), nor
     # a point off the tangent plane (the other side of a thin blade, across its thickness)
-    offset = points[idx] - points[:, None, :]
-    along = np.abs(np.einsum("pkj,pj->pk", offset, normals))
-    near = (dist <= 3.0 * spacing) & (along <= 0.5 * dist)
+    near = _neighbour_masks(points, normals, idx, dist, 3.0 * spacing)
+    within = dist <= 3.0 * spacing
+    del dist
     min_points = int(min_face_points or max(30, n // 2000))
-    label = _grow(curv, normals, rms, idx, near, signed)
+    label = _grow(curv, normals, rms, idx, near, signed, rank)
     if not signed:
         flip = _orientation_flips(points, normals, label, viewpoint)
         normals[flip] = -normals[flip]
         curv[flip] = -curv[flip][:, ::-1]
-    cos_nb = np.einsum("pkj,pj->pk", normals[idx], normals)
-    angle_ok = near & ((cos_nb if signed else np.abs(cos_nb))
-                       > math.cos(math.radians(GROW_ANGLE_DEG)))
+    cos_grow = math.cos(math.radians(GROW_ANGLE_DEG))
+    angle_ok = _angle_mask(normals, idx, near, cos_grow, signed)
     label = _merge(points, normals, label, curv, idx, angle_ok, min_points, radius)
     label = _absorb(label, idx, angle_ok)
     if not signed:
         # the absorbed points take their face's side: the sign that agrees with most of
         # their neighbours on it, then each face as a whole toward the viewpoint
+        cos_nb = np.einsum("pkj,pj->pk", normals[idx], normals)
         same = (label[idx] == label[:, None]) & near & (label[:, None] >= 0)
         vote = np.sum(np.where(same, cos_nb, 0.0), axis=1)
         turn = vote < 0
@@ -383,17 +577,37 @@ def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
         normals[flip] = -normals[flip]
     # faces numbered by size, largest first
     ids, counts = np.unique(label[label >= 0], return_counts=True)
-    order = ids[np.argsort(-counts, kind="stable")]
+    by_size = ids[np.argsort(-counts, kind="stable")]
     renumber = np.full(label.max() + 2 if len(ids) else 1, -1)
-    renumber[order] = np.arange(len(order))
+    renumber[by_size] = np.arange(len(by_size))
     label = np.where(label >= 0, renumber[np.maximum(label, 0)], -1)
-    area = point_areas(points, tree)
-    return Segmentation(label, normals, area, spacing,
-                        _adjacency(points, label, normals, idx, spacing, signed),
+    adjacency = _adjacency(points, label, normals, idx, within, spacing, signed)
+    return Segmentation(label[rank], normals[rank], area[rank], spacing, adjacency,
                         {"curvature_radius_mm": radius, "noise_sigma_mm": sigma,
                          "curvature_spacing_mm": max(work, spacing), "neighbours": NEIGHBOURS,
                          "min_face_points": min_points,
                          "curvatures_mean": [np.mean(k1), np.mean(k2)]})
+
+
+def face_sample(cloud, seg, max_points=5000, seed=0):
+    """(Cloud, Segmentation) of at most ``max_points`` random points of each face (the
+    points of no face left out), each face's area kept (its points' areas scaled up), the
+    adjacency unchanged: what recognising every face of a fine scan needs, since the
+    recognizer's cost grows with the points and its verdicts do not need them all (its
+    tests take 2500–5000-point samples)."""
+    rng = np.random.default_rng(seed)
+    keep, scale = [], np.ones(len(seg.labels))
+    for face in range(seg.faces):
+        members = np.flatnonzero(seg.labels == face)
+        if len(members) > max_points:
+            chosen = np.sort(rng.choice(members, max_points, replace=False))
+            scale[chosen] = len(members) / max_points
+            members = chosen
+        keep.append(members)
+    keep = np.sort(np.concatenate(keep)) if keep else np.zeros(0, np.int64)
+    sub = Segmentation(seg.labels[keep], seg.normals[keep], seg.point_area[keep] * scale[keep],
+                       seg.spacing, seg.adjacency, dict(seg.meta, sample_of=len(seg.labels)))
+    return cloud.subset(keep), sub
 
 
 def point_areas(points, tree, k=8):
@@ -421,18 +635,14 @@ def boundary_length(midpoints, spacing):
     return float(minimum_spanning_tree(pairs.tocsr()).sum())
 
 
-def _adjacency(points, label, normals, idx, spacing, signed=True):
+def _adjacency(points, label, normals, idx, within, spacing, signed=True):
     """(a, b, boundary length mm, "sharp" | "smooth") of the faces that touch (neighbours
-    within three spacings): the length of the curve the midpoints of their neighbour pairs
-    trace (:func:`boundary_length`); sharp when the normals across differ by more than 30°
-    (median; without the scan's normals, the angle between the lines the normals lie on)."""
-    src = np.repeat(np.arange(len(label)), idx.shape[1])
-    dst = idx.ravel()
-    la, lb = label[src], label[dst]
-    near = np.linalg.norm(points[src] - points[dst], axis=1) <= 3.0 * spacing
-    e = near & (la >= 0) & (lb >= 0) & (la != lb)
-    a_of, b_of = np.minimum(la[e], lb[e]), np.maximum(la[e], lb[e])
-    ps, pd = src[e], dst[e]
+    ``within`` three spacings): the length of the curve the midpoints of their neighbour
+    pairs trace (:func:`boundary_length`); sharp when the normals across differ by more than
+    30° (median; without the scan's normals, the angle between the lines the normals lie
+    on)."""
+    ps, pd = _boundary_edges(label, idx, within)
+    a_of, b_of = np.minimum(label[ps], label[pd]), np.maximum(label[ps], label[pd])
     out = []
     for a, b in np.unique(np.stack([a_of, b_of], axis=1), axis=0):
         m = (a_of == a) & (b_of == b)
