@@ -23,6 +23,7 @@
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -98,10 +99,11 @@ def run_case(path, out, classify):
     data = np.load(path)
     cloud = Cloud(data["points"], data["normals"])
     segment_cloud(Cloud(cloud.points[:2000], cloud.normals[:2000]))  # compiled kernels loaded
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     seg = segment_cloud(cloud)
     t_seg = time.perf_counter() - t
-    result = {"segment_s": t_seg, "faces": seg.faces, "meta": seg.meta}
+    result = {"segment_s": t_seg, "segment_cpu_s": time.process_time() - cpu,
+              "faces": seg.faces, "meta": seg.meta}
     from scipy.spatial import cKDTree
 
     from flankcam.segment import pca_normals, spatial_order
@@ -111,10 +113,11 @@ def run_case(path, out, classify):
     pca_normals(pts, cKDTree(pts, balanced_tree=False, compact_nodes=False))
     result["normals_s"] = time.perf_counter() - t
     if classify:
-        t = time.perf_counter()
+        t, cpu = time.perf_counter(), time.process_time()
         sub_cloud, sub_seg = face_sample(cloud, seg)
         records, _ = describe_faces(sub_cloud, sub_seg)
         result["classify_s"] = time.perf_counter() - t
+        result["classify_cpu_s"] = time.process_time() - cpu
         kinds = {}
         for r in records:
             kinds[r["kind"]] = kinds.get(r["kind"], 0) + 1
@@ -130,6 +133,7 @@ def whole_parts(points, classify, compare, folder):
         part, path = make_whole_part(name, points, folder)
         made[name] = (part, path, None)
         out = Path(folder) / f"{name}.json"
+        load = os.getloadavg()[0]
         cmd = [sys.executable, __file__, "--case", str(path), "--out", str(out)]
         if not classify:
             cmd.append("--no-classify")
@@ -139,12 +143,13 @@ def whole_parts(points, classify, compare, folder):
         rows = face_ious(labels, part.labels, part.faces)
         line = (f"{name} at {part.spacing:.3f} mm: {len(part.points)} points, "
                 f"{len(part.faces)} true faces, {res['faces']} segments; "
-                f"segment_cloud {res['segment_s']:.1f} s")
+                f"segment_cloud {res['segment_s']:.1f} s (CPU {res['segment_cpu_s']:.1f} s)")
         if classify:
             line += (f", classify {res['classify_s']:.1f} s "
+                     f"(CPU {res['classify_cpu_s']:.1f} s) "
                      f"(describe_faces, ≤ 5000 points a face), "
                      f"total {res['segment_s'] + res['classify_s']:.1f} s")
-        print(line + f"; peak memory {res['peak_rss_mb']:.0f} MB")
+        print(line + f"; peak memory {res['peak_rss_mb']:.0f} MB; load average {load:.1f}")
         if classify:
             print("  kinds: " + ", ".join(f"{k} {v}" for k, v in sorted(res["kinds"].items())))
         print_ious(rows)
@@ -202,7 +207,9 @@ def main(argv=None):
     if args.case:
         run_case(args.case, args.out, not args.no_classify)
         return 0
-    print(f"load average {' '.join(f'{x:.2f}' for x in __import__('os').getloadavg())}")
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())} on "
+          f"{os.cpu_count()} cores (wall times grow with it; CPU times, summed over threads, "
+          "less so)")
     if not args.no_parts:
         test_parts()
     if args.points:

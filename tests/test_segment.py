@@ -22,18 +22,15 @@ from flankcam.segment import segment_cloud  # noqa: E402
 #: Faces of the test parts that the segmentation does not yet cut to the issue's target
 #: (IoU ≥ 0.95 for faces above 1 % of the part's area), with the IoU measured now.
 SHORT = {
-    ("pocket", "corner +x+y"): "tangent cone corner beside a plane: 0.86",
-    ("pocket", "corner -x+y"): "tangent cone corner beside a plane: 0.85",
-    ("pocket", "corner -x-y"): "tangent cone corner beside a plane: 0.91",
-    ("pocket", "corner +x-y"): "tangent cone corner beside a plane: 0.88",
+    ("pocket", "corner +x+y"): "tangent cone corner beside a plane: 0.89",
+    ("pocket", "corner -x+y"): "tangent cone corner beside a plane: 0.90",
+    ("pocket", "corner -x-y"): "tangent cone corner beside a plane: 0.948",
+    ("pocket", "corner +x-y"): "tangent cone corner beside a plane: 0.90",
     ("pocket", "fillet end wall +x"): "r 3 fillet at σ 0.02: 0.87",
     ("pocket", "fillet long wall +y"): "r 3 fillet at σ 0.02: 0.87",
     ("pocket", "fillet end wall -x"): "r 3 fillet at σ 0.02: 0.90",
     ("pocket", "fillet long wall -y"): "r 3 fillet at σ 0.02: 0.88",
-    ("impeller_sector", "blade 1 trailing edge"): "a 1.5 mm strip, 5 points across: 0.35",
-    ("impeller_sector", "blade 2 trailing edge"): "a 1.5 mm strip, 5 points across: 0.82",
-    ("impeller_sector", "blade 3 trailing edge"): "a 1.5 mm strip, 5 points across: 0.43",
-    ("freeform_part", "bump"): "its curvature changes fast near the base: split in rings, 0.79",
+    ("freeform_part", "bump"): "its curvature changes fast near the base, split in rings: 0.85",
 }
 
 
@@ -77,13 +74,18 @@ def test_every_face_over_one_percent_is_found(segmented, name, face):
 
 def test_the_short_list_is_still_short(segmented):
     """The faces listed as short are below the target (when one reaches it, it leaves the
-    list): the list is a measurement, not an excuse."""
-    reached = []
-    for (name, face), _why in SHORT.items():
+    list) and no worse than measured (the figure after the colon, less 0.01 for the noise of
+    a change elsewhere): the list is a measurement, not an excuse. It stays short."""
+    assert len(SHORT) <= 9
+    reached, worse = [], []
+    for (name, face), why in SHORT.items():
         part, seg = segmented[name]
-        if best_match(part, seg, part.face(face).id)[1] >= 0.95:
-            reached.append((name, face))
-    assert not reached
+        iou = best_match(part, seg, part.face(face).id)[1]
+        if iou >= 0.95:
+            reached.append((name, face, iou))
+        if iou < float(why.rsplit(": ", 1)[1]) - 0.01:
+            worse.append((name, face, iou))
+    assert not reached and not worse
 
 
 def test_each_ruled_face_is_one_segment(segmented):
@@ -149,6 +151,32 @@ def test_a_scan_without_normals_is_oriented_face_by_face():
             assert iou >= 0.95, (name, face, iou)
             n = seg.normals[seg.labels == best]
             assert np.mean(n @ np.mean(n, axis=0) > 0) > 0.99, (name, face)
+
+
+def test_trailing_edges_and_tips_are_one_face_each(segmented):
+    """A blade's trailing edge and tip, strips 1.5 mm wide between sharp edges (five points
+    across), come out as one segment each: joined by one quadric fitted across their pieces'
+    boundaries (a curvature cannot be extrapolated there)."""
+    part, seg = segmented["impeller_sector"]
+    for blade in (1, 2, 3):
+        for face in ("trailing edge", "tip"):
+            _, iou, share, _ = best_match(part, seg, part.face(f"blade {blade} {face}").id)
+            assert share >= 0.95 and iou >= 0.95, (blade, face, share, iou)
+
+
+def test_face_sample_keeps_each_face_and_its_area(segmented):
+    from flankcam.segment import face_sample
+
+    part, seg = segmented["pocket"]
+    cloud = Cloud(part.points, part.normals)
+    sub_cloud, sub = face_sample(cloud, seg, max_points=500)
+    assert sub.faces == seg.faces and len(sub_cloud.points) == len(sub.labels)
+    counts = np.bincount(sub.labels, minlength=seg.faces)
+    assert counts.max() <= 500 and np.all(counts == np.minimum(
+        np.bincount(seg.labels[seg.labels >= 0], minlength=seg.faces), 500))
+    for face in range(seg.faces):
+        assert sub.area(face) == pytest.approx(seg.area(face), rel=1e-9)
+    assert sub.adjacency == seg.adjacency
 
 
 def test_outliers_are_left_unassigned(segmented):

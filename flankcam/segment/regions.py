@@ -21,9 +21,25 @@ every point (``scipy.spatial.cKDTree``):
    between one and four neighbourhood radii from it, outside the band where the curvature
    estimate mixes both faces), agrees with the other's within ``0.02 + 0.15·|k|``: a curvature
    that drifts continues across the boundary, a tangent edge jumps.
+   Two strips between sharp edges (a region of which ``STRIP_SHARE`` of the points lie
+   next to a sharp edge: a blade's trailing edge or tip, five points across), too narrow for
+   a curvature to extrapolate, are one face when one quadric height field fits the points of
+   both within three curvature radii of their boundary within ``JOINT_FIT_RATIO`` of each
+   side's own fit (not a band along a tangent edge: it fits both faces it lies between, and
+   would chain them).
 4. **Absorption.** Points in regions too small to be a face (under ``min_face_points``) take,
    ring by ring from the faces, the label most of their normal-compatible neighbours carry;
-   points that reach no face stay −1 (noise).
+   points that reach no face stay −1 (noise). The strips are joined again after it (the
+   pieces too small to be regions have joined one of their neighbours by then).
+5. **Boundary placement.** At a smooth boundary, where the noise does not decide the local
+   curvature, each point next to another face goes to the face whose surface passes nearest
+   it: a quadric height field in the point's tangent frame fitted to each neighbouring
+   face's points beyond the band (within ``FIT_RADII`` curvature radii, normals within 35°),
+   scored by its offset at the point (/σ) and the angle between its normal and the point's
+   (/ 2σ/ρ), squared and added; a move needs ``REASSIGN_MARGIN`` over the face it is on;
+   ``REASSIGN_PASSES`` passes. The whole face's geometry then places a tangent edge, not
+   the local noisy curvature. Not on a face that turns by more than ``MAX_BEND`` over the
+   fit's reach (an r 3 fillet: a quadric's bias there pulls its edges in).
 """
 
 from __future__ import annotations
@@ -389,6 +405,23 @@ def _boundary_edges(label, idx, mask):
     return src, dst
 
 
+@njit(cache=True)
+def _dilate(mask, idx, ok, rings):
+    # `mask` grown by `rings` rings over the neighbour pairs that are `ok`
+    n, k = idx.shape
+    for _ in range(rings):
+        grown = mask.copy()
+        for p in range(n):
+            if mask[p]:
+                continue
+            for jj in range(k):
+                if ok[p, jj] and mask[idx[p, jj]]:
+                    grown[p] = True
+                    break
+        mask = grown
+    return mask
+
+
 def _members(label):
     """{region: its point indices} for every region, from one sort."""
     order = np.argsort(label, kind="stable")
@@ -399,11 +432,51 @@ def _members(label):
             if sorted_labels[s] >= 0}
 
 
-def _merge(points, normals, label, curv, idx, angle_ok, min_points, radius):
+def _quadric_rms(points, normal):
+    """RMS residual (mm) of the height field h = quadric(x, y) over the plane ⊥ ``normal``."""
+    e1, e2 = _tangent_frames(normal[None, :])
+    q = points - points.mean(axis=0)
+    x, y, h = q @ e1[0], q @ e2[0], q @ normal
+    a = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=1)
+    coef, *_ = np.linalg.lstsq(a, h, rcond=None)
+    r = h - a @ coef
+    return float(np.sqrt(r @ r / max(len(h) - 6, 1)))
+
+
+#: A region is a strip between sharp edges when this share of its points lies within a
+#: curvature radius of one.
+STRIP_SHARE = 0.5
+#: A joint quadric within this factor of the worse side's own RMS is one surface.
+JOINT_FIT_RATIO = 1.2
+
+
+def _one_surface(points, normals, inside, other, radius, cap=1500, seed=0):
+    """Whether the points of two regions within 3 curvature radii of each other lie on one
+    quadric (module docstring, step 3): its RMS within ``JOINT_FIT_RATIO`` of each side's."""
+    rng = np.random.default_rng(seed)
+    sides = []
+    for mine, theirs in ((inside, other), (other, inside)):
+        d, _ = cKDTree(points[theirs]).query(points[mine], distance_upper_bound=3 * radius,
+                                             workers=-1)
+        near = mine[np.isfinite(d)]
+        if len(near) < 12:
+            return False
+        sides.append(near if len(near) <= cap else rng.choice(near, cap, replace=False))
+    both = np.concatenate(sides)
+    normal = normals[both].mean(axis=0)
+    normal /= max(np.linalg.norm(normal), 1e-12)
+    rms_a, rms_b = (_quadric_rms(points[m], normal) for m in sides)
+    return _quadric_rms(points[both], normal) <= JOINT_FIT_RATIO * max(rms_a, rms_b)
+
+
+def _merge(points, normals, label, curv, idx, near, angle_ok, min_points, radius, spacing,
+           strips_only=False):
     """Large touching regions joined when their curvatures agree at the boundary (module
     docstring, step 3). A region whose normals face the other way along the boundary (an
     estimated normal field, a vertical face) is turned with its whole group before the
-    comparison; ``normals`` and ``curv`` are turned in place."""
+    comparison; ``normals`` and ``curv`` are turned in place. ``strips_only``: only strips
+    between sharp edges are joined (a second pass after the absorption, when the pieces of a
+    strip that were too small to be regions have joined one of their neighbours)."""
     sizes = np.bincount(label[label >= 0])
     big = sizes >= min_points
     src, dst = _boundary_edges(label, idx, angle_ok)
@@ -422,6 +495,12 @@ def _merge(points, normals, label, curv, idx, angle_ok, min_points, radius):
         return i
 
     members = _members(label)
+    # the share of each region's points within a curvature radius of a sharp edge (a ring of
+    # 12 neighbours is about two spacings wide)
+    rings = max(0, int(round(radius / (2.0 * spacing))) - 1)
+    across = _dilate(np.any(near & ~angle_ok, axis=1), idx, near, rings).astype(np.float64)
+    strip = np.bincount(label[label >= 0], across[label >= 0], minlength=len(sizes))
+    strip /= np.maximum(sizes, 1)
     a_tol, r_tol = MERGE_TOL
     for a, b in pairs:
         ra, rb = root(a), root(b)
@@ -429,13 +508,23 @@ def _merge(points, normals, label, curv, idx, angle_ok, min_points, radius):
             continue
         sel = (lo == a) & (hi == b)
         same = np.median(cos[sel]) >= 0
-        va = _boundary_value(points, curv, members[a], members[b], radius)
-        vb = _boundary_value(points, curv, members[b], members[a], radius)
-        if va is None or vb is None:
+        if min(strip[a], strip[b]) >= STRIP_SHARE:
+            # two strips between sharp edges (a blade's trailing edge or tip, five points
+            # across), too narrow for a curvature to extrapolate: one face when one quadric
+            # fits both sides of the boundary as well as each side's own. Not a band along a
+            # tangent edge (no sharp edge beside it), which fits both faces it lies between
+            agree = same and _one_surface(points, normals, members[a], members[b], radius)
+        elif strips_only:
             continue
-        if not same:
-            vb = -vb[::-1]
-        if np.all(np.abs(va - vb) <= a_tol + r_tol * np.abs(0.5 * (va + vb))):
+        else:
+            va = _boundary_value(points, curv, members[a], members[b], radius)
+            vb = _boundary_value(points, curv, members[b], members[a], radius)
+            if va is None or vb is None:
+                continue
+            if not same:
+                vb = -vb[::-1]
+            agree = np.all(np.abs(va - vb) <= a_tol + r_tol * np.abs(0.5 * (va + vb)))
+        if agree:
             if not same:  # b's group turned to face as a does
                 for r in group[rb]:
                     m = members[r]
@@ -494,6 +583,176 @@ def _absorb(label, idx, angle_ok):
     return _absorb_kernel(label, idx, angle_ok)
 
 
+@njit(cache=True)
+def _band_kernel(label, idx, angle_ok, rings):
+    # the points with a compatible neighbour on another face (a smooth boundary; a sharp one
+    # is decided by the normals), then `rings` rings more over compatible neighbours
+    n, k = idx.shape
+    band = np.zeros(n, np.bool_)
+    for p in range(n):
+        if label[p] < 0:
+            continue
+        for jj in range(k):
+            q = idx[p, jj]
+            if angle_ok[p, jj] and label[q] >= 0 and label[q] != label[p]:
+                band[p] = True
+                break
+    for _ in range(rings):
+        grown = band.copy()
+        for p in range(n):
+            if band[p] or label[p] < 0:
+                continue
+            for jj in range(k):
+                if angle_ok[p, jj] and band[idx[p, jj]]:
+                    grown[p] = True
+                    break
+        band = grown
+    return band
+
+
+@njit(cache=True)
+def _reassign_kernel(points, normals, e1, e2, label, band, fit_points, fit_normals,
+                     fit_label, nidx, ndist, cos_fit, sigma, sigma_angle, min_fit, margin):
+    # each band point to the face whose surface, fitted beyond the band around it, passes
+    # nearest to it and with the normal nearest its own
+    out = label.copy()
+    kmax = nidx.shape[1]
+    cands = np.empty(kmax, np.int64)
+    ata = np.empty((6, 6))
+    atb = np.empty(6)
+    row = np.empty(6)
+    coef = np.empty(6)
+    for i in range(len(band)):
+        p = band[i]
+        nc = 0
+        for jj in range(kmax):
+            if not np.isfinite(ndist[i, jj]):
+                break
+            c = fit_label[nidx[i, jj]]
+            seen = False
+            for t in range(nc):
+                if cands[t] == c:
+                    seen = True
+                    break
+            if not seen:
+                cands[nc] = c
+                nc += 1
+        if nc < 2:
+            continue
+        best, best_score, own = out[p], np.inf, np.inf
+        for t in range(nc):
+            c = cands[t]
+            ata[:] = 0.0
+            atb[:] = 0.0
+            m = 0
+            for jj in range(kmax):
+                if not np.isfinite(ndist[i, jj]):
+                    break
+                q = nidx[i, jj]
+                if fit_label[q] != c:
+                    continue
+                cq = (fit_normals[q, 0] * normals[p, 0] + fit_normals[q, 1] * normals[p, 1]
+                      + fit_normals[q, 2] * normals[p, 2])
+                if cq < cos_fit:
+                    continue
+                dx = fit_points[q, 0] - points[p, 0]
+                dy = fit_points[q, 1] - points[p, 1]
+                dz = fit_points[q, 2] - points[p, 2]
+                x = dx * e1[i, 0] + dy * e1[i, 1] + dz * e1[i, 2]
+                y = dx * e2[i, 0] + dy * e2[i, 1] + dz * e2[i, 2]
+                h = dx * normals[p, 0] + dy * normals[p, 1] + dz * normals[p, 2]
+                row[0], row[1], row[2], row[3], row[4], row[5] = x * x, x * y, y * y, x, y, 1.0
+                for a in range(6):
+                    atb[a] += row[a] * h
+                    for b in range(a, 6):
+                        ata[a, b] += row[a] * row[b]
+                m += 1
+            if m < min_fit:
+                continue
+            for a in range(6):
+                ata[a, a] += 1e-12
+                for b in range(a):
+                    ata[a, b] = ata[b, a]
+            for col in range(6):
+                piv = col
+                for r in range(col + 1, 6):
+                    if abs(ata[r, col]) > abs(ata[piv, col]):
+                        piv = r
+                if piv != col:
+                    for b in range(6):
+                        ata[col, b], ata[piv, b] = ata[piv, b], ata[col, b]
+                    atb[col], atb[piv] = atb[piv], atb[col]
+                for r in range(col + 1, 6):
+                    f = ata[r, col] / ata[col, col]
+                    for b in range(col, 6):
+                        ata[r, b] -= f * ata[col, b]
+                    atb[r] -= f * atb[col]
+            for a in range(5, -1, -1):
+                acc = atb[a]
+                for b in range(a + 1, 6):
+                    acc -= ata[a, b] * coef[b]
+                coef[a] = acc / ata[a, a]
+            # at the point (x = y = 0): the surface's offset along the point's normal, and
+            # its slope (the angle between its normal and the point's)
+            score = ((coef[5] / sigma) ** 2
+                     + (coef[3] * coef[3] + coef[4] * coef[4]) / sigma_angle ** 2)
+            if c == label[p]:
+                own = score
+            if score < best_score:
+                best, best_score = c, score
+        # a move needs a margin over the face the point is on (a biased quadric of a small
+        # fillet would otherwise pull its edge in pass after pass)
+        if best_score + margin < own:
+            out[p] = best
+    return out
+
+
+#: The band reassigned at a smooth boundary, in curvature radii beyond the points next to
+#: the other face (0: those points alone; wider bands left too few points to fit beyond them).
+BAND_RADII = 0.0
+#: A band point moves when the other face's score (offset² / σ² + slope² / σθ²) is lower by this.
+REASSIGN_MARGIN = 4.0
+#: ... between faces that turn by at most this (radians) over the fit's reach.
+MAX_BEND = 0.6
+#: Passes of the reassignment (each moves the band's boundary further to its place).
+REASSIGN_PASSES = 3
+#: The faces' surfaces fitted within this many curvature radii of a band point.
+FIT_RADII = 2.0
+
+
+def _reassign_band(points, normals, label, curv, idx, angle_ok, spacing, radius, sigma,
+                   fit_index=None):
+    """Module docstring, step 5: the points along a smooth boundary, each to the face whose
+    surface (a quadric fitted to the face's points beyond the band, within ``FIT_RADII``
+    curvature radii) passes nearest it, in offset and in normal. ``fit_index``: the points
+    the surfaces are fitted to (a fine scan: the thinned ones), default all."""
+    # a ring of 12 neighbours is about two spacings wide
+    rings = max(0, int(round(BAND_RADII * radius / (2.0 * spacing))))
+    band = _band_kernel(label, idx, angle_ok, rings)
+    # not where a face bends too much for a quadric over the fit's reach (a small fillet)
+    faces = label >= 0
+    count = label.max() + 1 if faces.any() else 1
+    sizes = np.bincount(label[faces], minlength=count)
+    bend = np.bincount(label[faces], np.abs(curv[faces]).max(axis=1), minlength=count)
+    bend = bend / np.maximum(sizes, 1) * FIT_RADII * radius
+    gentle = np.r_[bend <= MAX_BEND, False]  # label -1 -> the last entry
+    at = np.flatnonzero(band & gentle[label])
+    if not len(at):
+        return label
+    fit = np.arange(len(points)) if fit_index is None else fit_index
+    fit = fit[~band[fit] & (label[fit] >= 0) & gentle[label[fit]]]
+    if len(fit) < 10:
+        return label
+    tree = cKDTree(points[fit], balanced_tree=False, compact_nodes=False)
+    ndist, nidx = tree.query(points[at], k=128, distance_upper_bound=FIT_RADII * radius,
+                             workers=-1)
+    e1, e2 = _tangent_frames(normals[at])
+    sigma = max(sigma, 1e-4)
+    return _reassign_kernel(points, normals, e1, e2, label, at, points[fit], normals[fit],
+                            label[fit], nidx, ndist, math.cos(math.radians(FIT_ANGLE_DEG)),
+                            sigma, 2.0 * sigma / radius, 20, REASSIGN_MARGIN)
+
+
 def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
     """Split a whole-part cloud into faces.
 
@@ -541,6 +800,9 @@ def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
         # a fine scan: the curvatures on one point per cube of `work`, each point taking its
         # nearest one's (the fit needs the radius, not every point within it)
         keep = np.sort(rank[thin(cloud.points, work)])
+    else:
+        keep = None
+    if keep is not None:
         sub = cKDTree(points[keep], balanced_tree=False, compact_nodes=False)
         k1, k2, rms = principal_curvatures(points[keep], normals[keep], sub, radius,
                                            signed=signed)
@@ -563,8 +825,14 @@ def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
         curv[flip] = -curv[flip][:, ::-1]
     cos_grow = math.cos(math.radians(GROW_ANGLE_DEG))
     angle_ok = _angle_mask(normals, idx, near, cos_grow, signed)
-    label = _merge(points, normals, label, curv, idx, angle_ok, min_points, radius)
+    label = _merge(points, normals, label, curv, idx, near, angle_ok, min_points, radius,
+                   spacing)
     label = _absorb(label, idx, angle_ok)
+    label = _merge(points, normals, label, curv, idx, near, angle_ok, 1, radius, spacing,
+                   strips_only=True)
+    for _ in range(REASSIGN_PASSES):
+        label = _reassign_band(points, normals, label, curv, idx, angle_ok, spacing, radius,
+                               sigma, keep)
     if not signed:
         # the absorbed points take their face's side: the sign that agrees with most of
         # their neighbours on it, then each face as a whole toward the viewpoint
@@ -601,7 +869,7 @@ def face_sample(cloud, seg, max_points=5000, seed=0):
         members = np.flatnonzero(seg.labels == face)
         if len(members) > max_points:
             chosen = np.sort(rng.choice(members, max_points, replace=False))
-            scale[chosen] = len(members) / max_points
+            scale[chosen] = seg.point_area[members].sum() / seg.point_area[chosen].sum()
             members = chosen
         keep.append(members)
     keep = np.sort(np.concatenate(keep)) if keep else np.zeros(0, np.int64)
