@@ -185,10 +185,14 @@ def compare_libraries(python, made, folder):
                 ious = face_ious(labels, part.labels, part.faces)
                 kinds = {"plane"} if row.get("planes_only") else {"plane", "cylinder", "cone"}
                 fit = [r for r in ious if r[1] in kinds]
-                good = sum(r[3] >= 0.95 for r in fit)
-                result += (f"; of the {len(fit)} {'/'.join(sorted(kinds))} faces > 1 %: "
-                           f"{good} at IoU >= 0.95, median IoU "
-                           f"{np.median([r[3] for r in fit]) if fit else float('nan'):.2f}")
+                named = "/".join(sorted(kinds))
+                if fit:
+                    result += (f"; of the {len(fit)} {named} faces > 1 %: "
+                               f"{sum(r[3] >= 0.95 for r in fit)} at IoU >= 0.95, median IoU "
+                               f"{np.median([r[3] for r in fit]):.2f}")
+                else:  # the other faces' IoU says how the shapes cut them
+                    result += (f"; no {named} face > 1 %; median IoU of the "
+                               f"{len(ious)} faces > 1 %: {np.median([r[3] for r in ious]):.2f}")
             print(f"  {name:16s} {row['library']:8s} {row['step']:44s} {row['time_s']:7.1f}  "
                   f"{result}")
 
