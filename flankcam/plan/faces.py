@@ -21,6 +21,9 @@ from flankcam.recognize.output import patch_to_dict
 from flankcam.recognize.recognition import MIN_POINTS, recognize
 from flankcam.segment import segment_cloud
 
+#: A face is classified on a random sample of at most this many of its points.
+CLASSIFY_POINTS = 5000
+
 FACE_KINDS = ("plane", "cylinder", "cone", "general developable", "ruled non-developable",
               "not ruled", "not recognised")
 
@@ -76,8 +79,13 @@ def describe_faces(cloud, seg, *, seed=0):
                 # the scan's normals when it has them: they decide the tool side; estimated
                 # ones are not evidence of it, and recognize then says what decides it
                 normals = None if cloud.normals is None else cloud.normals[mask]
-                patch = recognize(Cloud(pts, normals, f"face {face}"),
-                                  require_tool_side=False, seed=seed).patches[0]
+                fit = Cloud(pts, normals, f"face {face}")
+                if len(fit) > CLASSIFY_POINTS:
+                    # the verdicts do not need every point of a fine scan; the fit's cost does
+                    pick = np.sort(np.random.default_rng(seed).choice(
+                        len(fit), CLASSIFY_POINTS, replace=False))
+                    fit = fit.subset(pick)
+                patch = recognize(fit, require_tool_side=False, seed=seed).patches[0]
             except (RecognitionError, InputError) as exc:
                 reason = str(exc)
         if patch is None:
