@@ -24,6 +24,8 @@ from flankcam.distributions import f_sf
 from flankcam.recognize.rails import RailBasis
 
 _CHUNK = 40000
+# Times a fit may retry a step that blew up with a 100× larger damping.
+_DAMPING_RAISES = 3
 
 
 def surface_terms(basis_a, basis_b, ca, cb, u, v, second=False):
@@ -332,6 +334,8 @@ def fit_ruled(points, u, v, basis_a, basis_b, iterations=40, tol=1e-7, mu=1e-5, 
     best = (history[0], ca, cb, u, v, d)
     converged = False
     worse = 0
+    step_damping = damping
+    raises = 0
     it = 0
     for it in range(1, iterations + 1):  # noqa: B007 (reported after the loop)
         if robust:
@@ -339,7 +343,7 @@ def fit_ruled(points, u, v, basis_a, basis_b, iterations=40, tol=1e-7, mu=1e-5, 
             weights = _huber_weights(d, scale)
         c = solve_control_points(points, mats.design(v), n, mu, weights,
                                  previous=np.vstack([ca, cb]), rule_dirs=t, mu_rule=mu_rule,
-                                 damping=damping)
+                                 damping=step_damping)
         ca, cb = c[:ka], c[ka:]
         # Two foot-point steps (the first on the matrices already at u).
         u, v = newton_step(points, *mats.terms(ca, cb, v), u, v)
@@ -353,10 +357,23 @@ def fit_ruled(points, u, v, basis_a, basis_b, iterations=40, tol=1e-7, mu=1e-5, 
         if rms < best[0]:
             best = (rms, ca, cb, u, v, d)
             worse = 0
+            # Levenberg–Marquardt: a raised damping falls back after a step that gains.
+            step_damping = max(damping, 0.1 * step_damping)
+        elif not rms <= 2.0 * best[0] and raises < _DAMPING_RAISES:
+            # A jump to more than twice the best (a rough start: foot points that the first
+            # rails throw across the patch): back to the best state, a 100× shorter step.
+            # Giving up here left such a start at its initial residual, so it lost the
+            # comparison of starts whatever its rules (the impeller's blade flanks).
+            raises += 1
+            step_damping *= 100.0
+            _, ca, cb, u, v, d = best
+            mats = _RailMatrices(basis_a, basis_b, u)
+            d, n, t = _distances_from(points, mats.terms(ca, cb, v))
+            continue
         else:
             worse += 1
-            # Diverging (three steps without gain, or a jump to twice the best): keep the
-            # best state.
+            # Diverging (three steps without gain, or a jump to twice the best even with
+            # the raised damping): keep the best state.
             if worse >= 3 or not rms <= 2.0 * best[0]:
                 break
         if abs(prev - rms) <= tol * max(prev, 1e-12):
