@@ -39,6 +39,7 @@ from flankcam.recognize.ruled import (
     RuledFit,
     confirm_degrees,
     elevate,
+    end_rule_ratio,
     fit_ruled,
     normalise_parameters,
     polish,
@@ -56,6 +57,10 @@ from flankcam.recognize.verdicts import developable_test, family_test, fit_free,
 
 METHODS = RECOGNITION_METHODS
 MIN_POINTS = 40
+# A start family whose shorter end rule, as far as the points reach, is below this share of
+# its median rule has end rules at corners of the face, not along two of its sides (blade
+# flanks: ≤ 0.29 for the oblique family, ≥ 0.71 for the rules; ruled.end_rule_ratio).
+END_RULE_RATIO_MIN = 0.5
 
 
 def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alpha=1e-3,
@@ -167,17 +172,25 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
     for q in quick:
         d = q.cb.mean(axis=0) - q.ca.mean(axis=0)
         dirs.append(d / max(np.linalg.norm(d), 1e-300))
+    ends = [end_rule_ratio(q) for q in quick]
     best = int(np.argmin([q.rss for q in quick]))
     # Starts that converged to the same rules (mean direction within 10°) are one family: the
-    # smaller residual wins. Statistically equal starts with different rules (a doubly ruled
-    # face): rules across the short side, which is where a flank cutter's axis goes.
+    # smaller residual wins. Statistically equal starts with different rules: a twisted face
+    # is close to a doubly ruled one, and over a blade flank a second family of lines, across
+    # the rules, fits within the noise. The face's rules are the family whose end rules are
+    # two of its four sides (paper §4); an oblique family's end rules shrink to corners of the
+    # face (end_rule_ratio ≈ 0) and its rails, trimmed to the points, cross. Among families
+    # that are all four-sided (a doubly ruled face): rules across the short side, which is
+    # where a flank cutter's axis goes.
     others = [i for i, q in enumerate(quick) if q.rss <= tol
               and abs(float(dirs[i] @ dirs[best])) < np.cos(np.radians(10.0))]
-    choice = min([best] + others, key=lambda i: lengths[i]) if others else best
+    tied = [best] + others
+    four_sided = [i for i in tied if ends[i] >= END_RULE_RATIO_MIN]
+    choice = min(four_sided or tied, key=lambda i: lengths[i]) if others else best
     meta["starts"] = [{"label": c["label"], "rms": q.rms, "mean_rule_length": float(ln),
-                       "chosen": i == choice}
-                      for i, (c, q, ln) in enumerate(zip(candidates, quick, lengths,
-                                                         strict=True))]
+                       "end_rule_ratio": e, "chosen": i == choice}
+                      for i, (c, q, ln, e) in enumerate(zip(candidates, quick, lengths, ends,
+                                                            strict=True))]
     start = candidates[choice]
     timings["start"] = time.perf_counter() - t1
 

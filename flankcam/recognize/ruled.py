@@ -596,6 +596,48 @@ def confirm_degrees(points, fit, alpha=0.01, max_degree=12, iterations=6):
     return fit, steps
 
 
+def point_range_along_rules(fit, s):
+    """Where the points end along each rule: v_lo(s), v_hi(s) at ``s`` ∈ [0, 1] (u mapped
+    affinely from the points' u range), each (len(s),) float.
+
+    Per rule, the points' v range, taken in bins of equal count along u (at least 6, at
+    most 40, about 80 points each) and smoothed by a quartic in u.
+    """
+    u0, u1 = float(fit.u.min()), float(fit.u.max())
+    un = (fit.u - u0) / max(u1 - u0, 1e-12)
+    n_bins = int(np.clip(len(fit.u) // 80, 6, 40))
+    groups = np.array_split(np.argsort(un), n_bins)
+    uc = np.array([un[g].mean() for g in groups])
+    lo = np.array([fit.v[g].min() for g in groups])
+    hi = np.array([fit.v[g].max() for g in groups])
+    deg = min(4, n_bins - 2)
+    poly = np.polynomial.polynomial
+    return poly.polyval(s, poly.polyfit(uc, lo, deg)), poly.polyval(s, poly.polyfit(uc, hi, deg))
+
+
+def end_rule_ratio(fit, n=65):
+    """Length of the shorter end rule over the median rule, both as far as the points reach.
+
+    The paper's face is "delimited by a four sided square" (§4) whose first and last rules
+    are two of its boundaries (§4.3): then the end rules are as long as the face is there.
+    A family of lines that crosses the face obliquely (a twisted face is close to a doubly
+    ruled one, so a second family can fit within the noise) begins and ends at corners of
+    the face: its end rules shrink to nothing (ratio ≈ 0) and its rails, where the points
+    end along it, run partly along the end rules and cross.
+
+    Returns
+    -------
+    float
+        ≥ 0 (0 when the points' range along an end rule closes up or turns over).
+    """
+    s = np.linspace(0.0, 1.0, n)
+    v_lo, v_hi = point_range_along_rules(fit, s)
+    uu = float(fit.u.min()) + float(np.ptp(fit.u)) * s
+    rule = np.linalg.norm(fit.basis_b(uu) @ fit.cb - fit.basis_a(uu) @ fit.ca, axis=1)
+    reach = np.clip(v_hi - v_lo, 0.0, None) * rule
+    return float(min(reach[0], reach[-1]) / max(np.median(reach), 1e-300))
+
+
 def trim_to_points(fit, points, tol=1e-4, max_degree=12):
     """Move the rails along the rules to where the points end: the patch boundaries.
 
@@ -612,16 +654,8 @@ def trim_to_points(fit, points, tol=1e-4, max_degree=12):
     """
     u0, u1 = float(fit.u.min()), float(fit.u.max())
     un = (fit.u - u0) / max(u1 - u0, 1e-12)
-    n_bins = int(np.clip(len(points) // 80, 6, 40))
-    order = np.argsort(un)
-    groups = np.array_split(order, n_bins)
-    uc = np.array([un[g].mean() for g in groups])
-    lo = np.array([fit.v[g].min() for g in groups])
-    hi = np.array([fit.v[g].max() for g in groups])
-    deg = min(4, n_bins - 2)
     s = np.linspace(0.0, 1.0, 8 * max(fit.basis_a.size, fit.basis_b.size) + 32)
-    v_lo = np.polynomial.polynomial.polyval(s, np.polynomial.polynomial.polyfit(uc, lo, deg))
-    v_hi = np.polynomial.polynomial.polyval(s, np.polynomial.polynomial.polyfit(uc, hi, deg))
+    v_lo, v_hi = point_range_along_rules(fit, s)
     uu = u0 + (u1 - u0) * s
     a, b = fit.basis_a(uu) @ fit.ca, fit.basis_b(uu) @ fit.cb
     ends_a = a + v_lo[:, None] * (b - a)
