@@ -163,8 +163,10 @@ def recognize(cloud, method="auto", viewpoint=None, require_tool_side=True, alph
     # Starts are compared with rails flexible enough for a local feature (cubic splines, 6
     # spans), so the comparison is about the rules, not about the rails.
     quick_basis = RailBasis.bspline(3, 6)
+    # A rough start may blow up on its first step: retried with more damping, so that it is
+    # compared at its fit, not at its start (a blade flank's rules lost so: 0.030 vs 0.020).
     quick = [fit_ruled(points[sub], c["u"][sub], c["v"][sub], quick_basis, quick_basis,
-                       iterations=10) for c in candidates]
+                       iterations=10, retries=3) for c in candidates]
     best_rss = min(q.rss for q in quick)
     tol = best_rss * (1.0 + 3.0 * np.sqrt(2.0 / len(sub)))
     lengths = [np.mean(np.linalg.norm(q.cb[[0, -1]] - q.ca[[0, -1]], axis=1)) for q in quick]

@@ -24,8 +24,6 @@ from flankcam.distributions import f_sf
 from flankcam.recognize.rails import RailBasis
 
 _CHUNK = 40000
-# Times a fit may retry a step that blew up with a 100× larger damping.
-_DAMPING_RAISES = 3
 
 
 def surface_terms(basis_a, basis_b, ca, cb, u, v, second=False):
@@ -292,7 +290,7 @@ def _huber_weights(d, scale, k=2.5):
 
 
 def fit_ruled(points, u, v, basis_a, basis_b, iterations=40, tol=1e-7, mu=1e-5, robust=False,
-              ca=None, cb=None, mu_rule=0.0002, damping=1e-7):
+              ca=None, cb=None, mu_rule=0.0002, damping=1e-7, retries=0):
     """Fit rails a, b (in the given bases) to ``points`` from initial parameters (u, v).
 
     Parameters
@@ -314,6 +312,13 @@ def fit_ruled(points, u, v, basis_a, basis_b, iterations=40, tol=1e-7, mu=1e-5, 
         damping of :func:`solve_control_points`. Both steady a fit from a rough start; both
         also slow the one mode that turns the rules (points sliding along the rules while the
         rails re-pair), so :func:`polish` ends a fit with μ_rule = 0 and less damping.
+    retries : int
+        Times a step that more than doubles the best residual is undone and tried again
+        with 100× the damping (a rough start); with 0 such a step ends the fit at its best
+        state. A raised damping also slows the steps after it, so only the comparison of
+        starts (:func:`flankcam.recognize.recognition.recognize`) uses retries: there a start
+        must not lose for one bad first step, while the degree selection needs each
+        candidate at its optimum within its iterations.
 
     Returns
     -------
@@ -359,7 +364,7 @@ def fit_ruled(points, u, v, basis_a, basis_b, iterations=40, tol=1e-7, mu=1e-5, 
             worse = 0
             # Levenberg–Marquardt: a raised damping falls back after a step that gains.
             step_damping = max(damping, 0.1 * step_damping)
-        elif not rms <= 2.0 * best[0] and raises < _DAMPING_RAISES:
+        elif not rms <= 2.0 * best[0] and raises < retries:
             # A jump to more than twice the best (a rough start: foot points that the first
             # rails throw across the patch): back to the best state, a 100× shorter step.
             # Giving up here left such a start at its initial residual, so it lost the
