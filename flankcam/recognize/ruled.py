@@ -601,12 +601,16 @@ def confirm_degrees(points, fit, alpha=0.01, max_degree=12, iterations=6):
     return fit, steps
 
 
-def point_range_along_rules(fit, s):
+def point_range_along_rules(fit, s, smooth=True):
     """Where the points end along each rule: v_lo(s), v_hi(s) at ``s`` ∈ [0, 1] (u mapped
     affinely from the points' u range), each (len(s),) float.
 
     Per rule, the points' v range, taken in bins of equal count along u (at least 6, at
-    most 40, about 80 points each) and smoothed by a quartic in u.
+    most 40, about 80 points each) and smoothed by a polynomial in u: quartic, lower with
+    fewer than 10 bins (two bins or more per coefficient, as the ends are extrapolated: a
+    quartic through 6 bins of a filtered blade flank, ~280 points, stretched an end rule by
+    14 mm). ``smooth=False``: the quartic whatever the bins, which follows an edge that
+    closes up at an end (see :func:`end_rule_ratio`).
     """
     u0, u1 = float(fit.u.min()), float(fit.u.max())
     un = (fit.u - u0) / max(u1 - u0, 1e-12)
@@ -615,7 +619,7 @@ def point_range_along_rules(fit, s):
     uc = np.array([un[g].mean() for g in groups])
     lo = np.array([fit.v[g].min() for g in groups])
     hi = np.array([fit.v[g].max() for g in groups])
-    deg = min(4, n_bins - 2)
+    deg = min(4, n_bins // 2 - 1) if smooth else min(4, n_bins - 2)
     poly = np.polynomial.polynomial
     return poly.polyval(s, poly.polyfit(uc, lo, deg)), poly.polyval(s, poly.polyfit(uc, hi, deg))
 
@@ -636,7 +640,7 @@ def end_rule_ratio(fit, n=65):
         ≥ 0 (0 when the points' range along an end rule closes up or turns over).
     """
     s = np.linspace(0.0, 1.0, n)
-    v_lo, v_hi = point_range_along_rules(fit, s)
+    v_lo, v_hi = point_range_along_rules(fit, s, smooth=False)
     uu = float(fit.u.min()) + float(np.ptp(fit.u)) * s
     rule = np.linalg.norm(fit.basis_b(uu) @ fit.cb - fit.basis_a(uu) @ fit.ca, axis=1)
     reach = np.clip(v_hi - v_lo, 0.0, None) * rule
