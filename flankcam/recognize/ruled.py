@@ -290,7 +290,7 @@ def _huber_weights(d, scale, k=2.5):
 
 
 def fit_ruled(points, u, v, basis_a, basis_b, iterations=40, tol=1e-7, mu=1e-5, robust=False,
-              ca=None, cb=None, mu_rule=0.0002, damping=1e-7):
+              ca=None, cb=None, mu_rule=0.0002, damping=1e-7, retries=0):
     """Fit rails a, b (in the given bases) to ``points`` from initial parameters (u, v).
 
     Parameters
@@ -312,6 +312,13 @@ def fit_ruled(points, u, v, basis_a, basis_b, iterations=40, tol=1e-7, mu=1e-5, 
         damping of :func:`solve_control_points`. Both steady a fit from a rough start; both
         also slow the one mode that turns the rules (points sliding along the rules while the
         rails re-pair), so :func:`polish` ends a fit with μ_rule = 0 and less damping.
+    retries : int
+        Times a step that more than doubles the best residual is undone and tried again
+        with 100× the damping (a rough start); with 0 such a step ends the fit at its best
+        state. A raised damping also slows the steps after it, so only the comparison of
+        starts (:func:`flankcam.recognize.recognition.recognize`) uses retries: there a start
+        must not lose for one bad first step, while the degree selection needs each
+        candidate at its optimum within its iterations.
 
     Returns
     -------
@@ -332,6 +339,8 @@ def fit_ruled(points, u, v, basis_a, basis_b, iterations=40, tol=1e-7, mu=1e-5, 
     best = (history[0], ca, cb, u, v, d)
     converged = False
     worse = 0
+    step_damping = damping
+    raises = 0
     it = 0
     for it in range(1, iterations + 1):  # noqa: B007 (reported after the loop)
         if robust:
@@ -339,7 +348,7 @@ def fit_ruled(points, u, v, basis_a, basis_b, iterations=40, tol=1e-7, mu=1e-5, 
             weights = _huber_weights(d, scale)
         c = solve_control_points(points, mats.design(v), n, mu, weights,
                                  previous=np.vstack([ca, cb]), rule_dirs=t, mu_rule=mu_rule,
-                                 damping=damping)
+                                 damping=step_damping)
         ca, cb = c[:ka], c[ka:]
         # Two foot-point steps (the first on the matrices already at u).
         u, v = newton_step(points, *mats.terms(ca, cb, v), u, v)
@@ -353,10 +362,23 @@ def fit_ruled(points, u, v, basis_a, basis_b, iterations=40, tol=1e-7, mu=1e-5, 
         if rms < best[0]:
             best = (rms, ca, cb, u, v, d)
             worse = 0
+            # Levenberg–Marquardt: a raised damping falls back after a step that gains.
+            step_damping = max(damping, 0.1 * step_damping)
+        elif not rms <= 2.0 * best[0] and raises < retries:
+            # A jump to more than twice the best (a rough start: foot points that the first
+            # rails throw across the patch): back to the best state, a 100× shorter step.
+            # Giving up here left such a start at its initial residual, so it lost the
+            # comparison of starts whatever its rules (the impeller's blade flanks).
+            raises += 1
+            step_damping *= 100.0
+            _, ca, cb, u, v, d = best
+            mats = _RailMatrices(basis_a, basis_b, u)
+            d, n, t = _distances_from(points, mats.terms(ca, cb, v))
+            continue
         else:
             worse += 1
-            # Diverging (three steps without gain, or a jump to twice the best): keep the
-            # best state.
+            # Diverging (three steps without gain, or a jump to twice the best even with
+            # the raised damping): keep the best state.
             if worse >= 3 or not rms <= 2.0 * best[0]:
                 break
         if abs(prev - rms) <= tol * max(prev, 1e-12):
@@ -579,6 +601,52 @@ def confirm_degrees(points, fit, alpha=0.01, max_degree=12, iterations=6):
     return fit, steps
 
 
+def point_range_along_rules(fit, s, smooth=True):
+    """Where the points end along each rule: v_lo(s), v_hi(s) at ``s`` ∈ [0, 1] (u mapped
+    affinely from the points' u range), each (len(s),) float.
+
+    Per rule, the points' v range, taken in bins of equal count along u (at least 6, at
+    most 40, about 80 points each) and smoothed by a polynomial in u: quartic, lower with
+    fewer than 10 bins (two bins or more per coefficient, as the ends are extrapolated: a
+    quartic through 6 bins of a filtered blade flank, ~280 points, stretched an end rule by
+    14 mm). ``smooth=False``: the quartic whatever the bins, which follows an edge that
+    closes up at an end (see :func:`end_rule_ratio`).
+    """
+    u0, u1 = float(fit.u.min()), float(fit.u.max())
+    un = (fit.u - u0) / max(u1 - u0, 1e-12)
+    n_bins = int(np.clip(len(fit.u) // 80, 6, 40))
+    groups = np.array_split(np.argsort(un), n_bins)
+    uc = np.array([un[g].mean() for g in groups])
+    lo = np.array([fit.v[g].min() for g in groups])
+    hi = np.array([fit.v[g].max() for g in groups])
+    deg = min(4, n_bins // 2 - 1) if smooth else min(4, n_bins - 2)
+    poly = np.polynomial.polynomial
+    return poly.polyval(s, poly.polyfit(uc, lo, deg)), poly.polyval(s, poly.polyfit(uc, hi, deg))
+
+
+def end_rule_ratio(fit, n=65):
+    """Length of the shorter end rule over the median rule, both as far as the points reach.
+
+    The paper's face is "delimited by a four sided square" (§4) whose first and last rules
+    are two of its boundaries (§4.3): then the end rules are as long as the face is there.
+    A family of lines that crosses the face obliquely (a twisted face is close to a doubly
+    ruled one, so a second family can fit within the noise) begins and ends at corners of
+    the face: its end rules shrink to nothing (ratio ≈ 0) and its rails, where the points
+    end along it, run partly along the end rules and cross.
+
+    Returns
+    -------
+    float
+        ≥ 0 (0 when the points' range along an end rule closes up or turns over).
+    """
+    s = np.linspace(0.0, 1.0, n)
+    v_lo, v_hi = point_range_along_rules(fit, s, smooth=False)
+    uu = float(fit.u.min()) + float(np.ptp(fit.u)) * s
+    rule = np.linalg.norm(fit.basis_b(uu) @ fit.cb - fit.basis_a(uu) @ fit.ca, axis=1)
+    reach = np.clip(v_hi - v_lo, 0.0, None) * rule
+    return float(min(reach[0], reach[-1]) / max(np.median(reach), 1e-300))
+
+
 def trim_to_points(fit, points, tol=1e-4, max_degree=12):
     """Move the rails along the rules to where the points end: the patch boundaries.
 
@@ -595,16 +663,8 @@ def trim_to_points(fit, points, tol=1e-4, max_degree=12):
     """
     u0, u1 = float(fit.u.min()), float(fit.u.max())
     un = (fit.u - u0) / max(u1 - u0, 1e-12)
-    n_bins = int(np.clip(len(points) // 80, 6, 40))
-    order = np.argsort(un)
-    groups = np.array_split(order, n_bins)
-    uc = np.array([un[g].mean() for g in groups])
-    lo = np.array([fit.v[g].min() for g in groups])
-    hi = np.array([fit.v[g].max() for g in groups])
-    deg = min(4, n_bins - 2)
     s = np.linspace(0.0, 1.0, 8 * max(fit.basis_a.size, fit.basis_b.size) + 32)
-    v_lo = np.polynomial.polynomial.polyval(s, np.polynomial.polynomial.polyfit(uc, lo, deg))
-    v_hi = np.polynomial.polynomial.polyval(s, np.polynomial.polynomial.polyfit(uc, hi, deg))
+    v_lo, v_hi = point_range_along_rules(fit, s)
     uu = u0 + (u1 - u0) * s
     a, b = fit.basis_a(uu) @ fit.ca, fit.basis_b(uu) @ fit.cb
     ends_a = a + v_lo[:, None] * (b - a)
