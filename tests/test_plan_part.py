@@ -144,39 +144,70 @@ def test_every_ruled_face_is_planned_in_one_program_the_rest_said_why(freeform, 
         q = rows[f]
         assert q["strategy"] in ("developable", "optimized", "dpo")
         assert q["max_overcut_mm"] <= 0.01 + 1e-9 and q["within_tolerance"]
-        assert q["closest_obstacle"]["distance_mm"] >= -0.01 - 1e-9
+        assert q["closest_obstacle"]["distance_mm"] >= -0.01 - NOISE - 1e-9
     html = (folder / "part.report.html").read_text()
     assert f"Faces of the part — {len(planned)} of {len(rows)} in the program" in html
     assert html.count("<b>planned</b>, operation") == len(planned)
 
 
-def test_no_move_enters_another_face_on_the_controllers_motion(freeform, whole):
+#: The test parts' scan noise (samples/parts.py, σ): a point of a face may scatter this far
+#: about it, three times over, and the planner allows it.
+NOISE = 3 * 0.02
+
+
+def assert_clear(text, report, part, ids):
     """The oracle: the generator's labels, the program's operation comments, the depth to the
     cutter's outline. While a face is cut, the flute stays out of every other true face
-    beyond the overcut tolerance (the base under a wall is touched within it), the shank and
-    the holder out of the whole part."""
-    folder, part, ids = freeform
-    code, out, err, r = whole
-    t = r["tool"]
+    beyond the overcut tolerance and the scan's noise, the shank and the holder out of the
+    whole part."""
+    t = report["tool"]
     R, L, G = t["radius_mm"], t["flute_length_mm"], t["gauge_length_mm"]
     cutter = Cutter(R, L, G)
-    text = (folder / "part.ngc").read_text()
-    motion = parse_program(text, r["post"]["name"], cutter=cutter).motion()
+    motion = parse_program(text, report["post"]["name"], cutter=cutter).motion()
     ops = operation_faces(text)
     lines = np.asarray(motion.meta["lines"])
     starts = [ln for ln, _f in ops]
     owner = np.array([ops[max(0, np.searchsorted(starts, ln, side="right") - 1)][1]
                       for ln in lines])
     truth = {seg: next(f.id for f in part.faces if ids[f.name] == seg) for seg in ids.values()}
-    tol = r["overcut_tol_mm"]
+    tol = report["overcut_tol_mm"]
+    everything = part.points[part.labels >= 0]
     for seg_face in {f for _ln, f in ops}:
         idx = np.flatnonzero(owner == seg_face)
+        assert len(idx) > 10
         others = part.points[(part.labels != truth[seg_face]) & (part.labels >= 0)]
-        assert deepest(others, motion, idx, 0.0, R, L) <= tol + 0.005
+        assert deepest(others, motion, idx, 0.0, R, L) <= tol + NOISE + 0.005
         # the shank (radius R) from the flute to the holder, the holder (2R, 20 mm)
-        everything = part.points[part.labels >= 0]
         assert deepest(everything, motion, idx, L, R, G - 20.0 - L) == 0.0
         assert deepest(everything, motion, idx, G - 20.0, 2 * R, 20.0) == 0.0
+
+
+def test_no_move_enters_another_face_on_the_controllers_motion(freeform, whole):
+    folder, part, ids = freeform
+    code, out, err, r = whole
+    assert_clear((folder / "part.ngc").read_text(), r, part, ids)
+
+
+def test_the_impeller_blades_in_one_program_clear_of_each_other(tmp_path, capsys):
+    """Five or six of the sector's blade flanks (Ø6 fits the 8.3–11.5 mm gaps), each within
+    tolerance and clear of the other blades and the hub on the controller's motion."""
+    part = parts.impeller_sector()
+    parts.write_part(tmp_path / "imp.xyz", part)
+    ids = segment_ids(part)
+    code, out, err = run_in(tmp_path, ["plan", "imp.xyz", "--tool-radius", "3",
+                                       "--no-compare"], capsys)
+    assert code in (0, 6), err
+    r = json.loads((tmp_path / "imp.report.json").read_text())
+    rows = {q["face"]: q for q in r["faces"]}
+    flanks = [ids[f.name] for f in part.faces if f.name.endswith(("pressure side",
+                                                                   "suction side"))]
+    planned = [f for f in flanks if rows[f]["status"] == "planned"]
+    assert len(planned) >= 5
+    assert all(rows[f]["within_tolerance"] for f in planned)
+    assert rows[ids["hub"]]["kind"] == "not ruled" and rows[ids["hub"]]["status"] == "left"
+    for f in set(flanks) - set(planned):
+        assert re.match(r"the (flute|shank|holder) would enter face \d+ by", rows[f]["reason"])
+    assert_clear((tmp_path / "imp.ngc").read_text(), r, part, ids)
 
 
 def test_faces_picks_the_faces_the_rest_are_obstacles(freeform, capsys):

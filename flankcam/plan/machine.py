@@ -342,11 +342,12 @@ def penetration(points, tips, axes, radius, length, chunk=512):
 REACH_MARGIN_MM = 5.0
 
 
-def obstacle_clearance(motion, stack, obstacles, overcut_tol):
+def obstacle_clearance(motion, stack, obstacles, overcut_tol, noise=0.0):
     """How close each part of the tool comes to the rest of the part over the controller's
     motion, and where it enters it: a neighbouring face may be touched within
-    ``overcut_tol``, any other not at all. Returns a JSON-ready dict with ``collision`` and
-    ``notes``."""
+    ``overcut_tol``, any other not at all — both beyond ``noise`` (mm: the scan's points
+    scatter about the surface; the plan gives three times the fit RMS). Returns a JSON-ready
+    dict with ``collision`` and ``notes``."""
     pts, faces = obstacles.points, obstacles.faces
     # only the points within REACH_MARGIN_MM of the box the tool sweeps can come closer than
     # that to it: the others are left out of the measure (closest_mm is then at most that far)
@@ -355,12 +356,12 @@ def obstacle_clearance(motion, stack, obstacles, overcut_tol):
     reach = max(r for _n, _a, _b, r in stack) + REACH_MARGIN_MM
     near = np.all((pts >= ends.min(axis=0) - reach) & (pts <= ends.max(axis=0) + reach), axis=1)
     pts, faces = pts[near], faces[near]
-    allowed = np.where(np.isin(faces, list(obstacles.neighbours)), -overcut_tol, 0.0)
+    allowed = np.where(np.isin(faces, list(obstacles.neighbours)), -overcut_tol, 0.0) - noise
     out = {"faces": int(obstacles.total_faces), "face": int(obstacles.face),
            "neighbours": sorted(int(f) for f in obstacles.neighbours),
            "points": int(len(pts)), "points_of_the_rest": int(len(near)),
-           "reach_margin_mm": REACH_MARGIN_MM, "parts": [], "faces_hit": [], "collision": False,
-           "notes": []}
+           "reach_margin_mm": REACH_MARGIN_MM, "noise_allowance_mm": r6(noise), "parts": [],
+           "faces_hit": [], "collision": False, "notes": []}
     worst = None
     blocks = np.asarray(motion.meta.get("blocks", np.arange(len(motion))))
     for name, a, b, r in stack:

@@ -629,7 +629,8 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
                 rest = thin_faces != f
                 obs = Obstacles(thin_pts[rest], thin_faces[rest], frozenset(neighbours[f]), f,
                                 seg.faces)
-                clear[f] = obstacle_clearance(sub_motion(motion, idx), stack, obs, tol)
+                noise = 3.0 * float(patches[f].statistics.get("fit", {}).get("rms") or 0.0)
+                clear[f] = obstacle_clearance(sub_motion(motion, idx), stack, obs, tol, noise)
                 if clear[f]["collision"]:
                     hit.append(f)
         if not hit:
