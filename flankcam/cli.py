@@ -286,6 +286,10 @@ def _add_recognize(sub):
     p.add_argument("--rules", type=_positive_int("--rules"), metavar="N",
                    help="print N rules in the paper's Fig. 4 style")
     p.add_argument("--mesh", metavar="OUT.stl|.ply", help="write the rebuilt surface (trimesh)")
+    p.add_argument("--step", metavar="OUT.step", help="write the rebuilt surface as a STEP "
+                   "AP214 B-spline face (needs pip install 'flankcam[cad]')")
+    p.add_argument("--iges", metavar="OUT.igs", help="write the rebuilt surface as an IGES "
+                   "B-spline surface, entity 128 (needs pip install 'flankcam[cad]')")
     p.add_argument("--method", choices=RECOGNITION_METHODS, default="auto",
                    help="profiles (scan profiles, any orientation), unorganised, delaunay "
                    "(paper §4.1) or hull (paper §4.2); auto (default) picks the general ones")
@@ -318,6 +322,7 @@ def _run_recognize(args):
         check_output_path(args.mesh, [args.cloud])
         if not args.mesh.lower().endswith((".stl", ".ply")):
             raise UsageError(f"--mesh must end in .stl or .ply, got {args.mesh!r}")
+    _check_cad_outputs(args, [args.cloud])
     cloud = read_cloud(args.cloud, sample=args.sample, seed=args.seed)
     filter_line = None
     meta = {}
@@ -340,9 +345,15 @@ def _run_recognize(args):
               + ("tool_side_normal is null in the JSON; " if args.json else "")
               + "`plan` needs --viewpoint X,Y,Z (a point on the tool side) or a scan with "
               "normals", file=sys.stderr)
+    if (args.step or args.iges) and not rec.patches[0].ruled:
+        from flankcam.errors import NotRuledError
+
+        raise NotRuledError(f"{args.cloud}: the face is not ruled; --step/--iges write ruled "
+                            "faces only (nothing written)")
     _emit(args, format_summary(rec, args.cloud, filter_line))
     if args.rules:
         print(format_rules(rec.patches[0], args.rules))
+    _write_cad(args, [("face 0", rec.patches[0])], [args.cloud])
     if args.json:
         payload = recognition_to_dict(rec)
         payload["input"] = str(args.cloud)
@@ -350,6 +361,35 @@ def _run_recognize(args):
     if args.mesh:
         write_mesh(rec.patches[0], args.mesh)
     return 0
+
+
+def _check_cad_outputs(args, inputs):
+    """--step / --iges: the right suffix, a writable place, and OpenCascade installed, all
+    checked before any work."""
+    from flankcam.atomic import check_output_path
+
+    for flag, path, suffixes in (("--step", getattr(args, "step", None), (".step", ".stp")),
+                                 ("--iges", getattr(args, "iges", None), (".igs", ".iges"))):
+        if path is None:
+            continue
+        if not path.lower().endswith(suffixes):
+            raise UsageError(f"{flag} must end in {' or '.join(suffixes)}, got {path!r}")
+        check_output_path(path, inputs)
+        from flankcam.cad.kernel import require
+
+        require()
+
+
+def _write_cad(args, faces, inputs):
+    """Write the ruled faces [(name, patch)] to --step and --iges, when asked."""
+    if getattr(args, "step", None):
+        from flankcam.cad.export import write_step
+
+        write_step(faces, args.step, name=Path(inputs[0]).name, inputs=inputs)
+    if getattr(args, "iges", None):
+        from flankcam.cad.export import write_iges
+
+        write_iges(faces, args.iges, inputs=inputs)
 
 
 # --------------------------------------------------------------------------- segment
@@ -376,6 +416,8 @@ def _add_segment(sub):
     p.add_argument("--json", metavar="FACES.json", help="one record per face: points, area, "
                    "bounding box, kind and evidence, rails and rules of ruled faces, adjacent "
                    "faces and the shared boundary length")
+    p.add_argument("--step", metavar="OUT.step", help="write every ruled face as a STEP "
+                   "B-spline face named by its id (needs pip install 'flankcam[cad]')")
     p.add_argument("--viewpoint", type=_viewpoint, metavar="X,Y,Z",
                    help="orients the estimated normals of a scan without normals (default +Z)")
     p.add_argument("--sample", type=int, default=None, metavar="N",
@@ -389,14 +431,20 @@ def _run_segment(args):
     from flankcam.plan.faces import segment_faces
 
     _check_cloud_outputs(args)
+    _check_cad_outputs(args, [args.cloud, args.output])
     cloud = read_cloud(args.cloud, sample=args.sample, seed=args.seed)
     # the checks and warnings of every command, no §3 decimation: faces need the scan's detail
     screen_and_filter(cloud, use_filter=False, warn=_warner("segment"))
-    seg, records, _patches = segment_faces(cloud, viewpoint=args.viewpoint, seed=args.seed)
+    seg, records, patches = segment_faces(cloud, viewpoint=args.viewpoint, seed=args.seed)
+    ruled = [(f"face {r['id']}", p) for r, p in zip(records, patches, strict=True)
+             if p is not None and p.ruled]
+    if args.step and not ruled:
+        raise UsageError(f"--step: no face of {args.cloud} is ruled (nothing written)")
     payload = {"units": "mm", "input": str(args.cloud), "output": str(args.output),
                "points": int(len(cloud)), "noise_points": int((seg.labels < 0).sum()),
                "spacing_mm": round(seg.spacing, 6), "faces": records,
                "segmentation": seg.meta}
+    _write_cad(args, ruled, [args.cloud, args.output])
     write_labelled_cloud(cloud, seg.labels, args.output)
     if args.json:
         _write_json(args.json, payload, [args.cloud])
@@ -414,6 +462,70 @@ def format_segment_summary(payload):
                          for a in r["adjacent"])
         lines.append(f"  face {r['id']:<3d} {r['points']:>8d} points {r['area_mm2']:>10.1f} mm²  "
                      f"{r['kind']:<22s} next to {near or '-'}")
+    lines.append("  (~ a smooth edge, otherwise sharp)")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- faces (CAD)
+
+
+def _add_faces(sub):
+    p = sub.add_parser(
+        "faces",
+        help="list the faces of a STEP/IGES part and say what each face is",
+        description="Read a STEP or IGES part with OpenCascade (pip install 'flankcam[cad]') "
+        "and list every face: its type in the file (plane, cylinder, cone, bspline, ...), its "
+        "exact area, and flankcam's own verdict, found by sampling the face exactly and "
+        "recognising the points as for a scan (plane, cylinder, cone, general developable, "
+        "ruled non-developable, not ruled), with the same evidence and, for a ruled face, its "
+        "rails and rules, whatever the face's type in the file or the direction of its "
+        "parameter lines. Face ids count from 0 in the file's order (FreeCAD's Face1 is face "
+        "0). " + UNITS_NOTE,
+        epilog=EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    _one_line_errors(p)
+    p.add_argument("part", help="CAD part (.step .stp .iges .igs)")
+    p.add_argument("--json", metavar="FACES.json", help="one record per face: name, CAD type, "
+                   "area, kind and evidence, rails and rules of ruled faces, adjacent faces")
+    p.add_argument("--points", type=_positive_int("--points"), default=None, metavar="N",
+                   help="points sampled on each face for its verdict (default 3000)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+
+
+def _run_faces(args):
+    from flankcam.atomic import check_output_path
+    from flankcam.cad.read import DEFAULT_FACE_POINTS, read_part, sample_part
+    from flankcam.plan.faces import describe_faces
+    from flankcam.plan.verdict import r6
+
+    if args.json:
+        check_output_path(args.json, [args.part])
+    part = read_part(args.part)
+    cloud, seg = sample_part(part, args.points or DEFAULT_FACE_POINTS)
+    records, _patches = describe_faces(cloud, seg, seed=args.seed)
+    for face, rec in zip(part.faces, records, strict=True):
+        rec["sampled_points"] = rec.pop("points")
+        rec.update(name=face.name, cad_type=face.cad_type, solid=face.solid,
+                   area_mm2=r6(face.area))
+    payload = {"units": "mm", "input": str(args.part), "faces": records,
+               "edges": [{"faces": [a, b], "length_mm": r6(length), "edge": kind}
+                         for a, b, length, kind in part.adjacency]}
+    if args.json:
+        _write_json(args.json, payload, [args.part])
+    _emit(args, format_faces_summary(payload))
+    return 0
+
+
+def format_faces_summary(payload):
+    """One line per face: id, name, CAD type, area, flankcam's kind, adjacent faces."""
+    lines = [f"{payload['input']}: {len(payload['faces'])} faces"]
+    for r in payload["faces"]:
+        near = ", ".join(f"{a['face']}" + ("" if a["edge"] == "sharp" else "~")
+                         for a in r["adjacent"])
+        name = f"'{r['name']}'" if r["name"] else "-"
+        lines.append(f"  face {r['id']:<3d} {name:<12s} {r['cad_type']:<10s} "
+                     f"{r['area_mm2']:>12.3f} mm²  {r['kind']:<22s} next to {near or '-'}")
     lines.append("  (~ a smooth edge, otherwise sharp)")
     return "\n".join(lines)
 
@@ -704,6 +816,7 @@ COMMANDS = [
     ("filter", _add_filter, _run_filter),
     ("recognize", _add_recognize, _run_recognize),
     ("segment", _add_segment, _run_segment),
+    ("faces", _add_faces, _run_faces),
     ("posts", _add_posts, _run_posts),
     ("plan", _add_plan, _run_plan),
     ("verify", _add_verify, _run_verify),
