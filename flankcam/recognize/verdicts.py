@@ -201,8 +201,18 @@ def rule_geometry(basis_a, basis_b, ca, cb, u):
     return twist, lam
 
 
+#: The least point noise the developable test assumes, mm: OpenCascade's Precision::Confusion,
+#: the accuracy of exact CAD geometry. Points sampled exactly on a CAD face (flankcam faces)
+#: have a noise estimate of ~1e-14 mm, and against it the rounding of det[a′, b − a, b′] on a
+#: plane came out "significant" (z ~ 1e13); a scan's noise is always far above this floor.
+SIGMA_FLOOR_MM = 1e-7
+
+
 def developable_test(fit, sigma, alpha, k=41):
-    """Wald test of D(u_k) = 0 at k rules with Bonferroni correction; JSON-ready dict."""
+    """Wald test of D(u_k) = 0 at k rules with Bonferroni correction; JSON-ready dict.
+
+    The noise is taken as at least :data:`SIGMA_FLOOR_MM`."""
+    sigma = max(float(sigma), SIGMA_FLOOR_MM)
     ba, bb = fit.basis_a, fit.basis_b
     u = np.linspace(0.0, 1.0, k)
     d, grad, scale = developability_terms(ba, bb, fit.ca, fit.cb, u)
