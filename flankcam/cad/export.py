@@ -12,7 +12,9 @@ STEP: ``B_SPLINE_SURFACE_WITH_KNOTS`` in an ``ADVANCED_FACE``, each face's name 
 trimmed surface (entity 144) of a B-spline surface (entity 128) bounded by its parameter
 rectangle (142), labelled with its face id. The face's normal S_u × S_v is reversed where the
 patch's ``normal_sign`` is −1, so a CAD program sees the tool side (out of the material) as
-the face's outside. Cloud coordinates, millimetres.
+the face's outside. An IGES trimmed surface has no orientation flag: OpenCascade writes a
+reversed face with its u reversed, so there the surface is S(1 − u, v) (the same points, the
+rules in the opposite order). Cloud coordinates, millimetres.
 """
 
 from __future__ import annotations

@@ -30,6 +30,9 @@ CAD_SUFFIXES = STEP_SUFFIXES + IGES_SUFFIXES
 
 #: Points sampled on a face for its verdict (recognize fits on 2500, tests on 5000).
 DEFAULT_FACE_POINTS = 3000
+#: Relative precision of the adaptive area integration (OpenCascade's fixed-order default was
+#: 1.7e-5 off on a B-spline blade flank).
+AREA_PRECISION = 1e-10
 #: Angle between the two faces' normals above which a shared edge is "sharp", rad.
 SHARP_EDGE_ANGLE = np.radians(1.0)
 
@@ -340,7 +343,7 @@ def read_part(path):
                 continue
             seen.add(face, s)
             props = GProp_GProps()
-            BRepGProp.SurfaceProperties_s(face, props)
+            BRepGProp.SurfaceProperties_s(face, props, AREA_PRECISION)
             kind = str(BRepAdaptor_Surface(face).GetType()).split(".")[-1]
             u0, u1, v0, v1 = BRepTools.UVBounds_s(face)
             faces.append(CadFace(len(faces), name_of(face), _SURFACE_TYPES.get(kind, "other"),
