@@ -496,8 +496,9 @@ def _add_faces(sub):
 def _run_faces(args):
     from flankcam.atomic import check_output_path
     from flankcam.cad.read import DEFAULT_FACE_POINTS, read_part, sample_part
-    from flankcam.plan.faces import describe_faces
+    from flankcam.plan.faces import describe_faces, plane_rms
     from flankcam.plan.verdict import r6
+    from flankcam.recognize.verdicts import SIGMA_FLOOR_MM
 
     if args.json:
         check_output_path(args.json, [args.part])
@@ -505,6 +506,11 @@ def _run_faces(args):
     cloud, seg = sample_part(part, args.points or DEFAULT_FACE_POINTS)
     records, _patches = describe_faces(cloud, seg, seed=args.seed)
     for face, rec in zip(part.faces, records, strict=True):
+        # exact points: flat to the CAD tolerance is a plane (segment's plane test compares
+        # two rounding errors here, ~1e-15 mm, and went either way)
+        pts = cloud.points[seg.labels == face.index]
+        if rec["developable"] and plane_rms(pts) <= 3.0 * SIGMA_FLOOR_MM:
+            rec["kind"] = "plane"
         rec["sampled_points"] = rec.pop("points")
         rec.update(name=face.name, cad_type=face.cad_type, solid=face.solid,
                    area_mm2=r6(face.area))
