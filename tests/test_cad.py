@@ -453,3 +453,14 @@ def test_without_ocp_the_cad_options_say_what_to_install(tmp_path, capsys, monke
         monkeypatch.undo()
         kernel.require.cache_clear()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["face.xyz"]
+
+
+def test_signed_distance_to_the_exact_face(tmp_path):
+    face, _area, _apex = cadparts.cone_wall_face()
+    part = read_part(cadparts.write_step_shape(face, tmp_path / "cone.step"))
+    (cad_face,) = part.faces
+    points, normals, uv = cad_face.sample(200)
+    for offset in (0.1, -0.05, 0.0):
+        distance, foot = cad_face.signed_distance(points + offset * normals)
+        np.testing.assert_allclose(distance, offset, atol=1e-9)
+        np.testing.assert_allclose(foot, uv, atol=1e-7)

@@ -114,6 +114,44 @@ class CadFace:
             normals *= sign / np.linalg.norm(normals, axis=1, keepdims=True)
         return points, normals
 
+    def signed_distance(self, points):
+        """Signed distance of points to the face's surface, mm: positive on the face's outside
+        (the tool side of a solid's face), negative inside the material — flankcam's
+        deviation sign (negative = overcut).
+
+        Measured to the foot point on the untrimmed surface (``GeomAPI_ProjectPointOnSurf``);
+        the (u, v) returned say whether the foot lies in the trimmed face (:meth:`inside`).
+
+        Parameters
+        ----------
+        points : (m, 3) float
+
+        Returns
+        -------
+        distance : (m,) float
+            NaN where no foot point is found.
+        uv : (m, 2) float
+        """
+        from OCP.BRep import BRep_Tool
+        from OCP.GeomAPI import GeomAPI_ProjectPointOnSurf
+        from OCP.gp import gp_Pnt
+
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        projector = GeomAPI_ProjectPointOnSurf()
+        projector.Init(BRep_Tool.Surface_s(self.shape), *self.uv_bounds, 1e-9)
+        distance = np.full(len(points), np.nan)
+        uv = np.full((len(points), 2), np.nan)
+        for i, p in enumerate(points):
+            projector.Perform(gp_Pnt(*map(float, p)))
+            if projector.NbPoints():
+                uv[i] = projector.LowerDistanceParameters()
+                distance[i] = projector.LowerDistance()
+        ok = np.isfinite(uv[:, 0])
+        foot, normal = self.evaluate(uv[ok, 0], uv[ok, 1])
+        side = np.einsum("ij,ij->i", points[ok] - foot, normal)
+        distance[ok] = np.where(side < 0.0, -distance[ok], distance[ok])
+        return distance, uv
+
     def inside(self, u, v, tol=1e-9):
         """Boolean mask: (u, v) lies in the trimmed face (or on its boundary)."""
         from OCP.BRepClass import BRepClass_FaceClassifier
