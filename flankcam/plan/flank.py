@@ -60,6 +60,40 @@ def default_origin(patch):
     return bottom_centre(*face_box(patch))
 
 
+def machining_section(kind, tp_report, facts, parsed, motion, post_def, links, **extra):
+    """The report's ``machining`` section of a flank program: the planned path's facts
+    (``tp_report`` of plan_toolpath), the program's (``facts``), the controller's motion it
+    was measured on, the link moves; ``extra`` keys on top (the strategy table, the primary
+    axis, a whole part's order)."""
+    tp_clean = strip_timings(tp_report)
+    machining = {
+        "kind": kind,
+        "strategy": tp_clean["strategy"],
+        "comparison": [],
+        "comparison_basis": None,
+        "stations": tp_clean["stations"],
+        "path_points": tp_clean["path_points"],
+        "passes": tp_clean["passes"],
+        "planned_envelope": tp_clean["envelope"],
+        "per_position": tp_clean["per_position"],
+        "max_overcut_with_band_mm": tp_clean.get("max_overcut_with_band_mm"),
+        "planning_overcut_limit_mm": tp_clean.get("planning_overcut_limit_mm"),
+        "overcut_refinements": tp_clean.get("overcut_refinements"),
+        "optimizer": tp_clean.get("optimizer"),
+        "intervals": tp_clean.get("intervals"),
+        "max_normal_twist_rad": tp_clean.get("max_normal_twist_rad"),
+        "program": facts,
+        "program_path_points": int(len(parsed.toolpath)),
+        "motion": {"model": post_def.interpolation if facts.get("tcp") else "joint-linear",
+                   "dense_points": int(len(motion)),
+                   "dense_tol_mm": motion.meta.get("dense_tol_mm")},
+        "links": {k: v for k, v in links.items() if k != "notes"},
+        "singular_axis": None,
+    }
+    machining.update(extra)
+    return machining
+
+
 def plan_flank(raw, pts, rec, patch, opts, *, params, notes, post_def, timings, progress,
                t_start):
     """The flank-milling branch of :func:`flankcam.plan.plan` for a ruled ``patch`` fitted
@@ -172,31 +206,10 @@ def plan_flank(raw, pts, rec, patch, opts, *, params, notes, post_def, timings, 
     if band_over is not None and band_over > tol + 1e-9:
         notes.append(f"counting the measurement band (prediction interval, confidence "
                      f"{opts.confidence}), the overcut could reach {band_over:.4f} mm")
-    tp_clean = strip_timings(tp_report)
-    machining = {
-        "kind": "flank (5-axis)",
-        "strategy": chosen,
-        "comparison": comparison,
-        "comparison_basis": COMPARISON_BASIS if comparison else None,
-        "stations": tp_clean["stations"],
-        "path_points": tp_clean["path_points"],
-        "passes": tp_clean["passes"],
-        "planned_envelope": tp_clean["envelope"],
-        "per_position": tp_clean["per_position"],
-        "max_overcut_with_band_mm": tp_clean.get("max_overcut_with_band_mm"),
-        "planning_overcut_limit_mm": tp_clean.get("planning_overcut_limit_mm"),
-        "overcut_refinements": tp_clean.get("overcut_refinements"),
-        "optimizer": tp_clean.get("optimizer"),
-        "intervals": tp_clean.get("intervals"),
-        "max_normal_twist_rad": tp_clean.get("max_normal_twist_rad"),
-        "program": facts,
-        "program_path_points": int(len(parsed.toolpath)),
-        "motion": {"model": post_def.interpolation if facts.get("tcp") else "joint-linear",
-                   "dense_points": int(len(motion)),
-                   "dense_tol_mm": motion.meta.get("dense_tol_mm")},
-        "links": {k: v for k, v in links.items() if k != "notes"},
-        "singular_axis": singular,
-    }
+    machining = machining_section("flank (5-axis)", tp_report, facts, parsed, motion,
+                                  post_def, links, comparison=comparison,
+                                  comparison_basis=COMPARISON_BASIS if comparison else None,
+                                  singular_axis=singular)
     tool = {"radius_mm": R, "diameter_mm": 2 * R, "flute_length_mm": flute,
             "flute_assumed": flute_assumed, "gauge_length_mm": float(cutter.gauge_length),
             "number": int(cutter.number), "longest_rule_mm": r6(L_rule)}

@@ -48,6 +48,7 @@ from flankcam.plan.flank import (
     default_flute,
     face_box,
     longest_rule,
+    machining_section,
 )
 from flankcam.plan.machine import (
     Obstacles,
@@ -707,31 +708,9 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
     patch = patches[worst]
     rec = Recognition(tuple(patches[f] for f in planned), opts.method, source, {},
                       {"faces": planned})
-    tp_clean = strip_timings(reports[worst])
-    machining = {
-        "kind": f"flank (5-axis), {len(planned)} face(s) of the part in one program",
-        "strategy": tp_clean["strategy"],
-        "comparison": [],
-        "comparison_basis": None,
-        "stations": tp_clean["stations"],
-        "path_points": tp_clean["path_points"],
-        "passes": tp_clean["passes"],
-        "planned_envelope": tp_clean["envelope"],
-        "per_position": tp_clean["per_position"],
-        "max_overcut_with_band_mm": tp_clean.get("max_overcut_with_band_mm"),
-        "planning_overcut_limit_mm": tp_clean.get("planning_overcut_limit_mm"),
-        "optimizer": tp_clean.get("optimizer"),
-        "intervals": tp_clean.get("intervals"),
-        "program": facts,
-        "program_path_points": int(len(parsed.toolpath)),
-        "motion": {"model": post_def.interpolation if facts.get("tcp") else "joint-linear",
-                   "dense_points": int(len(motion)),
-                   "dense_tol_mm": motion.meta.get("dense_tol_mm")},
-        "links": {k: v for k, v in links.items() if k != "notes"},
-        "singular_axis": None,
-        "face_detailed": int(worst),
-        "order": planned,
-    }
+    machining = machining_section(
+        f"flank (5-axis), {len(planned)} face(s) of the part in one program", reports[worst],
+        facts, parsed, motion, post_def, links, face_detailed=int(worst), order=planned)
     if len(planned) == 1:
         machining["obstacles"] = rows[worst].obstacles
     tool = {"radius_mm": R, "diameter_mm": 2 * R, "flute_length_mm": flute,

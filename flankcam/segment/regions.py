@@ -187,6 +187,36 @@ def principal_curvatures(points, normals, tree, radius, max_neighbours=64, at=No
 
 
 @njit(cache=True)
+def _solve_normal_equations(ata, atb, coef):
+    """coef = ata⁻¹·atb for the 6 × 6 normal equations of a quadric fit whose upper triangle
+    ``ata`` holds (symmetrised and regularised by 1e-12 here; ``ata``, ``atb`` are consumed):
+    Gaussian elimination with partial pivoting."""
+    for i in range(6):
+        ata[i, i] += 1e-12
+        for j in range(i):
+            ata[i, j] = ata[j, i]
+    for col in range(6):
+        piv = col
+        for r in range(col + 1, 6):
+            if abs(ata[r, col]) > abs(ata[piv, col]):
+                piv = r
+        if piv != col:
+            for j in range(6):
+                ata[col, j], ata[piv, j] = ata[piv, j], ata[col, j]
+            atb[col], atb[piv] = atb[piv], atb[col]
+        for r in range(col + 1, 6):
+            f = ata[r, col] / ata[col, col]
+            for j in range(col, 6):
+                ata[r, j] -= f * ata[col, j]
+            atb[r] -= f * atb[col]
+    for i in range(5, -1, -1):
+        acc = atb[i]
+        for j in range(i + 1, 6):
+            acc -= ata[i, j] * coef[j]
+        coef[i] = acc / ata[i, i]
+
+
+@njit(cache=True)
 def _quadric_kernel(all_points, all_normals, centres, normals, e1, e2, idx, dist, cos_fit,
                     signed):
     # compiled, one point at a time: 5.4 s -> 0.4 s on 129k points x 64 neighbours (the
@@ -226,30 +256,7 @@ def _quadric_kernel(all_points, all_normals, centres, normals, e1, e2, idx, dist
                     ata[i, j] += row[i] * row[j]
             xs[m], ys[m], hs[m] = x, y, h
             m += 1
-        for i in range(6):
-            ata[i, i] += 1e-12
-            for j in range(i):
-                ata[i, j] = ata[j, i]
-        # Gaussian elimination with partial pivoting (ata is symmetric positive definite)
-        for col in range(6):
-            piv = col
-            for r in range(col + 1, 6):
-                if abs(ata[r, col]) > abs(ata[piv, col]):
-                    piv = r
-            if piv != col:
-                for j in range(6):
-                    ata[col, j], ata[piv, j] = ata[piv, j], ata[col, j]
-                atb[col], atb[piv] = atb[piv], atb[col]
-            for r in range(col + 1, 6):
-                f = ata[r, col] / ata[col, col]
-                for j in range(col, 6):
-                    ata[r, j] -= f * ata[col, j]
-                atb[r] -= f * atb[col]
-        for i in range(5, -1, -1):
-            acc = atb[i]
-            for j in range(i + 1, 6):
-                acc -= ata[i, j] * coef[j]
-            coef[i] = acc / ata[i, i]
+        _solve_normal_equations(ata, atb, coef)
         if m >= 10:
             rss = 0.0
             for i in range(m):
@@ -669,29 +676,7 @@ def _reassign_kernel(points, normals, e1, e2, label, band, fit_points, fit_norma
                 m += 1
             if m < min_fit:
                 continue
-            for a in range(6):
-                ata[a, a] += 1e-12
-                for b in range(a):
-                    ata[a, b] = ata[b, a]
-            for col in range(6):
-                piv = col
-                for r in range(col + 1, 6):
-                    if abs(ata[r, col]) > abs(ata[piv, col]):
-                        piv = r
-                if piv != col:
-                    for b in range(6):
-                        ata[col, b], ata[piv, b] = ata[piv, b], ata[col, b]
-                    atb[col], atb[piv] = atb[piv], atb[col]
-                for r in range(col + 1, 6):
-                    f = ata[r, col] / ata[col, col]
-                    for b in range(col, 6):
-                        ata[r, b] -= f * ata[col, b]
-                    atb[r] -= f * atb[col]
-            for a in range(5, -1, -1):
-                acc = atb[a]
-                for b in range(a + 1, 6):
-                    acc -= ata[a, b] * coef[b]
-                coef[a] = acc / ata[a, a]
+            _solve_normal_equations(ata, atb, coef)
             # at the point (x = y = 0): the surface's offset along the point's normal, and
             # its slope (the angle between its normal and the point's)
             score = ((coef[5] / sigma) ** 2
