@@ -181,14 +181,8 @@ class _StationProblem:
         r = w - h[..., None] * t
         d = np.linalg.norm(r, axis=-1)
         f = d - self.radius
-        k = np.clip(np.argmin(f, axis=1), 1, f.shape[1] - 2)
         jj = self.jj
-        fm, f0, fp = f[jj, k - 1], f[jj, k], f[jj, k + 1]
-        den = fm - 2.0 * f0 + fp
-        s = np.where(den > 1e-15, (fm - fp) / (2.0 * np.where(den > 1e-15, den, 1.0)), 0.0)
-        s = np.clip(s, -1.0, 1.0)
-        wts = np.stack([0.5 * s * (s - 1.0), 1.0 - s * s, 0.5 * s * (s + 1.0)], axis=1)
-        e = np.einsum("jq,jq->j", wts, np.stack([fm, f0, fp], axis=1))
+        e, wts, k = _parabola_min(f, jj)
         if not want_grad:
             return e, None
         kk = np.stack([k - 1, k, k + 1], axis=1)  # (J, 3)
@@ -200,6 +194,19 @@ class _StationProblem:
         g[..., 1] = -(hh / nm) * ue1 / self.lref
         g[..., 2] = -(hh / nm) * ue2 / self.lref
         return e, np.einsum("jq,jqp->jp", wts, g)
+
+
+def _parabola_min(f, jj):
+    """Per row of ``f`` (rows ``jj``): the minimum of the parabola through the smallest sample
+    and its two neighbours (the sample kept inside the row), its weights on those three, the
+    middle sample's index: (e, wts, k)."""
+    k = np.clip(np.argmin(f, axis=1), 1, f.shape[1] - 2)
+    fm, f0, fp = f[jj, k - 1], f[jj, k], f[jj, k + 1]
+    den = fm - 2.0 * f0 + fp
+    s = np.where(den > 1e-15, (fm - fp) / (2.0 * np.where(den > 1e-15, den, 1.0)), 0.0)
+    s = np.clip(s, -1.0, 1.0)
+    wts = np.stack([0.5 * s * (s - 1.0), 1.0 - s * s, 0.5 * s * (s + 1.0)], axis=1)
+    return np.einsum("jq,jq->j", wts, np.stack([fm, f0, fp], axis=1)), wts, k
 
 
 class _ProfileStationProblem(_StationProblem):
@@ -225,14 +232,8 @@ class _ProfileStationProblem(_StationProblem):
         r = q - a[..., None] * tau
         rho = np.linalg.norm(r, axis=-1)
         f, s_rho, s_h = self.profile.signed_distance_grad(rho, a + self.height)
-        k = np.clip(np.argmin(f, axis=1), 1, f.shape[1] - 2)
         jj = self.jj
-        fm, f0, fp = f[jj, k - 1], f[jj, k], f[jj, k + 1]
-        den = fm - 2.0 * f0 + fp
-        s = np.where(den > 1e-15, (fm - fp) / (2.0 * np.where(den > 1e-15, den, 1.0)), 0.0)
-        s = np.clip(s, -1.0, 1.0)
-        wts = np.stack([0.5 * s * (s - 1.0), 1.0 - s * s, 0.5 * s * (s + 1.0)], axis=1)
-        e = np.einsum("jq,jq->j", wts, np.stack([fm, f0, fp], axis=1))
+        e, wts, k = _parabola_min(f, jj)
         if not want_grad:
             return e, None
         kk = np.stack([k - 1, k, k + 1], axis=1)
