@@ -274,3 +274,12 @@ def test_a_cutter_too_large_for_the_gap_is_refused_on_the_blade_it_would_hit(tmp
     owners = np.bincount(part.labels[(seg.labels == entered) & (part.labels >= 0)])
     assert part.faces[int(owners.argmax())].name.startswith("blade 2")
     assert float(m.group(3)) > 1.0
+
+
+def test_a_face_id_the_part_does_not_have_is_refused_in_one_line(freeform, capsys):
+    folder, part, ids = freeform
+    code, out, err = run_in(folder, ["plan", "part.xyz", "--faces", "0,99", "--tool-radius",
+                                     "6", "-o", "none.ngc"], capsys)
+    assert code == 2 and not (folder / "none.ngc").exists()
+    assert len(err.strip().splitlines()) == 1
+    assert re.search(r"part\.xyz: no face 99: the cloud has \d+ faces", err)

@@ -93,13 +93,13 @@ def obstacle_cell(tool_radius):
     return min(0.5, tool_radius / 4.0)
 
 
-def choose(seg, faces):
+def choose(seg, faces, source):
     """The faces asked for, checked; None: all of them."""
     if faces is None:
         return None
     for f in faces:
         if f >= seg.faces:
-            raise UsageError(f"no face {f}: the cloud has {seg.faces} faces "
+            raise UsageError(f"{source}: no face {f}: the cloud has {seg.faces} faces "
                              f"(0–{seg.faces - 1}; `flankcam segment` lists them)")
     return set(faces)
 
@@ -474,7 +474,7 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
     ``on_not_ruled(row)``: what to do when the one face asked for is not ruled (the 3-axis
     fallback); without it, that face is refused with NotRuledError."""
     R, tol = opts.tool_radius, opts.overcut_tol
-    wanted = choose(seg, None if opts.faces == "all" else opts.faces)
+    wanted = choose(seg, None if opts.faces == "all" else opts.faces, source)
     params.setdefault("faces", "all")
     params.update(shank_radius_mm=opts.shank_radius, holder_radius_mm=opts.holder_radius,
                   holder_length_mm=opts.holder_length)
