@@ -60,6 +60,23 @@ def default_origin(patch):
     return bottom_centre(*face_box(patch))
 
 
+def program_cutter(opts, patches, notes, whose=""):
+    """The one cutter of a program cutting ``patches``, and their longest rule (mm): with no
+    ``--flute-length``, a flute just long enough for that rule (and a ball end's ball below
+    it), said in ``notes``; ``whose`` qualifies the rule in the note."""
+    longest = max(longest_rule(p) for p in patches)
+    assumed = opts.flute_length is None
+    flute = max(default_flute(p) for p in patches) if assumed else opts.flute_length
+    cutter = opts.cutter_for(flute, assumed)
+    if assumed:
+        notes.append(f"no --flute-length: assumed a flute of {cutter.flute_length:.1f} mm, just "
+                     f"long enough for the longest rule{' ' + whose if whose else ''} "
+                     f"({longest:.3f} mm)"
+                     + (" and the ball below it" if opts.cutter in ("ball", "taper-ball")
+                        else ""))
+    return cutter, longest
+
+
 def machining_section(kind, tp_report, facts, parsed, motion, post_def, links, **extra):
     """The report's ``machining`` section of a flank program: the planned path's facts
     (``tp_report`` of plan_toolpath), the program's (``facts``), the controller's motion it
@@ -100,16 +117,8 @@ def plan_flank(raw, pts, rec, patch, opts, *, params, notes, post_def, timings, 
     to ``pts`` (filtered from ``raw``), with ``opts`` (PlanOptions); ``params`` is the
     report's record of them, ``notes`` the notes so far. Returns a PlanResult."""
     R = opts.tool_radius
-    L_rule = longest_rule(patch)
-    flute_assumed = opts.flute_length is None
-    flute = default_flute(patch) if flute_assumed else opts.flute_length
-    cutter = opts.cutter_for(flute, flute_assumed)
-    flute = cutter.flute_length  # a ball end's assumed flute includes the ball's height
-    if flute_assumed:
-        notes.append(f"no --flute-length: assumed a flute of {flute:.1f} mm, just long enough "
-                     f"for the longest rule ({L_rule:.3f} mm)"
-                     + (" and the ball below it" if opts.cutter in ("ball", "taper-ball")
-                        else ""))
+    cutter, L_rule = program_cutter(opts, [patch], notes)
+    flute, flute_assumed = cutter.flute_length, opts.flute_length is None
     lo, hi = face_box(patch)
     extent = float(np.max(hi - lo))
     if R > extent:

@@ -45,10 +45,10 @@ from flankcam.model import Cloud, Rail, Recognition, RuledPatch, ToolPath
 from flankcam.plan.faces import face_kind, not_ruled_evidence
 from flankcam.plan.flank import (
     DEVIATION_SAMPLES,
-    default_flute,
     face_box,
     longest_rule,
     machining_section,
+    program_cutter,
 )
 from flankcam.plan.machine import (
     Obstacles,
@@ -147,9 +147,10 @@ def prepare_face(row, raw, mask, opts, viewpoint, warn, asked=False):
         patch = plane_up_the_fall_line(patch, pts.points)
         row.patch = patch
     across = float(np.linalg.norm(pts.points.max(axis=0) - pts.points.min(axis=0)))
-    if longest_rule(patch) > 1.5 * across:
+    reach = longest_rule(patch)
+    if reach > 1.5 * across:
         row.set(row.kind, "not planned", f"the rebuilt surface runs far beyond its points "
-                f"(rules up to {longest_rule(patch):.1f} mm on a face {across:.1f} mm across): "
+                f"(rules up to {reach:.1f} mm on a face {across:.1f} mm across): "
                 "its fit is not trusted for a tool path")
         return None
     a, b = patch.rule(np.linspace(0.0, 1.0, 101))
@@ -434,12 +435,12 @@ def sub_motion(motion, idx):
 def post_faces(paths, patches, post_def, origin, opts, name, rows, notes):
     """Post the faces' paths as one program; a face whose path the machine cannot follow
     (a joint past its travel) is relinked from its tool side, else taken out. Returns
-    (paths, text, facts, post plan, per-station owner)."""
+    (paths, the combined CL path, text, facts, post plan, per-station owner)."""
     while paths:
         toolpath, owner = combine(paths)
         try:
             text, facts, pp = post_with_plan(toolpath, post_def, origin, opts.post_options, name)
-            return paths, text, facts, pp, owner
+            return paths, toolpath, text, facts, pp, owner
         except PostError as whole:
             culprits, relinked = [], False
             for k, (face, tp) in enumerate(paths):
@@ -463,7 +464,7 @@ def post_faces(paths, patches, post_def, origin, opts, name, rows, notes):
                 raise PostError(
                     f"the faces post one by one but not as one program: {whole}") from None
             paths = [(f, tp) for f, tp in paths if f not in culprits]
-    return paths, None, None, None, None
+    return paths, None, None, None, None, None
 
 
 def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, timings, progress,
@@ -515,16 +516,9 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
 
     # one cutter, one safe height for the whole program
     patches = {f: p for f, (p, _pts, _fres) in prepared.items()}
-    flute_assumed = opts.flute_length is None
-    longest = max(longest_rule(p) for p in patches.values())
-    flute = max(default_flute(p) for p in patches.values()) if flute_assumed else opts.flute_length
-    cutter = opts.cutter_for(flute, flute_assumed)
-    flute = cutter.flute_length  # a ball end's assumed flute includes the ball's height
-    if flute_assumed:
-        notes.append(f"no --flute-length: assumed a flute of {flute:.1f} mm, just long enough "
-                     f"for the longest rule of the faces planned ({longest:.3f} mm)"
-                     + (" and the ball below it" if opts.cutter in ("ball", "taper-ball")
-                        else ""))
+    cutter, longest = program_cutter(opts, list(patches.values()), notes,
+                                     "of the faces planned")
+    flute, flute_assumed = cutter.flute_length, opts.flute_length is None
     stack = tool_stack(cutter, opts.shank_radius, opts.holder_radius, opts.holder_length)
     part_pts = raw.points[labelled]
     keep = thin(part_pts, obstacle_cell(R))
@@ -614,8 +608,8 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
     clear = {}
     while True:
         with stage("post", progress):
-            paths, text, facts, pp, owner = post_faces(paths, patches, post_def, origin, opts,
-                                                       name, rows, notes)
+            paths, combined, text, facts, pp, owner = post_faces(
+                paths, patches, post_def, origin, opts, name, rows, notes)
         if not paths:
             raise ToolpathError(f"{source}: no face can be flank-milled: " + "; ".join(
                 f"face {f} {rows[f].reason}" for f in asked if rows[f].reason))
@@ -623,15 +617,15 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
                                source="<program>")
         motion = parsed.motion()
         where = motion_faces(parsed, motion, pp, owner)
-        hit = []
+        hit, moved = [], {}
         with stage("obstacles", progress):
             for f, _tp in paths:
-                idx = np.flatnonzero(where == f)
+                moved[f] = sub_motion(motion, np.flatnonzero(where == f))
                 rest = thin_faces != f
                 obs = Obstacles(thin_pts[rest], thin_faces[rest], frozenset(neighbours[f]), f,
                                 seg.faces)
                 noise = 3.0 * float(patches[f].statistics.get("fit", {}).get("rms") or 0.0)
-                clear[f] = obstacle_clearance(sub_motion(motion, idx), stack, obs, tol, noise)
+                clear[f] = obstacle_clearance(moved[f], stack, obs, tol, noise)
                 if clear[f]["collision"]:
                     hit.append(f)
         if not hit:
@@ -643,7 +637,7 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
                         f"{worst['depth_mm']:.3f} mm at "
                         f"{', '.join(f'{c:.3f}' for c in worst['point'])}")
             rows[f].obstacles = {k: v for k, v in clear[f].items() if k != "notes"}
-            rows[f].motion = sub_motion(motion, np.flatnonzero(where == f))
+            rows[f].motion = moved[f]
         paths = [(f, tp) for f, tp in paths if f not in hit]
         if not paths:
             raise ToolpathError(f"{source}: no face can be flank-milled: " + "; ".join(
@@ -673,7 +667,7 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
                                       judged.points, judged.method)
             row.verdict = judge(judged, tol, opts.undercut_tol)
             row.obstacles = {k2: v for k2, v in clear[f].items() if k2 != "notes"}
-            row.motion = sub_motion(motion, np.flatnonzero(where == f))
+            row.motion = moved[f]
         links = link_moves(motion, thin_pts, opts.clearance, tol + 3.0 * fit_rms)
     timings["deviation_s"] = time.perf_counter() - t
 
@@ -729,7 +723,7 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
 
     mesh = (None if len(planned) == 1 else
             trimesh.util.concatenate([patch_mesh(patches[f]) for f in planned]))
-    result = PlanResult(report, text, combine(paths)[0], patch, rec, prepared[worst][1],
+    result = PlanResult(report, text, combined, patch, rec, prepared[worst][1],
                         rows[worst].deviation, exit_code, timings=timings,
                         mesh=mesh, faces=[rows[f] for f in sorted(rows)], part=view)
     return result
