@@ -30,6 +30,8 @@ CAD_SUFFIXES = STEP_SUFFIXES + IGES_SUFFIXES
 
 #: Points sampled on a face for its verdict (recognize fits on 2500, tests on 5000).
 DEFAULT_FACE_POINTS = 3000
+#: At most this many points a face when it is sampled at a given spacing (obstacles).
+MAX_FACE_POINTS = 200000
 #: Relative precision of the adaptive area integration (OpenCascade's fixed-order default was
 #: 1.7e-5 off on a B-spline blade flank).
 AREA_PRECISION = 1e-10
@@ -396,7 +398,7 @@ def read_faces(path):
     return read_part(path).faces
 
 
-def sample_part(part, n_points=DEFAULT_FACE_POINTS):
+def sample_part(part, n_points=DEFAULT_FACE_POINTS, spacing=None):
     """Every face sampled exactly, as one cloud and its segmentation.
 
     Parameters
@@ -404,6 +406,10 @@ def sample_part(part, n_points=DEFAULT_FACE_POINTS):
     part : CadPart
     n_points : int
         Points per face (about; a trimmed face gets fewer where its rectangle is cut away).
+    spacing : float, optional
+        mm: a face is sampled at least this finely (its area / spacing² points, up to
+        ``MAX_FACE_POINTS``), so that a cutter cannot pass between the points of an
+        obstacle by more than spacing² / 8R.
 
     Returns
     -------
@@ -413,17 +419,21 @@ def sample_part(part, n_points=DEFAULT_FACE_POINTS):
         Face id of each point (the face's index), the exact area shared equally by a face's
         points, the mean point spacing and the faces sharing an edge.
     """
-    pts, nrm, labels, areas, spacing = [], [], [], [], []
+    pts, nrm, labels, areas, spacings = [], [], [], [], []
     for face in part.faces:
-        p, n, _uv = face.sample(n_points)
+        count = n_points
+        if spacing is not None:
+            count = int(max(n_points, min(MAX_FACE_POINTS, face.area / spacing**2)))
+        p, n, _uv = face.sample(count)
         pts.append(p)
         nrm.append(n)
         labels.append(np.full(len(p), face.index, dtype=np.int64))
         areas.append(np.full(len(p), face.area / max(len(p), 1)))
         if len(p):
-            spacing.append(np.sqrt(face.area / len(p)))
+            spacings.append(np.sqrt(face.area / len(p)))
     cloud = Cloud(np.concatenate(pts), np.concatenate(nrm), part.path)
     seg = Segmentation(np.concatenate(labels), cloud.normals, np.concatenate(areas),
-                       float(np.mean(spacing)) if spacing else 0.0, part.adjacency,
-                       {"source": "cad", "points_per_face": int(n_points)})
+                       float(np.mean(spacings)) if spacings else 0.0, part.adjacency,
+                       {"source": "cad", "points_per_face": int(n_points),
+                        "spacing_mm": spacing})
     return cloud, seg

@@ -104,10 +104,12 @@ def choose(seg, faces, source):
     return set(faces)
 
 
-def prepare_face(row, raw, mask, opts, viewpoint, warn, asked=False):
+def prepare_face(row, raw, mask, opts, viewpoint, warn, asked=False, exact=None):
     """Filter and recognise one face; sets ``row``'s kind and status. Returns (patch, points,
     filter result) or None when the face is not for flank milling. ``asked``: the face was
-    asked for by id (a steep lean of its rules does not leave it out)."""
+    asked for by id (a steep lean of its rules does not leave it out). ``exact``: the exact
+    faces of a CAD part (:class:`flankcam.plan.cad.ExactFaces`): the points are exact, not
+    filtered, and a face ruled along its parameter lines keeps its own rails."""
     normals = None if raw.normals is None else raw.normals[mask]
     cloud = Cloud(raw.points[mask], normals, raw.source)
     if len(cloud) < MIN_POINTS:
@@ -115,18 +117,29 @@ def prepare_face(row, raw, mask, opts, viewpoint, warn, asked=False):
                 f"{len(cloud)} points, fewer than the {MIN_POINTS} a fit needs")
         return None
     try:
-        fres = screen_and_filter(cloud, use_filter=opts.use_filter, accuracy=opts.accuracy,
-                                 seed=opts.seed, warn=lambda line: warn(f"face {row.face}: {line}"))
+        if exact is None:
+            fres = screen_and_filter(cloud, use_filter=opts.use_filter, accuracy=opts.accuracy,
+                                     seed=opts.seed,
+                                     warn=lambda line: warn(f"face {row.face}: {line}"))
+        else:  # exact samples of a CAD face: nothing to filter; a fit needs no more
+            fres = None
+            if len(cloud) > exact.recognize_points:
+                cloud = cloud.subset(np.sort(np.random.default_rng(opts.seed).choice(
+                    len(cloud), exact.recognize_points, replace=False)))
         pts = cloud if fres is None else fres.cloud
         if fres is not None:
             row.filter_radius_mm = r6(fres.radius)
         rec = recognize(pts, method=opts.method, viewpoint=viewpoint, require_tool_side=False,
                         seed=opts.seed)
         patch = rec.patches[0]
+        if exact is not None:
+            patch = exact.rebuild(row.face, patch)
+            rec = Recognition((patch,) + tuple(rec.patches[1:]), rec.method, rec.source,
+                              rec.timings, rec.meta)
     except (RecognitionError, InputError) as exc:
         row.set("not recognised", "left", str(exc))
         return None
-    row.kind = face_kind(patch, pts.points)
+    row.kind = (face_kind if exact is None else exact.kind)(patch, pts.points)
     row.patch, row.cloud, row.recognition, row.raw = patch, pts, rec, cloud
     row.filter = None if fres is None else strip_timings(fres.to_dict())
     if not patch.ruled:
@@ -143,7 +156,7 @@ def prepare_face(row, raw, mask, opts, viewpoint, warn, asked=False):
         row.set(row.kind, "left", f"a flat face the tool sees from above (normal n_z = "
                 f"{n[2]:.2f}): a face-milling operation, not flank milling")
         return None
-    if row.kind == "plane":
+    if row.kind == "plane" and "rails" not in patch.statistics:  # not the face's own rails
         patch = plane_up_the_fall_line(patch, pts.points)
         row.patch = patch
     across = float(np.linalg.norm(pts.points.max(axis=0) - pts.points.min(axis=0)))
@@ -468,12 +481,14 @@ def post_faces(paths, patches, post_def, origin, opts, name, rows, notes):
 
 
 def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, timings, progress,
-              warn, t_start, on_not_ruled=None):
+              warn, t_start, on_not_ruled=None, exact=None):
     """Plan the faces of a segmented whole part in one program (see the module docstring).
     Returns a PlanResult with ``faces`` (one PartFace per face of the part).
 
     ``on_not_ruled(row)``: what to do when the one face asked for is not ruled (the 3-axis
-    fallback); without it, that face is refused with NotRuledError."""
+    fallback); without it, that face is refused with NotRuledError. ``exact``: the faces
+    are a CAD part's (:class:`flankcam.plan.cad.ExactFaces`): ``raw`` holds their exact
+    samples, and each face's deviation is measured on the exact face."""
     R, tol = opts.tool_radius, opts.overcut_tol
     wanted = choose(seg, None if opts.faces == "all" else opts.faces, source)
     params.setdefault("faces", "all")
@@ -495,7 +510,8 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
             row.set(None, "left", f"{100 * seg.area(f) / total_area:.2f} % of the part's area, "
                     f"under {100 * MIN_AREA_SHARE:g} % (plan it with --faces {f})")
         else:
-            got = prepare_face(row, raw, mask, opts, viewpoint, warn, asked=wanted is not None)
+            got = prepare_face(row, raw, mask, opts, viewpoint, warn, asked=wanted is not None,
+                               exact=exact)
             if got is not None:
                 prepared[f] = got
         bar.update(f + 1)
@@ -652,8 +668,11 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
         for k, f in enumerate(planned):
             row = rows[f]
             row.operation = k + 1
-            row.deviation = envelope_deviation(patches[f], motion, nu=DEVIATION_SAMPLES[0],
-                                               nv=DEVIATION_SAMPLES[1])
+            if exact is None:
+                row.deviation = envelope_deviation(patches[f], motion, nu=DEVIATION_SAMPLES[0],
+                                                   nv=DEVIATION_SAMPLES[1])
+            else:  # at exact points of the CAD face
+                row.deviation = exact.deviation(f, patches[f], motion)
             # the strip under a lifted end face is left for another operation: its material
             # is reported, not judged (an overcut there still is)
             strip = left_strip(row.deviation, dict(paths)[f], lifts[f])

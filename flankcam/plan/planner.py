@@ -13,6 +13,7 @@ import numpy as np
 
 from flankcam.errors import NotRuledError, ToolpathError, UsageError
 from flankcam.filter import screen_and_filter
+from flankcam.cad.read import is_cad_file
 from flankcam.io import read_cloud
 from flankcam.model import Cloud, Recognition
 from flankcam.plan.faces import not_ruled_evidence
@@ -20,7 +21,8 @@ from flankcam.plan.fallback import plan_3axis
 from flankcam.plan.flank import plan_flank
 from flankcam.plan.machine import turn_fixture
 from flankcam.plan.options import PlanOptions
-from flankcam.plan.part import MIN_AREA_SHARE, plan_part
+from flankcam.plan.cad import ExactFaces, read_cad_part
+from flankcam.plan.part import MIN_AREA_SHARE, obstacle_cell, plan_part
 from flankcam.plan.results import strip_timings
 from flankcam.plausibility import check_spread
 from flankcam.post import load_post
@@ -123,8 +125,21 @@ def plan(cloud, options=None, *, progress=False, warn=None, **changes):
     post_def = load_post(opts.post)  # a bad post name fails before the long stages
 
     t = time.perf_counter()
+    exact = None
     if isinstance(cloud, Cloud):
         raw, source = cloud, cloud.source or "<cloud>"
+    elif is_cad_file(cloud):
+        # a STEP/IGES part: its faces sampled exactly, planned as the faces of a part
+        source = str(cloud)
+        for flag, value in (("--fixture-turn", opts.fixture_turn), ("--sample", opts.sample),
+                            ("--viewpoint", opts.viewpoint)):
+            if value is not None:
+                raise UsageError(f"{flag} is for a scan, not a CAD part: the faces of "
+                                 f"{source} are planned where the file puts them, from the "
+                                 "side their normals face (out of the solid)")
+        with stage("read", progress):
+            part, raw, seg = read_cad_part(cloud, opts.faces, obstacle_cell(opts.tool_radius))
+        exact = ExactFaces(part)
     else:
         source = str(cloud)
         with stage("read", progress):
@@ -156,9 +171,10 @@ def plan(cloud, options=None, *, progress=False, warn=None, **changes):
 
     # a whole part (--faces, or a cloud the segmentation finds two faces or more in, each at
     # least 1 % of its area): every face on its own, in one program
-    seg = None
+    if exact is None:
+        seg = None
     t = time.perf_counter()
-    if opts.faces is not None or len(raw) >= 2 * MIN_POINTS:
+    if exact is None and (opts.faces is not None or len(raw) >= 2 * MIN_POINTS):
         check_spread(raw)  # coincident or collinear points are refused before anything else
         with stage("segment", progress):
             if opts.faces is not None or looks_like_part(raw, viewpoint, opts.seed):
@@ -166,11 +182,18 @@ def plan(cloud, options=None, *, progress=False, warn=None, **changes):
         if opts.faces is None and seg is not None and not is_whole_part(seg):
             seg = None
     timings["segment_s"] = time.perf_counter() - t
-    if seg is not None:
+    if exact is not None:
+        notes = [f"a CAD part: {seg.faces} face(s) read with OpenCascade and sampled exactly "
+                 f"(obstacles at {seg.meta['spacing_mm']:.3f} mm or finer), each face "
+                 "recognised on its exact points (no filter), its deviation measured on the "
+                 "exact face; the other faces are obstacles for the flute, the shank and the "
+                 "holder"]
+    elif seg is not None:
         notes = [f"a whole part: {seg.faces} faces (flankcam segment, at the scan's spacing "
                  f"{seg.spacing:.3f} mm), each face filtered and recognised on its own; the "
                  "other faces are obstacles for the flute, the shank and the holder"]
         notes += turn_notes
+    if seg is not None:
 
         def fallback_face(row):
             check_3axis_side(row.cloud, viewpoint, source)
@@ -183,7 +206,8 @@ def plan(cloud, options=None, *, progress=False, warn=None, **changes):
         return plan_part(raw, seg, opts, source=source, viewpoint=viewpoint, post_def=post_def,
                          params=params, notes=notes, timings=timings, progress=progress,
                          warn=keep_warning, t_start=t_all,
-                         on_not_ruled=fallback_face if opts.fallback == "3axis" else None)
+                         on_not_ruled=fallback_face if opts.fallback == "3axis" else None,
+                         exact=exact)
 
     t = time.perf_counter()
     fres = screen_and_filter(raw, use_filter=opts.use_filter, accuracy=opts.accuracy,

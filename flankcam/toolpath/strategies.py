@@ -96,6 +96,8 @@ _CODE_NAMES = {
     -5: "FORCED_STOP",
 }
 _CONVERGED = {"SUCCESS", "STOPVAL_REACHED", "FTOL_REACHED", "XTOL_REACHED"}
+#: A station that reaches ``maxeval`` is run once more from there with this many times it.
+RETRY_BUDGET = 5
 
 
 def code_name(code):
@@ -378,31 +380,39 @@ def _solve(problem, x_starts, x_ref, tol_eff, opts, index):
     opt.add_inequality_mconstraint(constraints, np.full(3 * nj, 1e-9))
     opt.set_xtol_abs(opts.xtol_abs)
     opt.set_ftol_abs(opts.ftol_abs)
-    opt.set_maxeval(opts.maxeval)
     opt.set_stopval(opts.stopval)
     if opts.algorithm == "LN_COBYLA":
         opt.set_initial_step(np.append(np.full(nx, 0.05 * bound), 0.05 * max(z0, 1e-3)))
-    try:
-        opt.optimize(x0)
-        code = code_name(opt.last_optimize_result())
-    except nlopt.RoundoffLimited:
-        code = "ROUNDOFF_LIMITED"
-    except nlopt.ForcedStop:
-        code = "FORCED_STOP"
-    except ValueError:
-        code = "INVALID_ARGS"
-    except MemoryError:
-        code = "OUT_OF_MEMORY"
-    except RuntimeError:
-        code = "FAILURE"
-    evals = int(opt.get_numevals())
+    evals = 0
+    # a station that runs out of evaluations gets one more run, RETRY_BUDGET times longer,
+    # from where it stopped (a strongly twisted blade's SLSQP steps zigzag before they settle)
+    for budget in (opts.maxeval, RETRY_BUDGET * opts.maxeval):
+        opt.set_maxeval(budget)
+        x = x0
+        try:
+            x = opt.optimize(x0)
+            code = code_name(opt.last_optimize_result())
+        except nlopt.RoundoffLimited:
+            code = "ROUNDOFF_LIMITED"
+        except nlopt.ForcedStop:
+            code = "FORCED_STOP"
+        except ValueError:
+            code = "INVALID_ARGS"
+        except MemoryError:
+            code = "OUT_OF_MEMORY"
+        except RuntimeError:
+            code = "FAILURE"
+        evals += int(opt.get_numevals())
+        if code != "MAXEVAL_REACHED":
+            break
+        x0 = np.asarray(x, dtype=np.float64)
     usable = code in _CONVERGED or (code == "ROUNDOFF_LIMITED" and track["x"] is not None)
     if not usable or track["x"] is None:
         why = "no feasible pose found" if track["x"] is None else "did not converge"
         raise ToolpathError(
             f"optimizer failed at station {index} (u={problem.u:.6f}): nlopt "
             f"{opts.algorithm} returned {code} after {evals} evaluations ({why}); raise "
-            f"`maxeval` (now {opts.maxeval}) or relax `overcut_tol`"
+            f"`maxeval` (now {opts.maxeval}, then {RETRY_BUDGET}× that) or relax `overcut_tol`"
         )
     x = track["x"]
     e, _ = problem.deviation(x, want_grad=False)

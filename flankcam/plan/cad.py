@@ -1,0 +1,104 @@
+"""``plan`` and ``faces`` of a STEP or IGES part: its faces sampled exactly
+(:mod:`flankcam.cad`), then planned like the faces of a whole-part scan
+(:func:`flankcam.plan.part.plan_part`) with what exact geometry changes:
+
+- **no filter**: the samples are exact, there is no noise or outlier to remove;
+- **the face's own rails** where the face is ruled along a parameter line (a B-spline of
+  degree 1 across: :func:`flankcam.cad.ruled.exact_patch`), else the recognizer's rails,
+  fitted on the exact samples;
+- **planes to the CAD tolerance**: a face flat to within three times the recognizer's noise
+  floor is a plane (the noise estimate of exact points is a rounding error, ~1e-15 mm, and
+  the plane test compared two of them);
+- **the deviation measured on the exact CAD face**: the rebuilt surface's (u, v) grid is
+  projected onto the face (OpenCascade's ``GeomAPI_ProjectPointOnSurf``), and the swept
+  cutter of the controller's motion measured at those exact points of the face; a foot that
+  falls outside the trimmed face is replaced by the face's nearest exact sample;
+- **obstacles**: every other face of the part, sampled at the obstacle spacing (R/4, at most
+  0.5 mm), so a cutter cannot pass between their points by more than spacing² / 8R.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from flankcam.cad.read import read_part, sample_part
+from flankcam.cad.ruled import exact_patch
+from flankcam.errors import UsageError
+from flankcam.plan.faces import face_kind, plane_rms
+from flankcam.plan.flank import DEVIATION_SAMPLES
+from flankcam.recognize.verdicts import SIGMA_FLOOR_MM
+from flankcam.toolpath import DeviationMap, swept_distance
+
+#: A CAD face is recognised on at most this many of its exact points.
+RECOGNIZE_POINTS = 5000
+#: Exact samples of a face that stand in for a projection falling outside the trimmed face.
+NEAREST_POINTS = 20000
+
+
+def cad_kind(patch, points):
+    """The kind of a CAD face from its patch (:func:`flankcam.plan.faces.face_kind`), with a
+    face flat to the CAD tolerance a plane."""
+    kind = face_kind(patch, points)
+    if patch.ruled and patch.developable and plane_rms(points) <= 3.0 * SIGMA_FLOOR_MM:
+        return "plane"
+    return kind
+
+
+class ExactFaces:
+    """The exact faces of a CAD part, for :func:`flankcam.plan.part.plan_part`.
+
+    Parameters
+    ----------
+    part : flankcam.cad.read.CadPart
+    """
+
+    def __init__(self, part):
+        self.part = part
+        self.gaps = {}
+        self.recognize_points = RECOGNIZE_POINTS
+
+    def rebuild(self, face, patch):
+        """The face's patch: its own rails when it is ruled along a parameter line, else the
+        fitted ``patch`` (the recognizer's, on the exact samples)."""
+        exact = exact_patch(self.part.faces[face], patch.statistics, patch.source)
+        return patch if exact is None else exact
+
+    def kind(self, patch, points):
+        return cad_kind(patch, points)
+
+    def deviation(self, face, patch, motion, nu=DEVIATION_SAMPLES[0], nv=DEVIATION_SAMPLES[1]):
+        """The deviation map of ``face`` on the controller's ``motion``, measured at exact
+        points of the CAD face (the feet of the patch's (u, v) grid); the largest distance
+        from the patch to the face is kept in ``self.gaps[face]``, mm."""
+        cad = self.part.faces[face]
+        uu, vv = np.linspace(0.0, 1.0, nu), np.linspace(0.0, 1.0, nv)
+        grid = patch.point(uu[:, None], vv[None, :]).reshape(-1, 3)
+        gap, uv = cad.signed_distance(grid)
+        ok = np.isfinite(gap)
+        ok[ok] = cad.inside(uv[ok, 0], uv[ok, 1], tol=1e-7)
+        feet = np.empty_like(grid)
+        if ok.any():
+            feet[ok] = cad.evaluate(uv[ok, 0], uv[ok, 1])[0]
+        if not ok.all():
+            samples = cad.sample(NEAREST_POINTS)[0]
+            feet[~ok] = samples[cKDTree(samples).query(grid[~ok])[1]]
+        self.gaps[face] = float(np.max(np.linalg.norm(feet - grid, axis=1)))
+        dev = swept_distance(feet, motion)
+        return DeviationMap(uu, vv, dev.reshape(nu, nv), feet.reshape(nu, nv, 3),
+                            "envelope, exact CAD face")
+
+
+def read_cad_part(path, faces, spacing):
+    """The part of a STEP/IGES file sampled for a plan: (CadPart, Cloud, Segmentation).
+
+    ``faces``: the face ids asked for (checked against the part), None or "all"."""
+    part = read_part(path)
+    if faces not in (None, "all"):
+        for f in faces:
+            if f >= len(part.faces):
+                raise UsageError(f"{path}: no face {f}: the part has {len(part.faces)} faces "
+                                 f"(0–{len(part.faces) - 1}; `flankcam faces {path}` lists "
+                                 "them)")
+    cloud, seg = sample_part(part, spacing=spacing)
+    return part, cloud, seg
