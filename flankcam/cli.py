@@ -254,17 +254,21 @@ def _viewpoint(text):
     return values
 
 
-def _positive_int(name):
+def _positive_int(name, least=1):
     def parse(text):
         try:
             value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
-        if value < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {value}")
+        if value < least:
+            raise argparse.ArgumentTypeError(f"{name} must be >= {least}, got {value}")
         return value
 
     return parse
+
+
+def _nonneg_int(name):
+    return _positive_int(name, least=0)
 
 
 
@@ -498,24 +502,14 @@ def _add_faces(sub):
 def _run_faces(args):
     from flankcam.atomic import check_output_path
     from flankcam.cad.read import DEFAULT_FACE_POINTS, read_part, sample_part
-    from flankcam.plan.faces import describe_faces, plane_rms
+    from flankcam.plan.cad import describe_cad_faces
     from flankcam.plan.verdict import r6
-    from flankcam.recognize.verdicts import SIGMA_FLOOR_MM
 
     if args.json:
         check_output_path(args.json, [args.part])
     part = read_part(args.part)
     cloud, seg = sample_part(part, args.points or DEFAULT_FACE_POINTS)
-    records, _patches = describe_faces(cloud, seg, seed=args.seed)
-    for face, rec in zip(part.faces, records, strict=True):
-        # exact points: flat to the CAD tolerance is a plane (segment's plane test compares
-        # two rounding errors here, ~1e-15 mm, and went either way)
-        pts = cloud.points[seg.labels == face.index]
-        if rec["developable"] and plane_rms(pts) <= 3.0 * SIGMA_FLOOR_MM:
-            rec["kind"] = "plane"
-        rec["sampled_points"] = rec.pop("points")
-        rec.update(name=face.name, cad_type=face.cad_type, solid=face.solid,
-                   area_mm2=r6(face.area))
+    records = describe_cad_faces(part, cloud, seg, seed=args.seed)
     payload = {"units": "mm", "input": str(args.part), "faces": records,
                "edges": [{"faces": [a, b], "length_mm": r6(length), "edge": kind}
                          for a, b, length, kind in part.adjacency]}
@@ -668,6 +662,10 @@ def _add_plan(sub):
     p.add_argument("--report-dir", metavar="DIR", help="folder of the report files, created "
                    "if missing (default: the cloud's folder)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    p.add_argument("--face", type=_nonneg_int("--face"), metavar="N",
+                   help="plan this one face (of a STEP/IGES part: its id in `flankcam faces`, "
+                   "0 for FreeCAD's Face1; of a whole-part cloud: its id in `flankcam "
+                   "segment`); the same as --faces N")
     add_options(p, PlanOptions)
 
 
@@ -738,6 +736,10 @@ def _run_plan(args):
         write_plan,
     )
 
+    if args.face is not None:
+        if args.faces is not None:
+            raise UsageError("give --face N or --faces N[,M…], not both")
+        args.faces = (args.face,)
     options = options_from_args(args)
     new_folders = _report_folders_to_create(args.report_dir) if args.report_dir else []
     paths = output_paths(args.cloud, args.post, args.output, args.report_dir, args.cl)

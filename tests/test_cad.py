@@ -285,12 +285,11 @@ def test_blade_rules_one_span(imported):
     assert _blade_rule_error(face, False) < 1e-4
 
 
-@pytest.mark.xfail(strict=True, reason="recognizer: on the exact cubic blade with an interior "
-                   "knot its rails (one Bézier segment, degree ≤ 12) miss the surface by up to "
-                   "2.6 mm at a rule's middle; the verdict is right, the rules are not")
 def test_blade_rules_interior_knot(imported):
+    # a B-spline of degree 1 across its rules: its rails are the face's own pole rows
     (face,) = imported["blade_knot"]["faces"]
-    assert _blade_rule_error(face, True) < 1e-4
+    assert face["rails"] == "exact"
+    assert _blade_rule_error(face, True) < 1e-6
 
 
 def test_freeform_face_is_not_ruled(imported):

@@ -20,6 +20,10 @@ from flankcam.model import Rail, RuledPatch
 
 #: The rebuilt rails must reproduce the face's surface within this, mm (else: not used).
 EXACT_TOL_MM = 1e-7
+#: A face whose normal turns by at most this along every rule is developable: a cylinder of
+#: radius R laid along a rule (as on a developable face) then crosses the face at θ/2 at most
+#: and enters it by R·(θ/2)²/2 ≤ 1.25e-7·R, a nanometre for R = 8 mm.
+TWIST_TOL_RAD = 1e-3
 #: A face's trimmed area may differ from its parameter rectangle's by this share at most.
 RECTANGLE_SHARE = 1e-6
 
@@ -138,17 +142,17 @@ def exact_patch(face, statistics=None, source=""):
         return None
     sign = 1.0 if float(np.sum(mine[ok] * normals[ok])) > 0 else -1.0
     stats = dict(statistics or {})
-    # developable exactly when det[a′, b − a, b′] vanishes along the rails (relative to the
-    # rails' size): the face's own geometry, not a fit
+    # developable when the normal turns by at most TWIST_TOL_RAD along every rule: the
+    # face's own geometry, not a fit (the statistical test of a scan has no noise to weigh
+    # exact points against)
     t = np.linspace(0.0, 1.0, 401)
-    det = patch.developability(t)
-    aa, bb = patch.rule(t)
-    scale = float(np.max(np.linalg.norm(bb - aa, axis=1))
-                  * np.max(np.linalg.norm(patch.rails[0](t, der=1), axis=1))
-                  * np.max(np.linalg.norm(patch.rails[1](t, der=1), axis=1)))
-    developable = bool(np.max(np.abs(det)) <= 1e-9 * max(scale, 1e-300))
+    n0, n1 = patch.normal(t, np.zeros_like(t)), patch.normal(t, np.ones_like(t))
+    twist = np.arccos(np.clip(np.einsum("ij,ij->i", n0, n1), -1.0, 1.0))
+    twist = float(np.max(twist[np.isfinite(twist)])) if np.isfinite(twist).any() else np.nan
+    developable = bool(twist <= TWIST_TOL_RAD)
     stats["rails"] = {"source": "exact", "note": "the face's own pole rows and knots "
                       "(a B-spline of degree 1 across its rules), not fitted"}
-    stats["exact_developability"] = {"max_abs_det_mm3": float(np.max(np.abs(det))),
-                                     "scale_mm3": scale, "developable": developable}
+    stats["exact_developability"] = {"max_normal_twist_rad": twist,
+                                     "tolerance_rad": TWIST_TOL_RAD,
+                                     "developable": developable}
     return RuledPatch((a, b), sign, True, developable, stats, source)

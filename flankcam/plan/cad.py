@@ -25,8 +25,10 @@ from scipy.spatial import cKDTree
 from flankcam.cad.read import read_part, sample_part
 from flankcam.cad.ruled import exact_patch
 from flankcam.errors import UsageError
-from flankcam.plan.faces import face_kind, plane_rms
+from flankcam.plan.faces import describe_faces, face_kind, plane_rms
 from flankcam.plan.flank import DEVIATION_SAMPLES
+from flankcam.plan.verdict import r6
+from flankcam.recognize.output import patch_to_dict
 from flankcam.recognize.verdicts import SIGMA_FLOOR_MM
 from flankcam.toolpath import DeviationMap, swept_distance
 
@@ -102,3 +104,31 @@ def read_cad_part(path, faces, spacing):
                                  "them)")
     cloud, seg = sample_part(part, spacing=spacing)
     return part, cloud, seg
+
+
+def describe_cad_faces(part, cloud, seg, seed=0):
+    """One record per face of a CAD part (``flankcam faces``): the recognizer's verdict and
+    evidence on the face's exact samples (:func:`flankcam.plan.faces.describe_faces`), with
+    a face ruled along its parameter lines given its own rails and developability
+    (:func:`flankcam.cad.ruled.exact_patch`), planes judged to the CAD tolerance, and the
+    face's name, CAD type, solid and exact area."""
+    records, patches = describe_faces(cloud, seg, seed=seed)
+    for face, rec, patch in zip(part.faces, records, patches, strict=True):
+        pts = cloud.points[seg.labels == face.index]
+        exact = None
+        if patch is not None:
+            exact = exact_patch(face, patch.statistics, patch.source)
+        if exact is not None:
+            rec.update(ruled=True, developable=exact.developable, surface=patch_to_dict(exact),
+                       rails="exact")
+            rec["evidence"] = dict(rec["evidence"] or {},
+                                   **{k: exact.statistics[k] for k in ("exact_developability",)})
+            patch = exact
+        elif patch is not None:
+            rec["rails"] = "fitted" if patch.ruled else None
+        if patch is not None:
+            rec["kind"] = cad_kind(patch, pts)
+        rec["sampled_points"] = rec.pop("points")
+        rec.update(name=face.name, cad_type=face.cad_type, solid=face.solid,
+                   area_mm2=r6(face.area))
+    return records

@@ -138,7 +138,8 @@ def plan_flank(raw, pts, rec, patch, opts, *, params, notes, post_def, timings, 
     common = dict(overcut_tol=opts.overcut_tol, chord_tol=opts.chord_tol,
                   stepdown=opts.stepdown, stock=opts.stock, passes=opts.passes,
                   feed=opts.feed, rpm=opts.rpm, safe_z=safe_z, clearance=opts.clearance,
-                  points=pts.points, confidence=opts.confidence, on_overcut="report",
+                  points=pts.points, confidence=opts.confidence, band_policy=opts.band,
+                  on_overcut="report",
                   samples=DEVIATION_SAMPLES)
 
     t = time.perf_counter()

@@ -17,6 +17,7 @@ from dataclasses import MISSING, dataclass, field, fields, replace
 
 from flankcam.errors import UsageError
 from flankcam.model import CUTTER_SHAPES, RECOGNITION_METHODS, STRATEGIES
+from flankcam.toolpath.path import BAND_POLICIES
 
 #: The shipped post used when none is given.
 DEFAULT_POST = "linuxcnc-xyzac-trt"
@@ -182,6 +183,11 @@ class PlanOptions:
     confidence: float = field(default=0.95, metadata=_cli(
         "--confidence", "positive", "level of the per-rule regression intervals (default 0.95)",
         "C"))
+    band: str = field(default="shift", metadata=_cli(
+        "--band", "choice", "the measurement band (regression intervals of the points about "
+        "each rule): shift (default) plans so that no surface inside it is overcut beyond "
+        "the tolerance; ignore plans against the rebuilt surface alone (a CAD face's exact "
+        "points leave no band)", choices=BAND_POLICIES))
     viewpoint: tuple | None = field(default=None, metadata=_cli(
         "--viewpoint", "point", "a point on the tool side, mm (default: the scan's normals, "
         "else the view from +Z; when neither decides, plan refuses)", "X,Y,Z"))
@@ -263,6 +269,7 @@ class PlanOptions:
         set_(self, "undercut_tol", check_tolerance("undercut_tol", self.undercut_tol))
         set_(self, "stock", check_tolerance("stock", self.stock))
         _choice("strategy", self.strategy, PLAN_STRATEGIES)
+        _choice("band", self.band, BAND_POLICIES)
         _choice("cutter", self.cutter, CUTTER_SHAPES)
         taper = self.taper_deg
         if isinstance(taper, bool) or not isinstance(taper, int | float) or not (
@@ -343,7 +350,7 @@ class PlanOptions:
             "tool_radius_mm": self.tool_radius, "flute_length_mm": self.flute_length,
             "tool_length_mm": self.tool_length, "strategy": self.strategy, "post": self.post,
             "overcut_tol_mm": self.overcut_tol, "undercut_tol_mm": self.undercut_tol,
-            "chord_tol_mm": self.chord_tol, "confidence": self.confidence,
+            "chord_tol_mm": self.chord_tol, "confidence": self.confidence, "band": self.band,
             "viewpoint": point(self.viewpoint), "feed_mm_min": self.feed, "rpm": self.rpm,
             "stepdown_mm": self.stepdown, "stock_mm": self.stock, "passes": self.passes,
             "clearance_mm": self.clearance, "origin": point(self.origin),

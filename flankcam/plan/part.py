@@ -561,7 +561,7 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
         common = dict(overcut_tol=tol, chord_tol=opts.chord_tol, stepdown=opts.stepdown,
                       stock=opts.stock, passes=opts.passes, feed=opts.feed, rpm=opts.rpm,
                       safe_z=safe_z, clearance=opts.clearance, points=pts.points,
-                      confidence=opts.confidence, on_overcut="report",
+                      confidence=opts.confidence, band_policy=opts.band, on_overcut="report",
                       samples=DEVIATION_SAMPLES)
         try:
             try:

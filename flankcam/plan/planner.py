@@ -11,17 +11,17 @@ import time
 
 import numpy as np
 
+from flankcam.cad.read import is_cad_file
 from flankcam.errors import NotRuledError, ToolpathError, UsageError
 from flankcam.filter import screen_and_filter
-from flankcam.cad.read import is_cad_file
 from flankcam.io import read_cloud
 from flankcam.model import Cloud, Recognition
+from flankcam.plan.cad import ExactFaces, read_cad_part
 from flankcam.plan.faces import not_ruled_evidence
 from flankcam.plan.fallback import plan_3axis
 from flankcam.plan.flank import plan_flank
 from flankcam.plan.machine import turn_fixture
 from flankcam.plan.options import PlanOptions
-from flankcam.plan.cad import ExactFaces, read_cad_part
 from flankcam.plan.part import MIN_AREA_SHARE, obstacle_cell, plan_part
 from flankcam.plan.results import strip_timings
 from flankcam.plausibility import check_spread
