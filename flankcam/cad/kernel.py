@@ -30,6 +30,15 @@ def require():
     return OCP
 
 
+def available():
+    """Whether OpenCascade (OCP) can be imported (the CAD outputs are then written)."""
+    try:
+        require()
+    except MissingDependencyError:
+        return False
+    return True
+
+
 def _quiet():
     """OpenCascade's translators print statistics on stdout: only its failures get through."""
     from OCP.Message import Message, Message_Gravity

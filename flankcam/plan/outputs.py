@@ -6,6 +6,8 @@ import json
 from pathlib import Path
 
 from flankcam.atomic import atomic_write, check_output_path
+from flankcam.cad import kernel
+from flankcam.cad.export import write_step
 from flankcam.errors import UsageError
 from flankcam.plan.machine import program_name
 from flankcam.plan.results import strip_timings
@@ -17,8 +19,9 @@ from flankcam.toolpath import write_apt
 
 def output_paths(cloud_path, post, program=None, report_dir=None, cl=None):
     """Where ``plan`` writes: {"program", "report_json", "report_html", "deviation_png",
-    "mesh", "surface", "cl"?} (Paths). Program next to the input unless ``program``; the report
-    files next to the input unless ``report_dir``."""
+    "mesh", "surface", "surface_step"?, "cl"?} (Paths). Program next to the input unless
+    ``program``; the report files next to the input unless ``report_dir``. The rebuilt faces
+    as STEP (``surface_step``) when OpenCascade is installed (``flankcam[cad]``)."""
     src = Path(cloud_path)
     name = src.stem
     post_def = load_post(post)
@@ -32,6 +35,8 @@ def output_paths(cloud_path, post, program=None, report_dir=None, cl=None):
         "mesh": folder / f"{name}.surface.stl",
         "surface": folder / f"{name}.surface.json",
     }
+    if kernel.available():
+        out["surface_step"] = folder / f"{name}.surface.step"
     if cl:
         out["cl"] = Path(cl)
         if out["cl"].suffix.lower() != ".apt":
@@ -56,6 +61,11 @@ def write_plan(result, paths, date=None):
     The program is written last: a failure on any other output leaves no program behind.
     """
     report = dict(result.report)
+    rec = result.recognition
+    ids = rec.meta.get("faces") or list(range(len(rec.patches)))
+    ruled = [(f"face {f}", p) for f, p in zip(ids, rec.patches, strict=False) if p.ruled]
+    if not ruled:  # a 3-axis finish of a face that is not ruled: no ruled face to write
+        paths = {k: v for k, v in paths.items() if k != "surface_step"}
     files = {k: str(v) for k, v in paths.items()}
     report["files"] = files
     result.report = report
@@ -68,6 +78,9 @@ def write_plan(result, paths, date=None):
     surface = recognition_to_dict(result.recognition)
     surface["input"] = result.recognition.source
     atomic_write(paths["surface"], json.dumps(strip_timings(surface), indent=2) + "\n")
+    if "surface_step" in paths:
+        write_step(ruled, paths["surface_step"], name=Path(rec.source).name,
+                   inputs=[rec.source])
     atomic_write(paths["report_json"], json.dumps(report, indent=2) + "\n")
     atomic_write(paths["report_html"], render_html(report, pictures, date=date))
     if "cl" in paths:
