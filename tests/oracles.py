@@ -58,3 +58,34 @@ def taper_ball_gap(points, tips, axes, radius, taper):
                         np.maximum(rho * ca - z * sa, 0.0))
         best = np.minimum(best, (core - radius).min(axis=1))
     return best
+
+
+def flat_cylinder_gap(points, tips, axes, radius, flute):
+    """Signed distance of each point to the union of solid flat-end cylinders (tip, unit
+    axis, radius, flute length), mm: outside a cylinder the distance to it (to its side, its
+    end disc or its rim), inside minus the depth to its nearest boundary (negative =
+    overcut)."""
+    best = np.full(len(points), np.inf)
+    for k in range(0, len(tips), 200):
+        t, a = tips[k:k + 200], axes[k:k + 200]
+        d = points[:, None, :] - t[None]
+        s = np.einsum("pkj,kj->pk", d, a)
+        rho = np.linalg.norm(d - s[..., None] * a[None], axis=2)
+        over = np.maximum(np.maximum(-s, s - flute), 0.0)
+        outside = np.hypot(np.maximum(rho - radius, 0.0), over)
+        depth = np.minimum(np.minimum(radius - rho, s), flute - s)
+        gap = np.where(outside > 0.0, outside, -np.maximum(depth, 0.0))
+        best = np.minimum(best, gap.min(axis=1))
+    return best
+
+
+def dense_motion(tips, axes, steps=20):
+    """The motion between consecutive stations in ``steps`` steps: the tip straight, the axis
+    interpolated linearly and normalised (stations dense enough that this is the controller's
+    path to well under a micrometre)."""
+    f = np.linspace(0.0, 1.0, steps + 1)[:-1, None]
+    t = np.vstack([tips[k] * (1 - f) + tips[k + 1] * f for k in range(len(tips) - 1)]
+                  + [tips[-1:]])
+    a = np.vstack([axes[k] * (1 - f) + axes[k + 1] * f for k in range(len(axes) - 1)]
+                  + [axes[-1:]])
+    return t, a / np.linalg.norm(a, axis=1, keepdims=True)

@@ -137,7 +137,12 @@ def build_report(*, source, raw_points, fitted_points, rec, patch, params, tool,
         "deviation": headline,
         "deviation_measured_on": "the program as written, read back by the post's parser, "
                                  "swept envelope of the cutter over the interpolated motion "
-                                 "(negative = overcut, positive = undercut)",
+                                 "(negative = overcut, positive = undercut), at "
+                                 + ("exact points of the CAD face (the rebuilt surface's "
+                                    "grid projected onto it)"
+                                    if "exact CAD face" in deviation.method else
+                                    "the rebuilt surface's grid"),
+        "deviation_method": deviation.method,
         "tool": tool,
         "post": post,
         "parameters": _clean(params),
