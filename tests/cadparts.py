@@ -100,6 +100,27 @@ def blade_face(knot=False):
     return BRepBuilderAPI_MakeFace(surface, 1e-7).Face()
 
 
+def blade_bicubic_face():
+    """The interior-knot blade as a bicubic B-spline (its rule direction raised to degree 3,
+    a knot inserted across at 0.3), trimmed to the parameter rectangle [0.1, 0.9] × [0.2,
+    0.7]: the same rules, no longer of degree 1. Returns (face, t → (hub(t), tip(t)) of the
+    trimmed face's rule ends)."""
+    from OCP.GeomConvert import GeomConvert
+    from OCP.GeomFill import GeomFill
+
+    hub, tip = blade_curves(True)
+    surface = GeomConvert.SurfaceToBSplineSurface_s(GeomFill.Surface_s(hub, tip))
+    surface.IncreaseDegree(surface.UDegree(), 3)
+    surface.InsertVKnot(0.3, 1, 1e-9)
+    face = BRepBuilderAPI_MakeFace(surface, 0.1, 0.9, 0.2, 0.7, 1e-7).Face()
+
+    def rule(t):
+        a, b = blade_point(0.1 + 0.8 * np.asarray(t, dtype=float), True)
+        return a + 0.2 * (b - a), a + 0.7 * (b - a)
+
+    return face, rule
+
+
 def blade_point(t, knot=False):
     """(hub(t), tip(t)): the true rule at curve parameter t ∈ [0, 1]."""
     hub, tip = blade_curves(knot)

@@ -226,7 +226,8 @@ def imported(tmp_path_factory):
     parts = {"cone": cadparts.cone_wall_face()[0], "blade": cadparts.blade_face(),
              "blade_knot": cadparts.blade_face(knot=True),
              "freeform": cadparts.freeform_face(), "hypar": cadparts.hypar_face(),
-             "sector": cadparts.cone_sector_solid()}
+             "sector": cadparts.cone_sector_solid(),
+             "blade_bicubic": cadparts.blade_bicubic_face()[0]}
     out = {}
     for name, shape in parts.items():
         step = cadparts.write_step_shape(shape, folder / f"{name}.step")
@@ -290,6 +291,29 @@ def test_blade_rules_interior_knot(imported):
     (face,) = imported["blade_knot"]["faces"]
     assert face["rails"] == "exact"
     assert _blade_rule_error(face, True) < 1e-6
+
+
+def test_bicubic_trimmed_blade_keeps_its_exact_rules(imported):
+    """Ruled, but of degree 3 across its rules and trimmed: the rails are still the face's
+    own (the pole rows blend their ends), each rule the true one from 0.2 to 0.7 across."""
+    from OCP.BRep import BRep_Tool
+    from OCP.GeomAPI import GeomAPI_ProjectPointOnSurf
+    from OCP.gp import gp_Pnt
+
+    (face,) = imported["blade_bicubic"]["faces"]
+    assert face["cad_type"] == "bspline" and face["rails"] == "exact"
+    assert face["kind"] == "ruled non-developable"
+    surface = BRep_Tool.Surface_s(cadparts.blade_bicubic_face()[0])
+    rules = _rules(face)
+    assert len(rules) >= 5
+    for point, direction, length in rules:
+        middle = point + 0.5 * length * direction
+        projection = GeomAPI_ProjectPointOnSurf(gp_Pnt(*middle), surface)
+        assert projection.LowerDistance() < 1e-6
+        t = projection.LowerDistanceParameters()[0]
+        (a,), (b,) = cadparts.blade_point(t, knot=True)
+        assert np.linalg.norm(point - (a + 0.2 * (b - a))) < 1e-5
+        assert np.linalg.norm(point + length * direction - (a + 0.7 * (b - a))) < 1e-5
 
 
 def test_freeform_face_is_not_ruled(imported):

@@ -1,14 +1,17 @@
 """The exact ruled surface of a CAD face that is ruled along its parameter lines.
 
-A B-spline (or Bézier) face of degree 1 with two poles in one parameter direction is a ruled
-surface S(r, s) = (1 − s)·a(r) + s·b(r) whose rails a and b are the two rows of its poles,
-with the face's own knots: the ruled surfaces of CAD systems (OpenCascade's GeomFill, the
-faces flankcam's exporter writes) are of this form. :func:`exact_patch` rebuilds such a face
-as a :class:`~flankcam.model.RuledPatch` with no fit at all: the rails are the face's
-iso-curves at the two ends of its rule direction, cut to the face's parameter range (exact:
-a linear blend of the two pole rows, and the rail curves' ``Segment``), their knots mapped
-affinely onto [0, 1]. Other faces, or a face trimmed by more than its parameter rectangle,
-are left to the recognizer (fitted on exact samples).
+A B-spline (or Bézier) face whose pole rows across one parameter direction are each the same
+blend of their two end poles, P_ij = (1 − λ_j)·P_i0 + λ_j·P_in, is a ruled surface: with
+Λ(s) = Σ_j N_j(s)·λ_j, S(r, s) = (1 − Λ(s))·A(r) + Λ(s)·B(r), A and B the curves of the end
+pole rows on the face's own knots. A degree-1 face (the ruled surfaces of CAD systems:
+OpenCascade's GeomFill, the faces flankcam's exporter writes) is the case λ = (0, 1); a
+line raised in degree or reparameterised is another. :func:`exact_patch` rebuilds such a
+face as a :class:`~flankcam.model.RuledPatch` with no fit at all: the rails are the face's
+iso-curves at the two ends of its rule direction in its trimmed parameter range (the blend
+of the two pole rows at Λ(s0), Λ(s1), and the rail curves' ``Segment``), their knots mapped
+affinely onto [0, 1]. Rational faces with unequal weights, faces ruled across their
+parameter lines (a hyperbolic paraboloid at 45°), and faces trimmed by more than their
+parameter rectangle are left to the recognizer (fitted on exact samples).
 """
 
 from __future__ import annotations
@@ -24,6 +27,8 @@ EXACT_TOL_MM = 1e-7
 #: radius R laid along a rule (as on a developable face) then crosses the face at θ/2 at most
 #: and enters it by R·(θ/2)²/2 ≤ 1.25e-7·R, a nanometre for R = 8 mm.
 TWIST_TOL_RAD = 1e-3
+#: Pole rows blend their two ends to this share of the poles' size (a straight iso-line).
+LINE_TOL = 1e-10
 #: A face's trimmed area may differ from its parameter rectangle's by this share at most.
 RECTANGLE_SHARE = 1e-6
 
@@ -46,13 +51,14 @@ def _uniform_weights(surface):
     return bool(np.ptp(w) <= 1e-12 * np.max(np.abs(w)))
 
 
-def _rail(poles_lo, poles_hi, s, knots, mults, degree, first, last, lo, hi):
-    """The iso-curve at rule parameter share ``s`` (0 at the first pole row), cut to the rail
-    parameter range [lo, hi] and mapped onto [0, 1], as a flankcam Rail."""
+def _rail(poles_lo, poles_hi, share, knots, mults, degree, first, last, lo, hi):
+    """The iso-curve (1 − share)·A + share·B of the rails A, B of pole rows ``poles_lo``,
+    ``poles_hi``, cut to the rail parameter range [lo, hi] and mapped onto [0, 1], as a
+    flankcam Rail."""
     from OCP.Geom import Geom_BSplineCurve
     from OCP.gp import gp_Pnt
 
-    rows = (1.0 - s) * poles_lo + s * poles_hi
+    rows = (1.0 - share) * poles_lo + share * poles_hi
     arr = kernel.array1_pnt(len(rows))
     for i, p in enumerate(rows, 1):
         arr.SetValue(i, gp_Pnt(*map(float, p)))
@@ -68,6 +74,36 @@ def _rail(poles_lo, poles_hi, s, knots, mults, degree, first, last, lo, hi):
     full[: curve.Degree() + 1] = 0.0
     full[-(curve.Degree() + 1):] = 1.0
     return Rail("bspline", cp, int(curve.Degree()), full)
+
+
+def _line_shares(poles):
+    """λ_j with poles[:, j] = (1 − λ_j)·poles[:, 0] + λ_j·poles[:, −1] for every row i, or
+    None when the pole rows are not such one blend of their ends (then the iso-lines across
+    are not straight, or not one family of lines). poles: (rail poles, rule poles, 3)."""
+    first, last = poles[:, :1], poles[:, -1:]
+    span = last - first
+    norm = float(np.sum(span * span))
+    size = float(np.max(np.abs(poles))) or 1.0
+    if not norm > (1e-9 * size) ** 2:
+        return None
+    shares = np.einsum("ijk,ijk->j", poles - first, np.broadcast_to(span, poles.shape)) / norm
+    blend = first + shares[None, :, None] * span
+    if float(np.max(np.abs(blend - poles))) > LINE_TOL * size:
+        return None
+    return shares
+
+
+def _share_at(shares, knots, mults, degree, t):
+    """Λ(t) = Σ N_j(t)·λ_j in the rule direction's basis (a 1-D B-spline of the shares)."""
+    from OCP.Geom import Geom_BSplineCurve
+    from OCP.gp import gp_Pnt
+
+    arr = kernel.array1_pnt(len(shares))
+    for j, x in enumerate(shares, 1):
+        arr.SetValue(j, gp_Pnt(float(x), 0.0, 0.0))
+    curve = Geom_BSplineCurve(arr, kernel.array1_real(knots), kernel.array1_int(mults),
+                              degree, False)
+    return float(curve.Value(float(t)).X())
 
 
 def exact_patch(face, statistics=None, source=""):
@@ -99,23 +135,36 @@ def exact_patch(face, statistics=None, source=""):
                       for i in range(1, nu + 1)])
     u0, u1, v0, v1 = face.uv_bounds
     U0, U1, V0, V1 = surface.Bounds()
-    if surface.UDegree() == 1 and nu == 2:  # rules along u, rails along v
-        lo_row, hi_row = poles[0], poles[1]
-        rule_range, rail_range = (U0, U1, u0, u1), (V0, V1, v0, v1)
-        knots = [surface.VKnot(j) for j in range(1, surface.NbVKnots() + 1)]
-        mults = [surface.VMultiplicity(j) for j in range(1, surface.NbVKnots() + 1)]
-        degree, rules_along_u = surface.VDegree(), True
-    elif surface.VDegree() == 1 and nv == 2:  # rules along v, rails along u
-        lo_row, hi_row = poles[:, 0], poles[:, 1]
-        rule_range, rail_range = (V0, V1, v0, v1), (U0, U1, u0, u1)
-        knots = [surface.UKnot(j) for j in range(1, surface.NbUKnots() + 1)]
-        mults = [surface.UMultiplicity(j) for j in range(1, surface.NbUKnots() + 1)]
-        degree, rules_along_u = surface.UDegree(), False
-    else:
+
+    def knots_of(direction):
+        if direction == "u":
+            return ([surface.UKnot(j) for j in range(1, surface.NbUKnots() + 1)],
+                    [surface.UMultiplicity(j) for j in range(1, surface.NbUKnots() + 1)],
+                    surface.UDegree())
+        return ([surface.VKnot(j) for j in range(1, surface.NbVKnots() + 1)],
+                [surface.VMultiplicity(j) for j in range(1, surface.NbVKnots() + 1)],
+                surface.VDegree())
+
+    # the rules along the direction whose pole rows are each one blend of their two ends
+    # (degree 1, or a line raised in degree or reparameterised): v first, then u
+    found = None
+    for rules_along_u, rows in ((False, poles), (True, poles.transpose(1, 0, 2))):
+        shares = _line_shares(rows)
+        if shares is not None:
+            found = rules_along_u, rows, shares
+            break
+    if found is None:
         return None
-    S0, S1, s0, s1 = rule_range
+    rules_along_u, rows, shares = found
+    if rules_along_u:
+        rule_range, rail_range = (u0, u1), (V0, V1, v0, v1)
+        rule_knots, rail_knots = knots_of("u"), knots_of("v")
+    else:
+        rule_range, rail_range = (v0, v1), (U0, U1, u0, u1)
+        rule_knots, rail_knots = knots_of("v"), knots_of("u")
+    s0, s1 = rule_range
     first, last, r0, r1 = rail_range
-    if not (S1 > S0 and r1 > r0 and s1 > s0):
+    if not (r1 > r0 and s1 > s0):
         return None
     # the face must be its whole parameter rectangle (not trimmed by another outline)
     props = GProp_GProps()
@@ -125,15 +174,23 @@ def exact_patch(face, statistics=None, source=""):
     BRepGProp.SurfaceProperties_s(maker.Face(), props, 1e-10)
     if abs(props.Mass() - face.area) > RECTANGLE_SHARE * face.area:
         return None
-    a = _rail(lo_row, hi_row, (s0 - S0) / (S1 - S0), knots, mults, degree, first, last, r0, r1)
-    b = _rail(lo_row, hi_row, (s1 - S0) / (S1 - S0), knots, mults, degree, first, last, r0, r1)
+    lo_row, hi_row = rows[:, 0], rows[:, -1]
+    knots, mults, degree = rail_knots
+    a = _rail(lo_row, hi_row, _share_at(shares, *rule_knots, s0), knots, mults, degree,
+              first, last, r0, r1)
+    b = _rail(lo_row, hi_row, _share_at(shares, *rule_knots, s1), knots, mults, degree,
+              first, last, r0, r1)
     patch = RuledPatch((a, b), 1.0, True, False, {}, source)
     # check it against the face, and orient it like the face's normal (out of the solid)
+    # the face's points on a grid lie on the patch's rules: the same rail parameter, the
+    # rule parameter Λ(t) (the shares' blend; t itself for a degree-1 face)
     g = np.linspace(0.0, 1.0, 7)
-    pu, pv = (x.ravel() for x in np.meshgrid(g, g, indexing="ij"))
-    rail_t, rule_t = r0 + pu * (r1 - r0), s0 + pv * (s1 - s0)
+    pu, pt = (x.ravel() for x in np.meshgrid(g, g, indexing="ij"))
+    rail_t, rule_t = r0 + pu * (r1 - r0), s0 + pt * (s1 - s0)
     fu, fv = (rule_t, rail_t) if rules_along_u else (rail_t, rule_t)
     exact, normals = face.evaluate(fu, fv)
+    l0, l1 = (_share_at(shares, *rule_knots, x) for x in (s0, s1))
+    pv = (np.array([_share_at(shares, *rule_knots, x) for x in rule_t]) - l0) / (l1 - l0)
     if np.max(np.linalg.norm(patch.point(pu, pv) - exact, axis=1)) > EXACT_TOL_MM:
         return None
     mine = patch.normal(pu, pv)
