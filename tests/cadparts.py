@@ -248,3 +248,11 @@ def cone_sector_areas():
     slant = np.hypot(r1 - r2, h)
     return {"cone": 0.5 * theta * (r1 + r2) * slant, "bottom": 0.5 * theta * r1**2,
             "top": 0.5 * theta * r2**2, "side": 0.5 * (r1 + r2) * h}
+
+
+def frustum_solid():
+    """A whole drafted frustum (BRepPrimAPI_MakeCone, 360°): one closed conical face with a
+    seam, two planes; its radii and height as SECTOR's."""
+    from OCP.BRepPrimAPI import BRepPrimAPI_MakeCone
+
+    return BRepPrimAPI_MakeCone(SECTOR["r_bottom"], SECTOR["r_top"], SECTOR["height"]).Shape()

@@ -227,7 +227,8 @@ def imported(tmp_path_factory):
              "blade_knot": cadparts.blade_face(knot=True),
              "freeform": cadparts.freeform_face(), "hypar": cadparts.hypar_face(),
              "sector": cadparts.cone_sector_solid(),
-             "blade_bicubic": cadparts.blade_bicubic_face()[0]}
+             "blade_bicubic": cadparts.blade_bicubic_face()[0],
+             "frustum": cadparts.frustum_solid()}
     out = {}
     for name, shape in parts.items():
         step = cadparts.write_step_shape(shape, folder / f"{name}.step")
@@ -352,6 +353,24 @@ def test_cone_sector_solid(imported):
     edges = imported["sector"]["edges"]
     assert len(edges) == 9 and {e["edge"] for e in edges} == {"sharp"}
     assert sorted(a["face"] for a in faces[0]["adjacent"]) == [1, 2, 3, 4]
+
+
+def test_a_closed_cone_face_is_a_cone(imported):
+    """A full frustum's conical face closes on its seam: judged from its pieces."""
+    faces = imported["frustum"]["faces"]
+    assert [f["cad_type"] for f in faces] == ["cone", "plane", "plane"]
+    assert [f["kind"] for f in faces] == ["cone", "plane", "plane"]
+    cone = faces[0]
+    assert cone["closed"] == "u" and cone["surface"] is None
+    assert len(cone["pieces"]) == 3 and {p["kind"] for p in cone["pieces"]} == {"cone"}
+    r1, r2, h = (cadparts.SECTOR[k] for k in ("r_bottom", "r_top", "height"))
+    assert cone["area_mm2"] == pytest.approx(np.pi * (r1 + r2) * np.hypot(r1 - r2, h),
+                                             rel=1e-9)
+    # every piece's rules run through the cone's apex
+    apex = np.array([0.0, 0.0, h * r1 / (r1 - r2)])
+    for piece in cone["pieces"]:
+        for r in piece["surface"]["rules"]:
+            assert _angle(np.array(r["direction"]), apex - np.array(r["point"])) < 1e-5
 
 
 def test_obstacles_are_the_other_faces(tmp_path):

@@ -188,3 +188,13 @@ def test_plan_step_bad_face_and_scan_options_are_one_line(tmp_path, capsys):
                                        "--tool-radius", "3"], capsys)
     assert code == 2 and "--viewpoint is for a scan" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sector.step"]
+
+
+def test_a_closed_face_is_refused_saying_why(tmp_path, capsys):
+    cadparts.write_step_shape(cadparts.frustum_solid(), tmp_path / "frustum.step")
+    code, out, err = run_in(tmp_path, ["plan", "frustum.step", "--face", "0", "--tool-radius",
+                                       "3"], capsys)
+    assert code == 3
+    (line,) = err.strip().splitlines()
+    assert "face 0 a closed face (all round its seam, closed in u)" in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["frustum.step"]

@@ -30,6 +30,8 @@ CAD_SUFFIXES = STEP_SUFFIXES + IGES_SUFFIXES
 
 #: Points sampled on a face for its verdict (recognize fits on 2500, tests on 5000).
 DEFAULT_FACE_POINTS = 3000
+#: A closed face (a full cylinder or cone) is recognised in this many pieces across its seam.
+CLOSED_PIECES = 3
 #: At most this many points a face when it is sampled at a given spacing (obstacles).
 MAX_FACE_POINTS = 200000
 #: Relative precision of the adaptive area integration (OpenCascade's fixed-order default was
@@ -167,8 +169,48 @@ class CadFace:
             out[i] = classifier.State() != TopAbs_OUT
         return out
 
-    def grid(self, n_points=DEFAULT_FACE_POINTS):
-        """A uv grid of about ``n_points`` on the trimmed face, its cells about square in space.
+    def closed_direction(self):
+        """"u" or "v" when the face closes on itself across that parameter (a full cylinder
+        or cone: its seam edge is on the face twice), else None."""
+        from OCP.BRep import BRep_Tool
+        from OCP.BRepAdaptor import BRepAdaptor_Surface
+        from OCP.TopAbs import TopAbs_EDGE
+        from OCP.TopExp import TopExp_Explorer
+
+        explorer = TopExp_Explorer(self.shape, TopAbs_EDGE)
+        seam = False
+        while explorer.More():
+            if BRep_Tool.IsClosed_s(kernel.as_edge(explorer.Current()), self.shape):
+                seam = True
+                break
+            explorer.Next()
+        if not seam:
+            return None
+        surf = BRepAdaptor_Surface(self.shape)
+        u0, u1, v0, v1 = self.uv_bounds
+        if surf.IsUPeriodic() and u1 - u0 >= surf.UPeriod() * (1 - 1e-9):
+            return "u"
+        if surf.IsVPeriodic() and v1 - v0 >= surf.VPeriod() * (1 - 1e-9):
+            return "v"
+        return "u" if surf.IsUClosed() else "v" if surf.IsVClosed() else None
+
+    def pieces(self, count=CLOSED_PIECES):
+        """The parameter rectangles of ``count`` equal pieces of a closed face, cut across its
+        closed direction (the face's own ``uv_bounds`` alone when it is open)."""
+        direction = self.closed_direction()
+        u0, u1, v0, v1 = self.uv_bounds
+        if direction is None:
+            return [self.uv_bounds]
+        if direction == "u":
+            cuts = np.linspace(u0, u1, count + 1)
+            return [(float(a), float(b), v0, v1) for a, b in zip(cuts[:-1], cuts[1:],
+                                                                 strict=True)]
+        cuts = np.linspace(v0, v1, count + 1)
+        return [(u0, u1, float(a), float(b)) for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
+
+    def grid(self, n_points=DEFAULT_FACE_POINTS, uv_bounds=None):
+        """A uv grid of about ``n_points`` on the trimmed face, its cells about square in space
+        (on the rectangle ``uv_bounds`` of its parameters only, when given).
 
         Returns
         -------
@@ -177,7 +219,7 @@ class CadFace:
         """
         if n_points < 4:
             raise UsageError(f"`n_points` must be >= 4, got {n_points}")
-        u0, u1, v0, v1 = self.uv_bounds
+        u0, u1, v0, v1 = self.uv_bounds if uv_bounds is None else uv_bounds
         # lengths of the mid iso-lines, so that the grid's steps are about equal in mm
         t = np.linspace(0.0, 1.0, 17)
         pu, _ = self.evaluate(u0 + t * (u1 - u0), np.full(17, 0.5 * (v0 + v1)))
@@ -185,7 +227,10 @@ class CadFace:
         lu = max(float(np.linalg.norm(np.diff(pu, axis=0), axis=1).sum()), 1e-9)
         lv = max(float(np.linalg.norm(np.diff(pv, axis=0), axis=1).sum()), 1e-9)
         # a trimmed face covers part of its rectangle: more nodes so that about n_points land
-        fill = min(max(self.area / (lu * lv), 0.05), 1.0)
+        share = 1.0 if uv_bounds is None else (u1 - u0) * (v1 - v0) / max(
+            (self.uv_bounds[1] - self.uv_bounds[0]) * (self.uv_bounds[3] - self.uv_bounds[2]),
+            1e-300)
+        fill = min(max(share * self.area / (lu * lv), 0.05), 1.0)
         total = n_points / fill
         nu = int(np.clip(round(np.sqrt(total * lu / lv)), 2, 4 * n_points))
         nv = int(np.clip(round(total / nu), 2, 4 * n_points))
@@ -194,7 +239,7 @@ class CadFace:
         keep = self.inside(uu, vv)
         return uu[keep], vv[keep]
 
-    def sample(self, n_points=DEFAULT_FACE_POINTS):
+    def sample(self, n_points=DEFAULT_FACE_POINTS, uv_bounds=None):
         """Exact points and normals on :meth:`grid` (singular points dropped).
 
         Returns
@@ -202,7 +247,7 @@ class CadFace:
         points, normals : (m, 3) float, (m, 3) float
         uv : (m, 2) float
         """
-        u, v = self.grid(n_points)
+        u, v = self.grid(n_points, uv_bounds)
         points, normals = self.evaluate(u, v)
         ok = np.isfinite(normals).all(axis=1)
         return points[ok], normals[ok], np.column_stack([u, v])[ok]

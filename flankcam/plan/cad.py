@@ -25,6 +25,7 @@ from scipy.spatial import cKDTree
 from flankcam.cad.read import read_part, sample_part
 from flankcam.cad.ruled import exact_patch
 from flankcam.errors import UsageError
+from flankcam.model import Cloud, Segmentation
 from flankcam.plan.faces import describe_faces, face_kind, plane_rms
 from flankcam.plan.flank import DEVIATION_SAMPLES
 from flankcam.plan.verdict import r6
@@ -68,6 +69,18 @@ class ExactFaces:
 
     def kind(self, patch, points):
         return cad_kind(patch, points)
+
+    def closed(self, face):
+        """None for an open face; for a closed one (a full cylinder or cone) {"kind", "reason"}:
+        its kind from its pieces, and why it is not planned."""
+        cad = self.part.faces[face]
+        direction = cad.closed_direction()
+        if direction is None:
+            return None
+        kind = closed_piece_verdicts(cad, direction, self.recognize_points)["kind"]
+        return {"kind": kind, "reason": f"a closed face (all round its seam, closed in "
+                f"{direction}): flankcam flank-mills a face from one end to the other; split "
+                "it at two rules or more in the CAD system and plan the pieces"}
 
     def deviation(self, face, patch, motion, nu=DEVIATION_SAMPLES[0], nv=DEVIATION_SAMPLES[1]):
         """The deviation map of ``face`` on the controller's ``motion``, measured at exact
@@ -116,7 +129,11 @@ def describe_cad_faces(part, cloud, seg, seed=0):
     for face, rec, patch in zip(part.faces, records, patches, strict=True):
         pts = cloud.points[seg.labels == face.index]
         exact = None
-        if patch is not None:
+        closed = face.closed_direction()
+        if closed is not None:
+            rec.update(closed_piece_verdicts(face, closed, len(pts), seed))
+            patch = None
+        elif patch is not None:
             exact = exact_patch(face, patch.statistics, patch.source)
         if exact is not None:
             rec.update(ruled=True, developable=exact.developable, surface=patch_to_dict(exact),
@@ -128,7 +145,50 @@ def describe_cad_faces(part, cloud, seg, seed=0):
             rec["rails"] = "fitted" if patch.ruled else None
         if patch is not None:
             rec["kind"] = cad_kind(patch, pts)
+        rec.setdefault("closed", None)
         rec["sampled_points"] = rec.pop("points")
         rec.update(name=face.name, cad_type=face.cad_type, solid=face.solid,
                    area_mm2=r6(face.area))
     return records
+
+
+def closed_piece_verdicts(face, direction, n_points, seed=0):
+    """The verdict of a closed face (a full cylinder or cone: no four-sided sheet to fit one
+    ruled patch to) from its pieces (:meth:`flankcam.cad.read.CadFace.pieces`), each
+    recognised on its own exact points: the face is of a kind when every piece is (ruled and
+    developable when every piece is). Returns the record's fields: kind, ruled, developable,
+    evidence (the pieces'), surface None, closed, pieces."""
+    bounds = face.pieces()
+    pts, nrm, labels = [], [], []
+    for k, uv in enumerate(bounds):
+        p, n, _uv = face.sample(max(n_points // len(bounds), 400), uv)
+        pts.append(p)
+        nrm.append(n)
+        labels.append(np.full(len(p), k))
+    labels = np.concatenate(labels)
+    cloud = Cloud(np.concatenate(pts), np.concatenate(nrm), f"face {face.index}")
+    area = np.concatenate([np.full(len(p), face.area / len(bounds) / max(len(p), 1))
+                           for p in pts])
+    seg = Segmentation(labels, cloud.normals, area, 0.0, (), {"source": "cad pieces"})
+    records, patches = describe_faces(cloud, seg, seed=seed)
+    kinds = []
+    for rec, patch in zip(records, patches, strict=True):
+        kinds.append(rec["kind"] if patch is None else
+                     cad_kind(patch, cloud.points[labels == rec["id"]]))
+        rec["kind"] = kinds[-1]
+    ruled = all(r["ruled"] for r in records)
+    developable = ruled and all(r["developable"] for r in records)
+    if len(set(kinds)) == 1:
+        kind = kinds[0]
+    elif "not recognised" in kinds:
+        kind = "not recognised"
+    elif not ruled:
+        kind = "not ruled"
+    else:
+        kind = "general developable" if developable else "ruled non-developable"
+    pieces = [{"uv_bounds": [r6(x) for x in uv], "kind": k, "evidence": r["evidence"],
+               "surface": r["surface"]} for uv, k, r in zip(bounds, kinds, records,
+                                                             strict=True)]
+    return {"kind": kind, "ruled": ruled, "developable": developable, "surface": None,
+            "evidence": {"pieces": [p["evidence"] for p in pieces]},
+            "closed": direction, "pieces": pieces, "rails": None}

@@ -116,6 +116,11 @@ def prepare_face(row, raw, mask, opts, viewpoint, warn, asked=False, exact=None)
         row.set("not recognised", "left",
                 f"{len(cloud)} points, fewer than the {MIN_POINTS} a fit needs")
         return None
+    if exact is not None:
+        closed = exact.closed(row.face)
+        if closed is not None:  # no four-sided sheet: no one ruled patch, no one pass
+            row.set(closed["kind"], "not planned", closed["reason"])
+            return None
     try:
         if exact is None:
             fres = screen_and_filter(cloud, use_filter=opts.use_filter, accuracy=opts.accuracy,
