@@ -64,18 +64,27 @@ def flat_cylinder_gap(points, tips, axes, radius, flute):
     """Signed distance of each point to the union of solid flat-end cylinders (tip, unit
     axis, radius, flute length), mm: outside a cylinder the distance to it (to its side, its
     end disc or its rim), inside minus the depth to its nearest boundary (negative =
-    overcut)."""
+    overcut); inf for a point more than 1 mm from every cylinder."""
+    from scipy.spatial import cKDTree
+
+    points = np.asarray(points, dtype=float)
     best = np.full(len(points), np.inf)
-    for k in range(0, len(tips), 200):
-        t, a = tips[k:k + 200], axes[k:k + 200]
-        d = points[:, None, :] - t[None]
-        s = np.einsum("pkj,kj->pk", d, a)
-        rho = np.linalg.norm(d - s[..., None] * a[None], axis=2)
+    # only the positions near a point can be nearest to it: a point within `reach` of a
+    # cutter's middle is measured against it (the rest keep inf: more than 1 mm away)
+    reach = np.hypot(radius + 1.0, 0.5 * flute + 1.0)
+    near = cKDTree(tips + 0.5 * flute * axes).query_ball_point(points, reach)
+    owner = np.repeat(np.arange(len(points)), [len(n) for n in near])
+    pos = np.concatenate([np.asarray(n, dtype=np.int64) for n in near])
+    for k in range(0, len(owner), 2_000_000):
+        o, q = owner[k:k + 2_000_000], pos[k:k + 2_000_000]
+        d = points[o] - tips[q]
+        s = np.einsum("ij,ij->i", d, axes[q])
+        rho = np.linalg.norm(d - s[:, None] * axes[q], axis=1)
         over = np.maximum(np.maximum(-s, s - flute), 0.0)
         outside = np.hypot(np.maximum(rho - radius, 0.0), over)
         depth = np.minimum(np.minimum(radius - rho, s), flute - s)
         gap = np.where(outside > 0.0, outside, -np.maximum(depth, 0.0))
-        best = np.minimum(best, gap.min(axis=1))
+        np.minimum.at(best, o, gap)
     return best
 
 

@@ -190,11 +190,30 @@ def test_plan_step_bad_face_and_scan_options_are_one_line(tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sector.step"]
 
 
-def test_a_closed_face_is_refused_saying_why(tmp_path, capsys):
-    cadparts.write_step_shape(cadparts.frustum_solid(), tmp_path / "frustum.step")
+def test_a_whole_frustum_wall_all_round_in_one_pass(tmp_path, capsys):
+    """A closed conical face (all round its seam): one pass round it, within tolerance on
+    the exact cone, clear of the top and the bottom."""
+    solid = cadparts.frustum_solid()
+    cadparts.write_step_shape(solid, tmp_path / "frustum.step")
     code, out, err = run_in(tmp_path, ["plan", "frustum.step", "--face", "0", "--tool-radius",
                                        "3"], capsys)
-    assert code == 3
-    (line,) = err.strip().splitlines()
-    assert "face 0 a closed face (all round its seam, closed in u)" in line
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["frustum.step"]
+    assert code == 0, out + err
+    report = json.loads((tmp_path / "frustum.report.json").read_text())
+    rows = {r["face"]: r for r in report["faces"]}
+    assert rows[0]["kind"] == "cone" and rows[0]["status"] == "planned"
+    motion, cutter = motion_of(tmp_path, "frustum", report)
+    s = cadparts.SECTOR
+    theta = np.radians(np.linspace(0.0, 360.0, 1441))
+    z = np.linspace(0.0, s["height"], 21)
+    r = s["r_bottom"] + (s["r_top"] - s["r_bottom"]) * z / s["height"]
+    cone = np.stack([np.outer(np.cos(theta), r), np.outer(np.sin(theta), r),
+                     np.broadcast_to(z, (len(theta), len(z)))], axis=-1).reshape(-1, 3)
+    tips, axes = dense_motion(motion.tips, motion.axes)
+    gap = flat_cylinder_gap(cone, tips, axes, cutter.radius, cutter.flute_length)
+    assert max(0.0, -gap.min()) <= 0.01
+    assert max(0.0, gap.max()) <= 0.2  # all round: no sector left uncut
+    assert report["deviation"]["max_overcut_mm"] == pytest.approx(max(0.0, -gap.min()),
+                                                                  abs=2e-4)
+    depth = deepest(_mesh_points(solid, skip=0), motion, range(len(motion)), 0.0,
+                    cutter.radius, cutter.flute_length)
+    assert depth <= 0.01 + 1e-3

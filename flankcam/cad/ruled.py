@@ -213,3 +213,77 @@ def exact_patch(face, statistics=None, source=""):
                                      "tolerance_rad": TWIST_TOL_RAD,
                                      "developable": developable}
     return RuledPatch((a, b), sign, True, developable, stats, source)
+
+
+#: The rails of a closed face are cubic B-splines through its iso-curves' points at most this
+#: far apart along them, mm (the interpolation error of a circle of radius r then is about
+#: h⁴/(384·r³): under 1e-7 mm for r ≥ 1 mm).
+CLOSED_RAIL_STEP_MM = 0.25
+#: A closed face's rebuilt surface must lie this close to the face, mm (else: not used).
+CLOSED_TOL_MM = 1e-6
+
+
+def closed_patch(face, developable, statistics=None, source=""):
+    """A closed cylinder or cone face (all round its seam) as one RuledPatch: u from its seam
+    round to it again, v along its generators; None for other faces, or a face trimmed by
+    more than its parameter rectangle.
+
+    The rails are the face's iso-curves at the ends of its generators, each a cubic B-spline
+    interpolating (scipy's ``make_interp_spline``) its exact points every
+    ``CLOSED_RAIL_STEP_MM`` at most: a circle is no polynomial, so the rails are within
+    ``CLOSED_TOL_MM`` of the face, checked on a grid, not exact (a program's deviation is
+    measured on the exact face all the same).
+
+    Parameters
+    ----------
+    face : flankcam.cad.read.CadFace
+    developable : bool
+        The verdict (from the face's pieces, :func:`flankcam.plan.cad.closed_piece_verdicts`).
+    """
+    from scipy.interpolate import make_interp_spline
+
+    if face.cad_type not in ("cylinder", "cone") or face.closed_direction() != "u":
+        return None
+    kernel.require()
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace
+    from OCP.BRepGProp import BRepGProp
+    from OCP.GProp import GProp_GProps
+
+    u0, u1, v0, v1 = face.uv_bounds
+    from OCP.BRep import BRep_Tool
+
+    maker = BRepBuilderAPI_MakeFace(BRep_Tool.Surface_s(face.shape), u0, u1, v0, v1, 1e-7)
+    if not maker.IsDone():
+        return None
+    props = GProp_GProps()
+    BRepGProp.SurfaceProperties_s(maker.Face(), props, 1e-10)
+    if abs(props.Mass() - face.area) > RECTANGLE_SHARE * face.area:
+        return None
+    rails = []
+    for v in (v0, v1):
+        probe, _n = face.evaluate(np.linspace(u0, u1, 65), np.full(65, v))
+        length = float(np.linalg.norm(np.diff(probe, axis=0), axis=1).sum())
+        n = int(np.clip(np.ceil(length / CLOSED_RAIL_STEP_MM), 64, 4000)) + 1
+        t = np.linspace(0.0, 1.0, n)
+        points, _n = face.evaluate(u0 + t * (u1 - u0), np.full(n, v))
+        points[-1] = points[0]  # the seam: the same point, to rounding
+        spline = make_interp_spline(t, points, k=3)
+        rails.append(Rail("bspline", spline.c, 3, spline.t))
+    patch = RuledPatch(tuple(rails), 1.0, True, bool(developable), {}, source)
+    g = np.linspace(0.0, 1.0, 37)
+    pu, pv = (x.ravel() for x in np.meshgrid(g + 0.5 / 36, np.linspace(0.0, 1.0, 5),
+                                              indexing="ij"))
+    pu = np.clip(pu, 0.0, 1.0)
+    exact, normals = face.evaluate(u0 + pu * (u1 - u0), v0 + pv * (v1 - v0))
+    if np.max(np.linalg.norm(patch.point(pu, pv) - exact, axis=1)) > CLOSED_TOL_MM:
+        return None
+    mine = patch.normal(pu, pv)
+    ok = np.isfinite(normals).all(axis=1) & np.isfinite(mine).all(axis=1)
+    if not ok.any():
+        return None
+    sign = 1.0 if float(np.sum(mine[ok] * normals[ok])) > 0 else -1.0
+    stats = dict(statistics or {})
+    stats["rails"] = {"source": "closed", "note": "cubic B-splines through the face's "
+                      f"iso-curves every {CLOSED_RAIL_STEP_MM} mm at most, within "
+                      f"{CLOSED_TOL_MM} mm of the face; u from its seam round to it"}
+    return RuledPatch(tuple(rails), sign, True, bool(developable), stats, source)

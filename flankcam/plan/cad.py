@@ -23,7 +23,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from flankcam.cad.read import read_part, sample_part
-from flankcam.cad.ruled import exact_patch
+from flankcam.cad.ruled import closed_patch, exact_patch
 from flankcam.errors import UsageError
 from flankcam.model import Cloud, Segmentation
 from flankcam.plan.faces import describe_faces, face_kind, plane_rms
@@ -35,6 +35,11 @@ from flankcam.toolpath import DeviationMap, swept_distance
 
 #: A CAD face is recognised on at most this many of its exact points.
 RECOGNIZE_POINTS = 5000
+#: The exact deviation is sampled on a rule at least every this along the rails, mm (the
+#: cusps between the stations of a long face are not missed)...
+RULE_STEP_MM = 0.25
+#: ... with at most this many rules.
+MAX_RULES = 2001
 #: Exact samples of a face that stand in for a projection falling outside the trimmed face.
 NEAREST_POINTS = 20000
 
@@ -77,16 +82,30 @@ class ExactFaces:
         direction = cad.closed_direction()
         if direction is None:
             return None
-        kind = closed_piece_verdicts(cad, direction, self.recognize_points)["kind"]
-        return {"kind": kind, "reason": f"a closed face (all round its seam, closed in "
-                f"{direction}): flankcam flank-mills a face from one end to the other; split "
-                "it at two rules or more in the CAD system and plan the pieces"}
+        verdict = closed_piece_verdicts(cad, direction, self.recognize_points)
+        patch = None
+        if verdict["ruled"]:
+            patch = closed_patch(cad, verdict["developable"],
+                                 {"closed": direction, "pieces": [
+                                     {"kind": p["kind"], "uv_bounds": p["uv_bounds"]}
+                                     for p in verdict["pieces"]]}, self.part.path)
+        return {"kind": verdict["kind"], "patch": patch,
+                "reason": f"a closed face (all round its seam, closed in {direction}) that is "
+                "not a whole cylinder or cone (" + verdict["kind"] + "): flankcam flank-mills "
+                "such a face from one end to the other; split it at two rules or more in the "
+                "CAD system and plan the pieces"}
 
-    def deviation(self, face, patch, motion, nu=DEVIATION_SAMPLES[0], nv=DEVIATION_SAMPLES[1]):
+    def deviation(self, face, patch, motion, nv=DEVIATION_SAMPLES[1]):
         """The deviation map of ``face`` on the controller's ``motion``, measured at exact
-        points of the CAD face (the feet of the patch's (u, v) grid); the largest distance
-        from the patch to the face is kept in ``self.gaps[face]``, mm."""
+        points of the CAD face (the feet of the patch's (u, v) grid: ``DEVIATION_SAMPLES``,
+        or a sample rule every ``RULE_STEP_MM`` along the longer rail where that is more, up
+        to ``MAX_RULES``); the largest distance from the patch to the face is kept in
+        ``self.gaps[face]``, mm."""
         cad = self.part.faces[face]
+        t = np.linspace(0.0, 1.0, 401)
+        rail = max(float(np.linalg.norm(np.diff(r(t), axis=0), axis=1).sum())
+                   for r in patch.rails)
+        nu = int(np.clip(np.ceil(rail / RULE_STEP_MM) + 1, DEVIATION_SAMPLES[0], MAX_RULES))
         uu, vv = np.linspace(0.0, 1.0, nu), np.linspace(0.0, 1.0, nv)
         grid = patch.point(uu[:, None], vv[None, :]).reshape(-1, 3)
         gap, uv = cad.signed_distance(grid)
