@@ -250,7 +250,8 @@ def test_drafted_cone_wall(imported):
     assert face["kind"] == "cone" and face["ruled"] and face["developable"]
     assert face["area_mm2"] == pytest.approx(area, rel=1e-9)
     worst = max(_angle(direction, point - apex) for point, direction, _l in _rules(face))
-    assert worst < 1e-5  # every rule runs through the apex
+    assert worst < 1e-7  # every rule runs through the apex: the face's own generators
+    assert face["rails"] == "generators"
 
 
 def _blade_rule_error(record, knot):

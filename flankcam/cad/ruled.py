@@ -215,23 +215,23 @@ def exact_patch(face, statistics=None, source=""):
     return RuledPatch((a, b), sign, True, developable, stats, source)
 
 
-#: The rails of a closed face are cubic B-splines through its iso-curves' points at most this
-#: far apart along them, mm (the interpolation error of a circle of radius r then is about
-#: h⁴/(384·r³): under 1e-7 mm for r ≥ 1 mm).
-CLOSED_RAIL_STEP_MM = 0.25
-#: A closed face's rebuilt surface must lie this close to the face, mm (else: not used).
-CLOSED_TOL_MM = 1e-6
+#: The rails of a cylinder or cone face are cubic B-splines through its iso-curves' points
+#: at most this far apart along them, mm (the interpolation error of a circle of radius r
+#: then is about h⁴/(384·r³): under 1e-7 mm for r ≥ 1 mm).
+GENERATOR_RAIL_STEP_MM = 0.25
+#: A cylinder or cone face's rebuilt surface must lie this close to the face, mm (else: not used).
+GENERATOR_TOL_MM = 1e-6
 
 
-def closed_patch(face, developable, statistics=None, source=""):
-    """A closed cylinder or cone face (all round its seam) as one RuledPatch: u from its seam
-    round to it again, v along its generators; None for other faces, or a face trimmed by
-    more than its parameter rectangle.
+def generator_patch(face, developable, statistics=None, source=""):
+    """A cylinder or cone face as one RuledPatch on its generators: u round the axis (from
+    its seam round to it again on a closed face), v along the generators; None for other
+    faces, or a face trimmed by more than its parameter rectangle.
 
     The rails are the face's iso-curves at the ends of its generators, each a cubic B-spline
     interpolating (scipy's ``make_interp_spline``) its exact points every
-    ``CLOSED_RAIL_STEP_MM`` at most: a circle is no polynomial, so the rails are within
-    ``CLOSED_TOL_MM`` of the face, checked on a grid, not exact (a program's deviation is
+    ``GENERATOR_RAIL_STEP_MM`` at most: a circle is no polynomial, so the rails are within
+    ``GENERATOR_TOL_MM`` of the face, checked on a grid, not exact (a program's deviation is
     measured on the exact face all the same).
 
     Parameters
@@ -242,7 +242,8 @@ def closed_patch(face, developable, statistics=None, source=""):
     """
     from scipy.interpolate import make_interp_spline
 
-    if face.cad_type not in ("cylinder", "cone") or face.closed_direction() != "u":
+    closed = face.closed_direction()
+    if face.cad_type not in ("cylinder", "cone") or closed not in (None, "u"):
         return None
     kernel.require()
     from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeFace
@@ -263,10 +264,11 @@ def closed_patch(face, developable, statistics=None, source=""):
     for v in (v0, v1):
         probe, _n = face.evaluate(np.linspace(u0, u1, 65), np.full(65, v))
         length = float(np.linalg.norm(np.diff(probe, axis=0), axis=1).sum())
-        n = int(np.clip(np.ceil(length / CLOSED_RAIL_STEP_MM), 64, 4000)) + 1
+        n = int(np.clip(np.ceil(length / GENERATOR_RAIL_STEP_MM), 64, 4000)) + 1
         t = np.linspace(0.0, 1.0, n)
         points, _n = face.evaluate(u0 + t * (u1 - u0), np.full(n, v))
-        points[-1] = points[0]  # the seam: the same point, to rounding
+        if closed:
+            points[-1] = points[0]  # the seam: the same point, to rounding
         spline = make_interp_spline(t, points, k=3)
         rails.append(Rail("bspline", spline.c, 3, spline.t))
     patch = RuledPatch(tuple(rails), 1.0, True, bool(developable), {}, source)
@@ -275,7 +277,7 @@ def closed_patch(face, developable, statistics=None, source=""):
                                               indexing="ij"))
     pu = np.clip(pu, 0.0, 1.0)
     exact, normals = face.evaluate(u0 + pu * (u1 - u0), v0 + pv * (v1 - v0))
-    if np.max(np.linalg.norm(patch.point(pu, pv) - exact, axis=1)) > CLOSED_TOL_MM:
+    if np.max(np.linalg.norm(patch.point(pu, pv) - exact, axis=1)) > GENERATOR_TOL_MM:
         return None
     mine = patch.normal(pu, pv)
     ok = np.isfinite(normals).all(axis=1) & np.isfinite(mine).all(axis=1)
@@ -283,7 +285,8 @@ def closed_patch(face, developable, statistics=None, source=""):
         return None
     sign = 1.0 if float(np.sum(mine[ok] * normals[ok])) > 0 else -1.0
     stats = dict(statistics or {})
-    stats["rails"] = {"source": "closed", "note": "cubic B-splines through the face's "
-                      f"iso-curves every {CLOSED_RAIL_STEP_MM} mm at most, within "
-                      f"{CLOSED_TOL_MM} mm of the face; u from its seam round to it"}
+    stats["rails"] = {"source": "generators", "note": "cubic B-splines through the face's "
+                      f"iso-curves every {GENERATOR_RAIL_STEP_MM} mm at most, within "
+                      f"{GENERATOR_TOL_MM} mm of the face"
+                      + ("; u from its seam round to it" if closed else "")}
     return RuledPatch(tuple(rails), sign, True, bool(developable), stats, source)

@@ -23,7 +23,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from flankcam.cad.read import read_part, sample_part
-from flankcam.cad.ruled import closed_patch, exact_patch
+from flankcam.cad.ruled import exact_patch, generator_patch
 from flankcam.errors import UsageError
 from flankcam.model import Cloud, Segmentation
 from flankcam.plan.faces import describe_faces, face_kind, plane_rms
@@ -67,9 +67,13 @@ class ExactFaces:
         self.recognize_points = RECOGNIZE_POINTS
 
     def rebuild(self, face, patch):
-        """The face's patch: its own rails when it is ruled along a parameter line, else the
-        fitted ``patch`` (the recognizer's, on the exact samples)."""
-        exact = exact_patch(self.part.faces[face], patch.statistics, patch.source)
+        """The face's patch: its own rails when it is ruled along a parameter line, its
+        generators when it is a cylinder or cone the recognizer finds ruled, else the fitted
+        ``patch`` (the recognizer's, on the exact samples)."""
+        cad = self.part.faces[face]
+        exact = exact_patch(cad, patch.statistics, patch.source)
+        if exact is None and patch.ruled:
+            exact = generator_patch(cad, patch.developable, patch.statistics, patch.source)
         return patch if exact is None else exact
 
     def kind(self, patch, points):
@@ -85,7 +89,7 @@ class ExactFaces:
         verdict = closed_piece_verdicts(cad, direction, self.recognize_points)
         patch = None
         if verdict["ruled"]:
-            patch = closed_patch(cad, verdict["developable"],
+            patch = generator_patch(cad, verdict["developable"],
                                  {"closed": direction, "pieces": [
                                      {"kind": p["kind"], "uv_bounds": p["uv_bounds"]}
                                      for p in verdict["pieces"]]}, self.part.path)
@@ -154,11 +158,15 @@ def describe_cad_faces(part, cloud, seg, seed=0):
             patch = None
         elif patch is not None:
             exact = exact_patch(face, patch.statistics, patch.source)
+            if exact is None and patch.ruled:
+                exact = generator_patch(face, patch.developable, patch.statistics, patch.source)
         if exact is not None:
             rec.update(ruled=True, developable=exact.developable, surface=patch_to_dict(exact),
-                       rails="exact")
-            rec["evidence"] = dict(rec["evidence"] or {},
-                                   **{k: exact.statistics[k] for k in ("exact_developability",)})
+                       rails=exact.statistics["rails"]["source"])
+            if "exact_developability" in exact.statistics:
+                rec["evidence"] = dict(rec["evidence"] or {},
+                                       exact_developability=exact.statistics[
+                                           "exact_developability"])
             patch = exact
         elif patch is not None:
             rec["rails"] = "fitted" if patch.ruled else None
