@@ -184,9 +184,9 @@ def test_plan_step_bad_face_and_scan_options_are_one_line(tmp_path, capsys):
     code, out, err = run_in(tmp_path, ["plan", "sector.step", "--face", "0", "--faces", "1",
                                        "--tool-radius", "3"], capsys)
     assert code == 2 and "not both" in err and len(err.strip().splitlines()) == 1
-    code, out, err = run_in(tmp_path, ["plan", "sector.step", "--viewpoint", "0,0,100",
+    code, out, err = run_in(tmp_path, ["plan", "sector.step", "--fixture-turn", "Y,15",
                                        "--tool-radius", "3"], capsys)
-    assert code == 2 and "--viewpoint is for a scan" in err
+    assert code == 2 and "--fixture-turn is for a scan" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sector.step"]
 
 
@@ -217,3 +217,39 @@ def test_a_whole_frustum_wall_all_round_in_one_pass(tmp_path, capsys):
     depth = deepest(_mesh_points(solid, skip=0), motion, range(len(motion)), 0.0,
                     cutter.radius, cutter.flute_length)
     assert depth <= 0.01 + 1e-3
+
+
+def test_a_lone_face_is_cut_from_the_side_of_its_normal_or_of_the_viewpoint(tmp_path, capsys):
+    """A face of no solid is oriented as its author left it: by default the tool is where its
+    normal points (said in a note); --viewpoint on the other side turns it."""
+    face = cadparts.blade_face(knot=False)
+    cadparts.write_step_shape(face, tmp_path / "blade.step")
+    # the file's normal at the blade's middle (OpenCascade's own evaluation)
+    from OCP.BRepAdaptor import BRepAdaptor_Surface
+    from OCP.BRepLProp import BRepLProp_SLProps
+
+    props = BRepLProp_SLProps(BRepAdaptor_Surface(face), 0.5, 0.5, 1, 1e-9)
+    middle, normal = np.array(props.Value().Coord()), np.array(props.Normal().Coord())
+    sides = {}
+    for label, extra in (("default", []),
+                         ("turned", ["--viewpoint", ",".join(f"{c:g}" for c in
+                                                             middle - 100 * normal)])):
+        folder = tmp_path / label
+        folder.mkdir()
+        shutil.copy(tmp_path / "blade.step", folder)
+        code, out, err = run_in(folder, ["plan", "blade.step", "--tool-radius", "3", *extra],
+                                capsys)
+        assert code == 0, out + err
+        report = json.loads((folder / "blade.report.json").read_text())
+        motion, cutter = motion_of(folder, "blade", report)
+        cut = np.array([k == "cut" for k in motion.kinds])
+        centre = motion.tips[cut] + 0.5 * cutter.flute_length * motion.axes[cut]
+        k = int(np.argmin(np.linalg.norm(centre - middle, axis=1)))
+        sides[label] = float((centre[k] - middle) @ normal)
+        notes = " ".join(report["notes"])
+        if label == "default":
+            assert "belong to no closed solid" in notes
+        else:
+            assert "faces 0 turned" in notes
+    assert sides["default"] == pytest.approx(3.0, abs=0.05)
+    assert sides["turned"] == pytest.approx(-3.0, abs=0.05)

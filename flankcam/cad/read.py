@@ -72,6 +72,10 @@ class CadFace:
         Exact area of the trimmed face, mm².
     solid : int
         Index of the solid (or shell, for a part without solids) the face belongs to.
+    closed_solid : bool
+        Whether that is a solid (a closed volume): the face's normal then points out of the
+        material for sure; a face of an open shell or a lone face is oriented as its author
+        left it.
     uv_bounds : (float, float, float, float)
         umin, umax, vmin, vmax of the face's trimmed parameter domain.
     shape : TopoDS_Face
@@ -85,6 +89,7 @@ class CadFace:
     solid: int
     uv_bounds: tuple
     shape: object = field(repr=False)
+    closed_solid: bool = True
 
     def evaluate(self, u, v):
         """Exact points and unit normals (out of the material) at parameters u, v.
@@ -412,7 +417,7 @@ def read_part(path):
     from OCP.BRepGProp import BRepGProp
     from OCP.BRepTools import BRepTools
     from OCP.GProp import GProp_GProps
-    from OCP.TopAbs import TopAbs_FACE
+    from OCP.TopAbs import TopAbs_FACE, TopAbs_SOLID
     from OCP.TopExp import TopExp_Explorer
 
     shape, name_of = _read_shape(path)
@@ -432,7 +437,8 @@ def read_part(path):
             kind = str(BRepAdaptor_Surface(face).GetType()).split(".")[-1]
             u0, u1, v0, v1 = BRepTools.UVBounds_s(face)
             faces.append(CadFace(len(faces), name_of(face), _SURFACE_TYPES.get(kind, "other"),
-                                 float(props.Mass()), s, (u0, u1, v0, v1), face))
+                                 float(props.Mass()), s, (u0, u1, v0, v1), face,
+                                 solid.ShapeType() == TopAbs_SOLID))
     if not faces:
         raise InputError(f"{path}: the file has no faces")
     return CadPart(str(path), tuple(faces), _adjacency(faces))

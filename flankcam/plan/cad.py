@@ -25,7 +25,7 @@ from scipy.spatial import cKDTree
 from flankcam.cad.read import read_part, sample_part
 from flankcam.cad.ruled import exact_patch, generator_patch
 from flankcam.errors import UsageError
-from flankcam.model import Cloud, Segmentation
+from flankcam.model import Cloud, RuledPatch, Segmentation
 from flankcam.plan.faces import describe_faces, face_kind, plane_rms
 from flankcam.plan.flank import DEVIATION_SAMPLES
 from flankcam.plan.verdict import r6
@@ -61,8 +61,9 @@ class ExactFaces:
     part : flankcam.cad.read.CadPart
     """
 
-    def __init__(self, part):
+    def __init__(self, part, turned=()):
         self.part = part
+        self.turned = set(turned)
         self.gaps = {}
         self.recognize_points = RECOGNIZE_POINTS
 
@@ -74,7 +75,14 @@ class ExactFaces:
         exact = exact_patch(cad, patch.statistics, patch.source)
         if exact is None and patch.ruled:
             exact = generator_patch(cad, patch.developable, patch.statistics, patch.source)
-        return patch if exact is None else exact
+        return patch if exact is None else self.oriented(face, exact)
+
+    def oriented(self, face, patch):
+        """A patch oriented by the CAD face itself, turned when the face is (``turned``)."""
+        if face not in self.turned or patch is None:
+            return patch
+        return RuledPatch(patch.rails, -patch.normal_sign, patch.ruled, patch.developable,
+                          patch.statistics, patch.source)
 
     def kind(self, patch, points):
         return cad_kind(patch, points)
@@ -93,7 +101,7 @@ class ExactFaces:
                                  {"closed": direction, "pieces": [
                                      {"kind": p["kind"], "uv_bounds": p["uv_bounds"]}
                                      for p in verdict["pieces"]]}, self.part.path)
-        return {"kind": verdict["kind"], "patch": patch,
+        return {"kind": verdict["kind"], "patch": self.oriented(face, patch),
                 "reason": f"a closed face (all round its seam, closed in {direction}) that is "
                 "not a whole cylinder or cone (" + verdict["kind"] + "): flankcam flank-mills "
                 "such a face from one end to the other; split it at two rules or more in the "
@@ -127,10 +135,14 @@ class ExactFaces:
                             "envelope, exact CAD face")
 
 
-def read_cad_part(path, faces, spacing):
-    """The part of a STEP/IGES file sampled for a plan: (CadPart, Cloud, Segmentation).
+def read_cad_part(path, faces, spacing, viewpoint=None):
+    """The part of a STEP/IGES file sampled for a plan: (CadPart, Cloud, Segmentation, the
+    ids of the faces turned).
 
-    ``faces``: the face ids asked for (checked against the part), None or "all"."""
+    ``faces``: the face ids asked for (checked against the part), None or "all".
+    ``viewpoint``: a point on the tool side; a face whose normal (at its mean) points away
+    from it is turned: its sampled normals, and the patches built on its own geometry, point
+    the other way."""
     part = read_part(path)
     if faces not in (None, "all"):
         for f in faces:
@@ -139,7 +151,21 @@ def read_cad_part(path, faces, spacing):
                                  f"(0–{len(part.faces) - 1}; `flankcam faces {path}` lists "
                                  "them)")
     cloud, seg = sample_part(part, spacing=spacing)
-    return part, cloud, seg
+    turned = set()
+    if viewpoint is not None:
+        normals = cloud.normals.copy()
+        for face in part.faces:
+            mask = seg.labels == face.index
+            if not mask.any():
+                continue
+            centre = cloud.points[mask].mean(axis=0)
+            if float(normals[mask].mean(axis=0) @ (np.asarray(viewpoint) - centre)) < 0:
+                normals[mask] *= -1.0
+                turned.add(face.index)
+        cloud = Cloud(cloud.points, normals, cloud.source)
+        seg = Segmentation(seg.labels, normals, seg.point_area, seg.spacing, seg.adjacency,
+                           dict(seg.meta, turned_faces=sorted(turned)))
+    return part, cloud, seg, turned
 
 
 def describe_cad_faces(part, cloud, seg, seed=0):

@@ -131,15 +131,15 @@ def plan(cloud, options=None, *, progress=False, warn=None, **changes):
     elif is_cad_file(cloud):
         # a STEP/IGES part: its faces sampled exactly, planned as the faces of a part
         source = str(cloud)
-        for flag, value in (("--fixture-turn", opts.fixture_turn), ("--sample", opts.sample),
-                            ("--viewpoint", opts.viewpoint)):
+        for flag, value in (("--fixture-turn", opts.fixture_turn), ("--sample", opts.sample)):
             if value is not None:
                 raise UsageError(f"{flag} is for a scan, not a CAD part: the faces of "
-                                 f"{source} are planned where the file puts them, from the "
-                                 "side their normals face (out of the solid)")
+                                 f"{source} are planned where the file puts them")
         with stage("read", progress):
-            part, raw, seg = read_cad_part(cloud, opts.faces, obstacle_cell(opts.tool_radius))
-        exact = ExactFaces(part)
+            part, raw, seg, turned = read_cad_part(cloud, opts.faces,
+                                                   obstacle_cell(opts.tool_radius),
+                                                   opts.viewpoint)
+        exact = ExactFaces(part, turned)
     else:
         source = str(cloud)
         with stage("read", progress):
@@ -188,6 +188,16 @@ def plan(cloud, options=None, *, progress=False, warn=None, **changes):
                  "recognised on its exact points (no filter), its deviation measured on the "
                  "exact face; the other faces are obstacles for the flute, the shank and the "
                  "holder"]
+        loose = [f.index for f in part.faces if not f.closed_solid]
+        if viewpoint is not None:
+            notes.append("the tool side of every face is the side of --viewpoint"
+                         + (f" (faces {', '.join(map(str, sorted(turned)))} turned: their "
+                            "normals in the file point away from it)" if turned else ""))
+        elif loose:
+            notes.append(f"face(s) {', '.join(map(str, loose))} belong to no closed solid: "
+                         "the tool side is taken to be where the file's normals point (out "
+                         "of the material for a face flankcam wrote); give --viewpoint X,Y,Z "
+                         "(a point on the tool side) if the material is on that side")
     elif seg is not None:
         notes = [f"a whole part: {seg.faces} faces (flankcam segment, at the scan's spacing "
                  f"{seg.spacing:.3f} mm), each face filtered and recognised on its own; the "
