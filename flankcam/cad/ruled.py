@@ -114,7 +114,7 @@ def exact_patch(face, statistics=None, source=""):
     face : flankcam.cad.read.CadFace
     statistics : dict, optional
         The recognizer's evidence on the face's samples (its verdicts are kept); the patch's
-        ``statistics["rails"]`` says the rails are the face's own.
+        ``statistics["cad_rails"]`` says the rails are the face's own.
     source : str
 
     Returns
@@ -207,7 +207,7 @@ def exact_patch(face, statistics=None, source=""):
     twist = np.arccos(np.clip(np.einsum("ij,ij->i", n0, n1), -1.0, 1.0))
     twist = float(np.max(twist[np.isfinite(twist)])) if np.isfinite(twist).any() else np.nan
     developable = bool(twist <= TWIST_TOL_RAD)
-    stats["rails"] = {"source": "exact", "note": "the face's own pole rows and knots "
+    stats["cad_rails"] = {"source": "exact", "note": "the face's own pole rows and knots "
                       "(a B-spline of degree 1 across its rules), not fitted"}
     stats["exact_developability"] = {"max_normal_twist_rad": twist,
                                      "tolerance_rad": TWIST_TOL_RAD,
@@ -285,7 +285,7 @@ def generator_patch(face, developable, statistics=None, source=""):
         return None
     sign = 1.0 if float(np.sum(mine[ok] * normals[ok])) > 0 else -1.0
     stats = dict(statistics or {})
-    stats["rails"] = {"source": "generators", "note": "cubic B-splines through the face's "
+    stats["cad_rails"] = {"source": "generators", "note": "cubic B-splines through the face's "
                       f"iso-curves every {GENERATOR_RAIL_STEP_MM} mm at most, within "
                       f"{GENERATOR_TOL_MM} mm of the face"
                       + ("; u from its seam round to it" if closed else "")}

@@ -188,7 +188,7 @@ def describe_cad_faces(part, cloud, seg, seed=0):
                 exact = generator_patch(face, patch.developable, patch.statistics, patch.source)
         if exact is not None:
             rec.update(ruled=True, developable=exact.developable, surface=patch_to_dict(exact),
-                       rails=exact.statistics["rails"]["source"])
+                       rails=exact.statistics["cad_rails"]["source"])
             if "exact_developability" in exact.statistics:
                 rec["evidence"] = dict(rec["evidence"] or {},
                                        exact_developability=exact.statistics[

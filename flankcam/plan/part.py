@@ -168,7 +168,7 @@ def prepare_face(row, raw, mask, opts, viewpoint, warn, asked=False, exact=None)
         row.set(row.kind, "left", f"a flat face the tool sees from above (normal n_z = "
                 f"{n[2]:.2f}): a face-milling operation, not flank milling")
         return None
-    if row.kind == "plane" and "rails" not in patch.statistics:  # not the face's own rails
+    if row.kind == "plane" and "cad_rails" not in patch.statistics:  # not the face's own rails
         patch = plane_up_the_fall_line(patch, pts.points)
         row.patch = patch
     across = float(np.linalg.norm(pts.points.max(axis=0) - pts.points.min(axis=0)))
@@ -195,6 +195,9 @@ def prepare_face(row, raw, mask, opts, viewpoint, warn, asked=False, exact=None)
 LIFT_SHARE = 0.5
 #: The clearance a lifted station keeps above the faces below it, mm.
 LIFT_MARGIN_MM = 0.02
+#: A point this close to the flute's radius is on it (a shared edge the flute runs along,
+#: exact to rounding on a CAD part), not under the end face, mm.
+EDGE_ROUNDING_MM = 1e-6
 
 
 def lift_clear(tp, tree, points, faces, face, safe_z):
@@ -223,7 +226,9 @@ def lift_clear(tp, tree, points, faces, face, safe_z):
         d = points[near] - tip
         h = d @ a
         rho = np.linalg.norm(d - h[:, None] * a, axis=1)
-        inside = (rho < R + LIFT_MARGIN_MM) & (h > -LIFT_MARGIN_MM) & (h < LIFT_SHARE * L)
+        # within the radius only: a point beside the flute (on a shared edge the tool runs
+        # along, to rounding) is not under its end face, and lifting would not clear it
+        inside = (rho < R - EDGE_ROUNDING_MM) & (h > -LIFT_MARGIN_MM) & (h < LIFT_SHARE * L)
         if np.any(inside):
             k = int(np.argmax(np.where(inside, h, -np.inf)))
             lift[i] = float(h[k]) + LIFT_MARGIN_MM
