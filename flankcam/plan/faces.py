@@ -2,6 +2,12 @@
 recognised (:mod:`flankcam.recognize`) and named by its verdict — what ``flankcam segment``
 writes as JSON.
 
+A face is first fitted as a plane, a circular cylinder and a circular cone
+(:mod:`flankcam.recognize.analytic`); one that passes the recognizer's F-test against a free
+bicubic takes its verdict, evidence and rails from that model (seconds less a face than the
+full recognizer, whose rule-family scan and rail-degree selection cost the same on any
+face). The others go to the full recognizer.
+
 The kind of a face, from the recognizer's evidence: **not ruled** (the ruled model fails its
 F-test against a free bicubic), **ruled non-developable** (ruled, det[a′, b − a, b′] ≠ 0),
 else developable: **plane** (a plane fits its points as well as the ruled model does, RMS
@@ -17,6 +23,7 @@ import numpy as np
 from flankcam.errors import InputError, RecognitionError
 from flankcam.model import Cloud
 from flankcam.plan.verdict import r6
+from flankcam.recognize.analytic import recognize_analytic
 from flankcam.recognize.output import patch_to_dict
 from flankcam.recognize.recognition import MIN_POINTS, recognize
 from flankcam.segment import segment_cloud
@@ -85,7 +92,11 @@ def describe_faces(cloud, seg, *, seed=0):
                     pick = np.sort(np.random.default_rng(seed).choice(
                         len(fit), CLASSIFY_POINTS, replace=False))
                     fit = fit.subset(pick)
-                patch = recognize(fit, require_tool_side=False, seed=seed).patches[0]
+                # a plane, cylinder or cone is told by a direct fit of it; the rest (ruled
+                # non-developable, general developable, not ruled) by the full recognizer
+                quick = recognize_analytic(fit, seed=seed)
+                patch = quick.patch if quick.patch is not None else recognize(
+                    fit, require_tool_side=False, seed=seed).patches[0]
             except (RecognitionError, InputError) as exc:
                 reason = str(exc)
         if patch is None:
