@@ -31,6 +31,9 @@ import tempfile
 import time
 from pathlib import Path
 
+# isort: off
+import flankcam  # noqa: F401  (first, as the command line: one BLAS thread before numpy loads)
+# isort: on
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
