@@ -56,6 +56,10 @@ FREE_NOISE_RATIO = 1.5
 #: the full recognizer: no longer one four-sided sheet with rails along the sections.
 MAX_SPAN_RAD = np.radians(300.0)
 MODELS = ("plane", "cylinder", "cone")
+#: A cylinder or cone is fitted first on this many of the points, and on all of them only if
+#: its RMS there is within SCREEN_RATIO × the local noise.
+SCREEN_POINTS = 1000
+SCREEN_RATIO = 2.0
 
 
 @dataclass
@@ -357,11 +361,12 @@ def recognize_analytic(cloud, alpha=1e-3, seed=0, test_sample=5000):
     nrm_in = None if cloud.normals is None else cloud.normals[pick]
     n = len(pts)
     sigma_local, noise_df = local_noise(pts, rng)
+    noise = SCREEN_RATIO * max(sigma_local, SIGMA_FLOOR_MM)
     plane = fit_plane(pts)
     # the free bicubic of the recognizer's ruled test, in the plane's (u, v) and, where that
-    # misses the points, in each curved model's own; else the local noise is the reference
-    pu, pv = plane_parameters(pts)
-    free = fit_free(pts, pu, pv, RailBasis.bezier(3))
+    # misses the points, in each curved model's own; else the local noise is the reference.
+    # Fitted only when a model comes within SCREEN_RATIO × the local noise.
+    free = None
 
     def within(f):
         return f["rms"] <= FREE_NOISE_RATIO * max(sigma_local, SIGMA_FLOOR_MM)
@@ -378,17 +383,51 @@ def recognize_analytic(cloud, alpha=1e-3, seed=0, test_sample=5000):
                 "free_rms": f["rms"], "free_max": f["max"], "free_model": f["label"],
                 "local_noise_sigma": sigma_local, "n_points": n}
 
-    fits = [plane]
-    if not model_test(plane, reference_of(free), n, alpha)["accepted"]:  # no axis needed
+    def screened_out(kind, rms, points):
+        return {"model": kind, "rms": rms, "accepted": False, "against": "local noise",
+                "p_value": None,
+                "note": f"RMS {rms:.4f} mm on {points} points, over {SCREEN_RATIO:g}× the "
+                        f"local noise ({sigma_local:.4f} mm)"}
+
+    fits, screened = [], []
+    plane_passes = False
+    if plane.rms <= noise:
+        fits.append(plane)
+        pu, pv = plane_parameters(pts)
+        free = fit_free(pts, pu, pv, RailBasis.bezier(3))
+        plane_passes = model_test(plane, reference_of(free), n, alpha)["accepted"]
+    else:
+        screened.append(screened_out("plane", plane.rms, n))
+    if not plane_passes:  # a plane needs no axis
         normals, at = _seed_normals(pts, nrm_in, rng)
-        for fit in (fit_cylinder(pts, normals),
-                    fit_cone(pts, normals, at, plane.params["normal"])):
-            if fit is not None:
-                fits.append(fit)
-        for fit in fits[1:]:
+        # each curved model first on SCREEN_POINTS of the points: one that misses them by
+        # more than twice the noise cannot pass the test on all of them
+        few = np.sort(rng.choice(n, size=min(n, SCREEN_POINTS), replace=False))
+        few_at = few if len(at) == n else slice(None)
+        for kind, fitter in (("cylinder", lambda p, nn, a: fit_cylinder(p, nn)),
+                             ("cone", lambda p, nn, a: fit_cone(p, nn, a,
+                                                                plane.params["normal"]))):
+            trial = fitter(pts[few], normals[few_at], at[few_at]) if n > SCREEN_POINTS else None
+            if trial is not None and trial.rms > noise:
+                screened.append(screened_out(kind, trial.rms, len(few)))
+                continue
+            fit = fitter(pts, normals, at)
+            if fit is None:
+                continue
+            if fit.rms > noise:
+                screened.append(screened_out(kind, fit.rms, n))
+                continue
+            fits.append(fit)
+        if not fits:
+            return AnalyticResult(None, None, json_ready(screened), "no plane, cylinder or "
+                                  f"cone within {SCREEN_RATIO:g}× the local noise", {})
+        if free is None:
+            pu, pv = plane_parameters(pts)
+            free = fit_free(pts, pu, pv, RailBasis.bezier(3))
+        for fit in fits:
             if within(free):
                 break
-            if fit.span <= MAX_SPAN_RAD and fit.rms < plane.rms:
+            if fit.kind != "plane" and fit.span <= MAX_SPAN_RAD:
                 other = fit_free(pts, fit.uv[0], fit.uv[1], RailBasis.bezier(3))
                 if other["rss"] < free["rss"]:
                     free = other
@@ -402,10 +441,12 @@ def recognize_analytic(cloud, alpha=1e-3, seed=0, test_sample=5000):
             t["note"] = f"spans {np.degrees(f.span):.0f}° about its axis: not one sheet"
     sigma = reference["noise_sigma"]
     accepted = [(t["p_value"], i) for i, t in enumerate(tests) if t["accepted"]]
+    tests += screened
     if not accepted:
         return AnalyticResult(None, None, json_ready(tests), "no plane, cylinder or cone fits "
                               f"as well as the {reference['kind']}", timings)
-    best = 0 if tests[0]["accepted"] else max(accepted)[1]
+    planes = [i for i, f in enumerate(fits) if f.kind == "plane" and tests[i]["accepted"]]
+    best = planes[0] if planes else max(accepted)[1]
     fit, test = fits[best], tests[best]
     tol = max(0.1 * sigma, 1e-4)
     ruled = _ruled_fit(fit, pts, tol)
