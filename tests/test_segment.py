@@ -128,6 +128,31 @@ def test_blade_flanks_are_ruled_and_not_developable(segmented):
             assert patch.ruled and not patch.developable, (blade, side)
 
 
+def test_planes_cylinders_and_cones_of_the_pocket_are_fitted_directly(segmented):
+    """Each plane, cylinder and cone of the pocket cut whole (IoU ≥ 0.95) is named by the
+    generator's kind from a direct fit of that surface, its rails within the scan's noise
+    (σ 0.02 mm) of its points; the faces that are none of them went to the recognizer."""
+    from flankcam.plan.faces import describe_faces
+
+    part, seg = segmented["pocket"]
+    records, _ = describe_faces(Cloud(part.points, part.normals), seg)
+    total = sum(f.area_mm2 for f in part.faces)
+    checked = 0
+    for f in part.faces:
+        best, iou, _, _ = best_match(part, seg, f.id)
+        if f.area_mm2 <= 0.01 * total or iou < 0.95:
+            continue
+        rec = records[best]
+        method = rec["surface"]["statistics"]["method"] if rec["surface"] else None
+        if f.kind in ("plane", "cylinder", "cone"):
+            assert rec["kind"] == f.kind and method == f"analytic {f.kind}", (f.name, rec["kind"])
+            assert rec["evidence"]["fit_rms_mm"] < 0.03 and rec["surface"]["rails"]
+            checked += 1
+        else:
+            assert method is None or not method.startswith("analytic"), f.name
+    assert checked >= 6
+
+
 def test_a_fine_scan_keeps_its_faces():
     """At 0.25 mm (4× the points of the 0.5 mm part, σ 0.02) the curvatures are fitted over
     the radius the noise needs, on a thinned copy: the same faces come out."""

@@ -413,6 +413,8 @@ def recognize_analytic(cloud, alpha=1e-3, seed=0, test_sample=5000):
                 continue
             fit = fitter(pts, normals, at)
             if fit is None:
+                screened.append({"model": kind, "rms": None, "accepted": False,
+                                 "p_value": None, "note": "no seed (degenerate normals)"})
                 continue
             if fit.rms > noise:
                 screened.append(screened_out(kind, fit.rms, n))
