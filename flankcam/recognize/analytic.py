@@ -12,18 +12,23 @@ Each model is fitted to the face's points by least squares of the orthogonal dis
   half-angle from the points; distance ρ·cos α − h·sin α (h along the axis from the apex, ρ
   from it), 6 parameters.
 
-A model is accepted by the recognizer's own test (:mod:`flankcam.recognize.verdicts`): the
-extra-sum-of-squares F-test against a free bicubic fitted to the same points (in the model's
-own (u, v) and in the plane's, the better of the two; effective parameters as there), at
-level α, the noise variance taken as at least :data:`~flankcam.recognize.verdicts.SIGMA_FLOOR_MM`
-squared (exact CAD points). The free model must itself be within the noise — its RMS at most
-:data:`FREE_NOISE_RATIO` × the local noise (quadric fits around 200 points,
-:func:`~flankcam.recognize.unorganised.local_quadrics`) — else it is no reference (a half
-cylinder is beyond a cubic) and the face goes to the full recognizer. An accepted model is
-ruled and developable by construction (every plane, cylinder and cone is); its rules are the
-model's own (along the axis, through the apex; a plane's across its shorter side), its rails
-the model's sections through the points' ends, trimmed to the points as the recognizer
-trims its fits (:func:`~flankcam.recognize.ruled.trim_to_points`).
+A model more than :data:`SCREEN_RATIO` × the local noise off the points (quadric fits
+around 200 of them, :func:`~flankcam.recognize.unorganised.local_quadrics`; a cylinder or a
+cone tried first on :data:`SCREEN_POINTS` of them) cannot pass and is out. The others are
+tested as the recognizer tests (:mod:`flankcam.recognize.verdicts`): the extra-sum-of-squares
+F-test against a free bicubic fitted to the same points (in the plane's (u, v), or in the
+model's own when the plane's leave it off the points; effective parameters as there), at level
+α, the noise variance taken as at least :data:`~flankcam.recognize.verdicts.SIGMA_FLOOR_MM`
+squared (exact CAD points). Where no free bicubic comes within :data:`FREE_NOISE_RATIO` × the
+local noise (a half cylinder is beyond a cubic, and so is the exact arc of a CAD cone), it is
+no reference and the model is tested against the local noise instead (variance ratio). The
+plane is tried first; of a cylinder and a cone both accepted, the larger p wins. An accepted
+model is ruled and developable by construction (every plane, cylinder and cone is); its rules
+are the model's own (along the axis, through the apex; a plane's across its shorter side), its
+rails the model's sections through the points' ends (Bézier within max(0.1 σ, 0.1 µm)),
+trimmed to the points as the recognizer trims its fits
+(:func:`~flankcam.recognize.ruled.trim_to_points`). A face none fits (a general cylinder or
+cone, a twisted or free-form face) is for the full recognizer.
 """
 
 from __future__ import annotations
@@ -55,7 +60,6 @@ FREE_NOISE_RATIO = 1.5
 #: A cylinder or cone whose points span more than this angle about the axis (rad) is left to
 #: the full recognizer: no longer one four-sided sheet with rails along the sections.
 MAX_SPAN_RAD = np.radians(300.0)
-MODELS = ("plane", "cylinder", "cone")
 #: A cylinder or cone is fitted first on this many of the points, and on all of them only if
 #: its RMS there is within SCREEN_RATIO × the local noise.
 SCREEN_POINTS = 1000
