@@ -174,19 +174,10 @@ def bernstein(degree, u):
     -------
     (m, N + 1) float
     """
-    u = np.asarray(u, dtype=np.float64).reshape(-1)
-    n = degree + 1
-    # the powers by repeated products, a row each (pow on every entry cost 3–10× more, and
-    # the recognizer evaluates bases thousands of times a face)
-    pu, pw = np.empty((n, len(u))), np.empty((n, len(u)))
-    pu[0], pw[0] = 1.0, 1.0
-    w = 1.0 - u
-    for k in range(1, n):
-        np.multiply(pu[k - 1], u, out=pu[k])
-        np.multiply(pw[k - 1], w, out=pw[k])
-    pu *= pw[::-1]
-    pu *= np.array([comb(degree, k) for k in range(n)], dtype=np.float64)[:, None]
-    return pu.T.copy()
+    u = np.asarray(u, dtype=np.float64).reshape(-1, 1)
+    i = np.arange(degree + 1)
+    coef = np.array([comb(degree, k) for k in i], dtype=np.float64)
+    return coef * u**i * (1.0 - u) ** (degree - i)
 
 
 @dataclass(frozen=True)

@@ -100,3 +100,15 @@ def test_bezier_bases_and_rails_reproduce_a_cubic(degree):
     assert not np.any(basis(U, degree + 1))
     u = np.array([0.37])
     close(rail(0.37, 1), poly(u, 1)[0], basis(u, 1), c)
+
+
+def test_the_recognizers_basis_is_the_bernstein_basis():
+    """bernstein_rows (repeated products, for the recognizer's fits) against the rails' own
+    evaluation (flankcam.model.bernstein, C(N, i)·uⁱ·(1 − u)ᴺ⁻ⁱ by pow) to rounding, inside
+    the patch and in the extrapolated margins the foot points may step into."""
+    from flankcam.recognize.rails import bernstein_rows
+
+    u = np.linspace(-0.25, 1.25, 301)
+    for degree in range(13):
+        assert np.allclose(bernstein_rows(degree, u), bernstein(degree, u), rtol=1e-13,
+                           atol=1e-13), degree

@@ -10,10 +10,11 @@ parameters (u, v) of the points are fixed. :class:`RailBasis` gives the basis ma
 from __future__ import annotations
 
 from dataclasses import dataclass
+from math import comb
 
 import numpy as np
 
-from flankcam.model import Rail, bernstein
+from flankcam.model import Rail
 
 
 def _difference_matrix(n):
@@ -23,6 +24,25 @@ def _difference_matrix(n):
     d[idx, idx] = -n
     d[idx, idx + 1] = n
     return d
+
+
+def bernstein_rows(degree, u):
+    """The Bernstein basis of :func:`flankcam.model.bernstein`, (m, degree + 1), with the
+    powers by repeated products, a row each: the recognizer evaluates bases thousands of times
+    a face, and pow on every entry cost 3–10× more. Equal to it to rounding (a few ulp), so
+    the rails of a patch (:class:`~flankcam.model.Rail`, which the toolpath evaluates) keep
+    the one evaluation bit for bit."""
+    u = np.asarray(u, dtype=np.float64).reshape(-1)
+    n = degree + 1
+    pu, pw = np.empty((n, len(u))), np.empty((n, len(u)))
+    pu[0], pw[0] = 1.0, 1.0
+    w = 1.0 - u
+    for k in range(1, n):
+        np.multiply(pu[k - 1], u, out=pu[k])
+        np.multiply(pw[k - 1], w, out=pw[k])
+    pu *= pw[::-1]
+    pu *= np.array([comb(degree, k) for k in range(n)], dtype=np.float64)[:, None]
+    return pu.T.copy()
 
 
 def bezier_basis(degree, u, der=0):
@@ -38,7 +58,7 @@ def bezier_basis(degree, u, der=0):
     for _ in range(der):
         transform = _difference_matrix(n) @ transform
         n -= 1
-    return bernstein(n, u) @ transform
+    return bernstein_rows(n, u) @ transform
 
 
 def _basis_spline(knots, degree):
