@@ -4,9 +4,10 @@ writes as JSON.
 
 A face is first fitted as a plane, a circular cylinder and a circular cone
 (:mod:`flankcam.recognize.analytic`); one that passes the recognizer's F-test against a free
-bicubic takes its verdict, evidence and rails from that model (seconds less a face than the
-full recognizer, whose rule-family scan and rail-degree selection cost the same on any
-face). The others go to the full recognizer.
+bicubic (or, where no bicubic follows it, against the local noise) takes its evidence and
+rails from that model, 0.1–0.2 s of CPU against 0.6–0.9 s for the full recognizer, whose
+rule-family scan and rail-degree selection cost about the same on any face. The others go
+to the full recognizer. Either way the kind follows the rule below.
 
 The kind of a face, from the recognizer's evidence: **not ruled** (the ruled model fails its
 F-test against a free bicubic), **ruled non-developable** (ruled, det[a′, b − a, b′] ≠ 0),
