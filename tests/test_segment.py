@@ -19,20 +19,6 @@ from flankcam.model import Cloud  # noqa: E402
 from flankcam.recognize.recognition import recognize  # noqa: E402
 from flankcam.segment import segment_cloud  # noqa: E402
 
-#: Faces of the test parts that the segmentation does not yet cut to the issue's target
-#: (IoU ≥ 0.95 for faces above 1 % of the part's area), with the IoU measured now.
-SHORT = {
-    ("pocket", "corner +x+y"): "tangent cone corner beside a plane: 0.89",
-    ("pocket", "corner -x+y"): "tangent cone corner beside a plane: 0.90",
-    ("pocket", "corner -x-y"): "tangent cone corner beside a plane: 0.948",
-    ("pocket", "corner +x-y"): "tangent cone corner beside a plane: 0.90",
-    ("pocket", "fillet end wall +x"): "r 3 fillet at σ 0.02: 0.87",
-    ("pocket", "fillet long wall +y"): "r 3 fillet at σ 0.02: 0.87",
-    ("pocket", "fillet end wall -x"): "r 3 fillet at σ 0.02: 0.90",
-    ("pocket", "fillet long wall -y"): "r 3 fillet at σ 0.02: 0.88",
-    ("freeform_part", "bump"): "its curvature changes fast near the base, split in rings: 0.85",
-}
-
 
 @pytest.fixture(scope="module")
 def segmented():
@@ -65,27 +51,13 @@ def large_faces():
 
 @pytest.mark.parametrize("name,face", large_faces())
 def test_every_face_over_one_percent_is_found(segmented, name, face):
-    if (name, face) in SHORT:
-        pytest.xfail(SHORT[(name, face)])
+    """The issue's target, IoU ≥ 0.95, on every face above 1 % of the part's area: the
+    pocket's tangent cone corners and r 3 fillets (0.87–0.95 before the boundary placement
+    fitted the normals and explained the fillets' edges from their neighbours), the free-form
+    part's bump (0.85 before its flank was joined to its top by one cubic)."""
     part, seg = segmented[name]
     _, iou, _, _ = best_match(part, seg, part.face(face).id)
     assert iou >= 0.95, f"{name} {face}: IoU {iou:.3f}"
-
-
-def test_the_short_list_is_still_short(segmented):
-    """The faces listed as short are below the target (when one reaches it, it leaves the
-    list) and no worse than measured (the figure after the colon, less 0.01 for the noise of
-    a change elsewhere): the list is a measurement, not an excuse. It stays short."""
-    assert len(SHORT) <= 9
-    reached, worse = [], []
-    for (name, face), why in SHORT.items():
-        part, seg = segmented[name]
-        iou = best_match(part, seg, part.face(face).id)[1]
-        if iou >= 0.95:
-            reached.append((name, face, iou))
-        if iou < float(why.rsplit(": ", 1)[1]) - 0.01:
-            worse.append((name, face, iou))
-    assert not reached and not worse
 
 
 def test_each_ruled_face_is_one_segment(segmented):

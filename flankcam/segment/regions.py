@@ -476,8 +476,58 @@ def _one_surface(points, normals, inside, other, radius, cap=1500, seed=0):
     return _quadric_rms(points[both], normal) <= JOINT_FIT_RATIO * max(rms_a, rms_b)
 
 
+#: Half the width of the patches a cubic is fitted to across a smooth boundary, in curvature
+#: radii.
+CUBIC_RADII = 3.0
+#: Patches of a smooth boundary tested with one cubic.
+CUBIC_PATCHES = 8
+#: One cubic within this factor of each side's own RMS is one surface (measured on the test
+#: parts: 0.99–1.02 across a bump's flank, 1.19–1.48 across the pocket's tangent cone corners,
+#: 2.1–3.1 across its r 3 fillets and the bump's edge with the base).
+CUBIC_FIT_RATIO = 1.1
+
+
+def _cubic_rms(points, normal):
+    """RMS residual (mm) of the cubic height field h = cubic(x, y) over the plane ⊥ ``normal``."""
+    e1, e2 = _tangent_frames(normal[None, :])
+    q = points - points.mean(axis=0)
+    x, y, h = q @ e1[0], q @ e2[0], q @ normal
+    a = np.stack([x**3, x * x * y, x * y * y, y**3, x * x, x * y, y * y, x, y,
+                  np.ones_like(x)], axis=1)
+    coef, *_ = np.linalg.lstsq(a, h, rcond=None)
+    r = h - a @ coef
+    return float(np.sqrt(r @ r / max(len(h) - 10, 1)))
+
+
+def _one_cubic(points, normals, tree, label, a, b, mids, radius, cap=1500, seed=0):
+    """Whether regions ``a`` and ``b`` are one surface across their smooth boundary (its
+    neighbour pairs' midpoints ``mids``): in patches within ``CUBIC_RADII`` curvature radii of
+    points along it, one cubic height field fits both sides within ``CUBIC_FIT_RATIO`` of each
+    side's own (median over the patches). A curvature that drifts fast (a bump's flank)
+    continues across; a tangent edge, whose curvature jumps, leaves the cubic a misfit that
+    grows as the patch's width squared over the smaller radius."""
+    rng = np.random.default_rng(seed)
+    reach = CUBIC_RADII * radius
+    centres = mids[thin(mids, reach)]
+    if len(centres) > CUBIC_PATCHES:
+        centres = centres[rng.choice(len(centres), CUBIC_PATCHES, replace=False)]
+    ratios = []
+    for near in tree.query_ball_point(centres, reach, workers=-1):
+        near = np.asarray(near, dtype=np.int64)
+        sides = [near[label[near] == a], near[label[near] == b]]
+        if min(len(m) for m in sides) < 40:
+            continue
+        sides = [m if len(m) <= cap else rng.choice(m, cap, replace=False) for m in sides]
+        both = np.concatenate(sides)
+        normal = normals[both].mean(axis=0)
+        normal /= max(np.linalg.norm(normal), 1e-12)
+        own = max(_cubic_rms(points[m], normal) for m in sides)
+        ratios.append(_cubic_rms(points[both], normal) / max(own, 1e-12))
+    return len(ratios) >= 2 and float(np.median(ratios)) <= CUBIC_FIT_RATIO
+
+
 def _merge(points, normals, label, curv, idx, near, angle_ok, min_points, radius, spacing,
-           strips_only=False):
+           strips_only=False, tree=None):
     """Large touching regions joined when their curvatures agree at the boundary (module
     docstring, step 3). A region whose normals face the other way along the boundary (an
     estimated normal field, a vertical face) is turned with its whole group before the
@@ -527,10 +577,17 @@ def _merge(points, normals, label, curv, idx, near, angle_ok, min_points, radius
             va = _boundary_value(points, curv, members[a], members[b], radius)
             vb = _boundary_value(points, curv, members[b], members[a], radius)
             if va is None or vb is None:
-                continue
-            if not same:
-                vb = -vb[::-1]
-            agree = np.all(np.abs(va - vb) <= a_tol + r_tol * np.abs(0.5 * (va + vb)))
+                agree = False
+            else:
+                if not same:
+                    vb = -vb[::-1]
+                agree = np.all(np.abs(va - vb) <= a_tol + r_tol * np.abs(0.5 * (va + vb)))
+            if not agree and same and tree is not None:
+                # a curvature that changes too fast to extrapolate across a narrow region
+                # (a bump's flank near the base): one cubic across the boundary
+                ends = np.flatnonzero(e)[sel]
+                mids = 0.5 * (points[src[ends]] + points[dst[ends]])
+                agree = _one_cubic(points, normals, tree, label, a, b, mids, radius)
         if agree:
             if not same:  # b's group turned to face as a does
                 for r in group[rb]:
@@ -618,10 +675,72 @@ def _band_kernel(label, idx, angle_ok, rings):
 
 
 @njit(cache=True)
+def _surface_at(points, normals, e1, e2, i, p, fit_points, fit_normals, fit_label, nidx, ndist,
+                c, reach, cos_fit, slope_weight, xs, ys, gxs, gys, ata, atb, row, coef):
+    # the quadric height field h(x, y) of face c's fit points around band point p (its
+    # tangent frame), fitted to their offsets and, weighted by `slope_weight`, to their
+    # normals as slopes; returns (points used, RMS slope residual, rad)
+    ata[:] = 0.0
+    atb[:] = 0.0
+    m = 0
+    for jj in range(nidx.shape[1]):
+        if not np.isfinite(ndist[i, jj]):
+            break
+        q = nidx[i, jj]
+        if fit_label[q] != c or ndist[i, jj] > reach:
+            continue
+        cq = (fit_normals[q, 0] * normals[p, 0] + fit_normals[q, 1] * normals[p, 1]
+              + fit_normals[q, 2] * normals[p, 2])
+        if cq < cos_fit:
+            continue
+        dx = fit_points[q, 0] - points[p, 0]
+        dy = fit_points[q, 1] - points[p, 1]
+        dz = fit_points[q, 2] - points[p, 2]
+        x = dx * e1[i, 0] + dy * e1[i, 1] + dz * e1[i, 2]
+        y = dx * e2[i, 0] + dy * e2[i, 1] + dz * e2[i, 2]
+        h = dx * normals[p, 0] + dy * normals[p, 1] + dz * normals[p, 2]
+        # the slope of the height field its normal gives: -(n·e) / (n·n_p)
+        gx = -(fit_normals[q, 0] * e1[i, 0] + fit_normals[q, 1] * e1[i, 1]
+               + fit_normals[q, 2] * e1[i, 2]) / cq
+        gy = -(fit_normals[q, 0] * e2[i, 0] + fit_normals[q, 1] * e2[i, 1]
+               + fit_normals[q, 2] * e2[i, 2]) / cq
+        row[0], row[1], row[2], row[3], row[4], row[5] = x * x, x * y, y * y, x, y, 1.0
+        for a in range(6):
+            atb[a] += row[a] * h
+            for b in range(a, 6):
+                ata[a, b] += row[a] * row[b]
+        # dh/dx = 2a x + b y + d, dh/dy = b x + 2c y + e
+        for r in range(2):
+            if r == 0:
+                row[0], row[1], row[2], row[3], row[4], row[5] = 2 * x, y, 0.0, 1.0, 0.0, 0.0
+                g = gx
+            else:
+                row[0], row[1], row[2], row[3], row[4], row[5] = 0.0, x, 2 * y, 0.0, 1.0, 0.0
+                g = gy
+            for a in range(6):
+                atb[a] += slope_weight * row[a] * g
+                for b in range(a, 6):
+                    ata[a, b] += slope_weight * row[a] * row[b]
+        xs[m], ys[m], gxs[m], gys[m] = x, y, gx, gy
+        m += 1
+    if m < 6:
+        return m, np.inf
+    _solve_normal_equations(ata, atb, coef)
+    rss = 0.0
+    for t in range(m):
+        x, y = xs[t], ys[t]
+        rx = gxs[t] - (2 * coef[0] * x + coef[1] * y + coef[3])
+        ry = gys[t] - (coef[1] * x + 2 * coef[2] * y + coef[4])
+        rss += rx * rx + ry * ry
+    return m, math.sqrt(rss / (2 * m))
+
+
+@njit(cache=True)
 def _reassign_kernel(points, normals, e1, e2, label, band, fit_points, fit_normals,
-                     fit_label, nidx, ndist, cos_fit, sigma, sigma_angle, min_fit, margin):
+                     fit_label, nidx, ndist, reach, fitted, cos_fit, sigma, sigma_angle,
+                     min_angle, min_fit, margin, explained, slope_weight):
     # each band point to the face whose surface, fitted beyond the band around it, passes
-    # nearest to it and with the normal nearest its own
+    # nearest to it and with the normal nearest its own (module docstring, step 5)
     out = label.copy()
     kmax = nidx.shape[1]
     cands = np.empty(kmax, np.int64)
@@ -629,6 +748,7 @@ def _reassign_kernel(points, normals, e1, e2, label, band, fit_points, fit_norma
     atb = np.empty(6)
     row = np.empty(6)
     coef = np.empty(6)
+    xs, ys, gxs, gys = np.empty(kmax), np.empty(kmax), np.empty(kmax), np.empty(kmax)
     for i in range(len(band)):
         p = band[i]
         nc = 0
@@ -636,6 +756,8 @@ def _reassign_kernel(points, normals, e1, e2, label, band, fit_points, fit_norma
             if not np.isfinite(ndist[i, jj]):
                 break
             c = fit_label[nidx[i, jj]]
+            if ndist[i, jj] > reach[c]:
+                continue
             seen = False
             for t in range(nc):
                 if cands[t] == c:
@@ -644,50 +766,44 @@ def _reassign_kernel(points, normals, e1, e2, label, band, fit_points, fit_norma
             if not seen:
                 cands[nc] = c
                 nc += 1
-        if nc < 2:
+        if nc < 2 and not (nc == 1 and cands[0] != label[p]):
             continue
-        best, best_score, own = out[p], np.inf, np.inf
+        best, best_score, own = -1, np.inf, np.inf
+        bent = -1  # the nearest face too bent for a quadric (candidates in order of distance)
         for t in range(nc):
             c = cands[t]
-            ata[:] = 0.0
-            atb[:] = 0.0
-            m = 0
-            for jj in range(kmax):
-                if not np.isfinite(ndist[i, jj]):
-                    break
-                q = nidx[i, jj]
-                if fit_label[q] != c:
-                    continue
-                cq = (fit_normals[q, 0] * normals[p, 0] + fit_normals[q, 1] * normals[p, 1]
-                      + fit_normals[q, 2] * normals[p, 2])
-                if cq < cos_fit:
-                    continue
-                dx = fit_points[q, 0] - points[p, 0]
-                dy = fit_points[q, 1] - points[p, 1]
-                dz = fit_points[q, 2] - points[p, 2]
-                x = dx * e1[i, 0] + dy * e1[i, 1] + dz * e1[i, 2]
-                y = dx * e2[i, 0] + dy * e2[i, 1] + dz * e2[i, 2]
-                h = dx * normals[p, 0] + dy * normals[p, 1] + dz * normals[p, 2]
-                row[0], row[1], row[2], row[3], row[4], row[5] = x * x, x * y, y * y, x, y, 1.0
-                for a in range(6):
-                    atb[a] += row[a] * h
-                    for b in range(a, 6):
-                        ata[a, b] += row[a] * row[b]
-                m += 1
+            if not fitted[c]:
+                if bent < 0 and c != label[p]:
+                    bent = c
+                continue
+            m, spread = _surface_at(points, normals, e1, e2, i, p, fit_points, fit_normals,
+                                    fit_label, nidx, ndist, c, reach[c], cos_fit,
+                                    slope_weight, xs, ys, gxs, gys, ata, atb, row, coef)
             if m < min_fit:
                 continue
-            _solve_normal_equations(ata, atb, coef)
-            # at the point (x = y = 0): the surface's offset along the point's normal, and
-            # its slope (the angle between its normal and the point's)
+            # at the point (x = y = 0): the surface's offset along the point's normal (/σ),
+            # and its slope, the angle between its normal and the point's, against how well
+            # the face's own normals follow the fitted surface (the scan's normal noise and
+            # the quadric's misfit, measured; at most the curvature fit's 2σ/ρ)
+            s_angle = min(max(spread, min_angle), sigma_angle)
             score = ((coef[5] / sigma) ** 2
-                     + (coef[3] * coef[3] + coef[4] * coef[4]) / sigma_angle ** 2)
+                     + (coef[3] * coef[3] + coef[4] * coef[4]) / s_angle ** 2)
             if c == label[p]:
                 own = score
-            if score < best_score:
+            elif score < best_score:
                 best, best_score = c, score
-        # a move needs a margin over the face the point is on (a biased quadric of a small
-        # fillet would otherwise pull its edge in pass after pass)
-        if best_score + margin < own:
+        if label[p] >= 0 and fitted[label[p]]:
+            # a move needs a margin over the face the point is on (a biased quadric would
+            # otherwise pull an edge in pass after pass)
+            if best >= 0 and best_score + margin < own:
+                out[p] = best
+            elif bent >= 0 and own > explained and best_score > explained:
+                # its own surface does not explain it, nor another fitted one: the bent face
+                # beside it
+                out[p] = bent
+        elif best >= 0 and best_score < explained:
+            # on a bent face (an r 3 fillet), which no quadric fits over the reach: to the
+            # neighbouring face whose surface explains it within the noise
             out[p] = best
     return out
 
@@ -699,10 +815,16 @@ BAND_RADII = 0.0
 REASSIGN_MARGIN = 4.0
 #: ... between faces that turn by at most this (radians) over the fit's reach.
 MAX_BEND = 0.6
+#: A score below this (χ² of two degrees of freedom, 99 %) is a point the surface explains.
+EXPLAINED = 9.2
 #: Passes of the reassignment (each moves the band's boundary further to its place).
 REASSIGN_PASSES = 3
 #: The faces' surfaces fitted within this many curvature radii of a band point.
 FIT_RADII = 2.0
+#: The slope rows' weight in the fit: (σ / σθ)² with σθ = 2σ/ρ, times this.
+SLOPE_WEIGHT = 1.0
+#: The smallest normal noise the score assumes, as a share of 2σ/ρ.
+MIN_ANGLE = 0.2
 
 
 def _reassign_band(points, normals, label, curv, idx, angle_ok, spacing, radius, sigma,
@@ -714,18 +836,19 @@ def _reassign_band(points, normals, label, curv, idx, angle_ok, spacing, radius,
     # a ring of 12 neighbours is about two spacings wide
     rings = max(0, int(round(BAND_RADII * radius / (2.0 * spacing))))
     band = _band_kernel(label, idx, angle_ok, rings)
-    # not where a face bends too much for a quadric over the fit's reach (a small fillet)
+    # a face that bends too much for a quadric over the fit's reach (a small fillet) is not
+    # fitted: its band points go to a neighbour whose surface explains them
     faces = label >= 0
     count = label.max() + 1 if faces.any() else 1
     sizes = np.bincount(label[faces], minlength=count)
     bend = np.bincount(label[faces], np.abs(curv[faces]).max(axis=1), minlength=count)
     bend = bend / np.maximum(sizes, 1) * FIT_RADII * radius
-    gentle = np.r_[bend <= MAX_BEND, False]  # label -1 -> the last entry
-    at = np.flatnonzero(band & gentle[label])
-    if not len(at):
+    fitted = bend <= MAX_BEND
+    at = np.flatnonzero(band)
+    if not len(at) or not fitted.any():
         return label
     fit = np.arange(len(points)) if fit_index is None else fit_index
-    fit = fit[~band[fit] & (label[fit] >= 0) & gentle[label[fit]]]
+    fit = fit[~band[fit] & (label[fit] >= 0)]
     if len(fit) < 10:
         return label
     tree = cKDTree(points[fit], balanced_tree=False, compact_nodes=False)
@@ -733,9 +856,13 @@ def _reassign_band(points, normals, label, curv, idx, angle_ok, spacing, radius,
                              workers=-1)
     e1, e2 = _tangent_frames(normals[at])
     sigma = max(sigma, 1e-4)
+    sigma_angle = 2.0 * sigma / radius
+    reach = np.full(count, FIT_RADII * radius)
     return _reassign_kernel(points, normals, e1, e2, label, at, points[fit], normals[fit],
-                            label[fit], nidx, ndist, math.cos(math.radians(FIT_ANGLE_DEG)),
-                            sigma, 2.0 * sigma / radius, 20, REASSIGN_MARGIN)
+                            label[fit], nidx, ndist, reach, fitted,
+                            math.cos(math.radians(FIT_ANGLE_DEG)), sigma, sigma_angle,
+                            MIN_ANGLE * sigma_angle, 20, REASSIGN_MARGIN, EXPLAINED,
+                            SLOPE_WEIGHT * (sigma / sigma_angle) ** 2)
 
 
 def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
@@ -811,7 +938,7 @@ def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
     cos_grow = math.cos(math.radians(GROW_ANGLE_DEG))
     angle_ok = _angle_mask(normals, idx, near, cos_grow, signed)
     label = _merge(points, normals, label, curv, idx, near, angle_ok, min_points, radius,
-                   spacing)
+                   spacing, tree=tree)
     label = _absorb(label, idx, angle_ok)
     label = _merge(points, normals, label, curv, idx, near, angle_ok, 1, radius, spacing,
                    strips_only=True)
