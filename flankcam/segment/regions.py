@@ -517,6 +517,12 @@ def _one_cubic(points, normals, tree, label, a, b, mids, radius, cap=1500, seed=
         sides = [near[label[near] == a], near[label[near] == b]]
         if min(len(m) for m in sides) < 40:
             continue
+        # each side reaching a curvature radius beyond the other: not a piece of the band
+        # along a tangent edge, which fits both faces beside it and would chain them
+        d_ab, _ = cKDTree(points[sides[1]]).query(points[sides[0]], workers=-1)
+        d_ba, _ = cKDTree(points[sides[0]]).query(points[sides[1]], workers=-1)
+        if min(np.sum(d_ab > radius), np.sum(d_ba > radius)) < 20:
+            continue
         sides = [m if len(m) <= cap else rng.choice(m, cap, replace=False) for m in sides]
         both = np.concatenate(sides)
         normal = normals[both].mean(axis=0)
