@@ -26,7 +26,14 @@ every point (``scipy.spatial.cKDTree``):
    a curvature to extrapolate, are one face when one quadric height field fits the points of
    both within three curvature radii of their boundary within ``JOINT_FIT_RATIO`` of each
    side's own fit (not a band along a tangent edge: it fits both faces it lies between, and
-   would chain them).
+   would chain them). Two regions whose extrapolated curvatures disagree are still one face
+   when, in patches along their smooth boundary, one cubic height field fits both sides
+   within ``CUBIC_FIT_RATIO`` of each side's own (a curvature that changes too fast to
+   extrapolate across a narrow region: a bump's flank near the base); a tangent edge of
+   curvature jump Δk leaves the cubic a misfit of about 0.0093·Δk·L²/2 over a patch of
+   half-width L, which is made the noise σ for Δk = ``CUBIC_JUMP``; a patch counts only
+   where each side reaches a curvature radius beyond the other (a piece of the band along a
+   tangent edge fits both faces beside it).
 4. **Absorption.** Points in regions too small to be a face (under ``min_face_points``) take,
    ring by ring from the faces, the label most of their normal-compatible neighbours carry;
    points that reach no face stay −1 (noise). The strips are joined again after it (the
@@ -35,11 +42,18 @@ every point (``scipy.spatial.cKDTree``):
    curvature, each point next to another face goes to the face whose surface passes nearest
    it: a quadric height field in the point's tangent frame fitted to each neighbouring
    face's points beyond the band (within ``FIT_RADII`` curvature radii, normals within 35°),
-   scored by its offset at the point (/σ) and the angle between its normal and the point's
-   (/ 2σ/ρ), squared and added; a move needs ``REASSIGN_MARGIN`` over the face it is on;
-   ``REASSIGN_PASSES`` passes. The whole face's geometry then places a tangent edge, not
-   the local noisy curvature. Not on a face that turns by more than ``MAX_BEND`` over the
-   fit's reach (an r 3 fillet: a quadric's bias there pulls its edges in).
+   to their offsets and to their normals as slopes (∂h/∂x = −n·e₁ / n·n_p, weighted by
+   (σ/σθ)², σθ = 2σ/ρ), scored by its offset at the point (/σ) and the angle between its
+   normal and the point's, squared and added. The angle is scored against how well the
+   face's own normals follow the fitted surface (their RMS slope residual: the scan's normal
+   noise and the quadric's misfit, measured, kept within [``MIN_ANGLE``, 1] × 2σ/ρ): a
+   tangent edge is placed by where the normals start to turn, which the scan's normals see
+   long before the offsets leave the noise. A move needs ``REASSIGN_MARGIN`` over the face
+   the point is on; ``REASSIGN_PASSES`` passes. A face that turns by more than ``MAX_BEND``
+   over the fit's reach (an r 3 fillet) is not fitted (a quadric's bias there would pull
+   its edges in): its band points go to a neighbour whose surface explains them
+   (score under ``EXPLAINED``, χ² of two degrees of freedom at 99 %), and a neighbour's
+   point that no fitted surface explains goes to it.
 """
 
 from __future__ import annotations
@@ -476,9 +490,12 @@ def _one_surface(points, normals, inside, other, radius, cap=1500, seed=0):
     return _quadric_rms(points[both], normal) <= JOINT_FIT_RATIO * max(rms_a, rms_b)
 
 
-#: Half the width of the patches a cubic is fitted to across a smooth boundary, in curvature
-#: radii.
-CUBIC_RADII = 3.0
+#: The smallest curvature jump (1/mm) at a tangent edge that the cubic test keeps apart (a
+#: plane beside an r 10 cone corner), and the RMS misfit of a cubic to u₊² over u ∈ [−1, 1]:
+#: across a tangent edge of jump Δk a cubic over a patch of half-width L misses by
+#: CUBIC_MISFIT · Δk · L² / 2, which the patch's width makes the noise σ.
+CUBIC_JUMP = 0.1
+CUBIC_MISFIT = 0.0093
 #: Patches of a smooth boundary tested with one cubic.
 CUBIC_PATCHES = 8
 #: One cubic within this factor of each side's own RMS is one surface (measured on the test
@@ -499,15 +516,17 @@ def _cubic_rms(points, normal):
     return float(np.sqrt(r @ r / max(len(h) - 10, 1)))
 
 
-def _one_cubic(points, normals, tree, label, a, b, mids, radius, cap=1500, seed=0):
+def _one_cubic(points, normals, tree, label, a, b, mids, radius, sigma, cap=1500, seed=0):
     """Whether regions ``a`` and ``b`` are one surface across their smooth boundary (its
-    neighbour pairs' midpoints ``mids``): in patches within ``CUBIC_RADII`` curvature radii of
-    points along it, one cubic height field fits both sides within ``CUBIC_FIT_RATIO`` of each
-    side's own (median over the patches). A curvature that drifts fast (a bump's flank)
-    continues across; a tangent edge, whose curvature jumps, leaves the cubic a misfit that
-    grows as the patch's width squared over the smaller radius."""
+    neighbour pairs' midpoints ``mids``): in patches of half-width L = √(2σ / (CUBIC_MISFIT ·
+    CUBIC_JUMP)) (σ the noise, mm; 6.6 mm at σ 0.02) at points along it, one cubic height
+    field fits both sides within ``CUBIC_FIT_RATIO`` of each side's own (median over the
+    patches). A curvature that drifts fast (a bump's flank) continues across; a tangent edge,
+    whose curvature jumps, leaves the cubic a misfit of about σ at that width. (Half-widths
+    of three curvature radii, which shrink with the spacing, joined the pocket's corners and
+    walls at 0.25 mm: measured.)"""
     rng = np.random.default_rng(seed)
-    reach = CUBIC_RADII * radius
+    reach = math.sqrt(2.0 * max(sigma, 1e-4) / (CUBIC_MISFIT * CUBIC_JUMP))
     centres = mids[thin(mids, reach)]
     if len(centres) > CUBIC_PATCHES:
         centres = centres[rng.choice(len(centres), CUBIC_PATCHES, replace=False)]
@@ -533,7 +552,7 @@ def _one_cubic(points, normals, tree, label, a, b, mids, radius, cap=1500, seed=
 
 
 def _merge(points, normals, label, curv, idx, near, angle_ok, min_points, radius, spacing,
-           strips_only=False, tree=None):
+           strips_only=False, tree=None, sigma=0.0):
     """Large touching regions joined when their curvatures agree at the boundary (module
     docstring, step 3). A region whose normals face the other way along the boundary (an
     estimated normal field, a vertical face) is turned with its whole group before the
@@ -593,7 +612,7 @@ def _merge(points, normals, label, curv, idx, near, angle_ok, min_points, radius
                 # (a bump's flank near the base): one cubic across the boundary
                 ends = np.flatnonzero(e)[sel]
                 mids = 0.5 * (points[src[ends]] + points[dst[ends]])
-                agree = _one_cubic(points, normals, tree, label, a, b, mids, radius)
+                agree = _one_cubic(points, normals, tree, label, a, b, mids, radius, sigma)
         if agree:
             if not same:  # b's group turned to face as a does
                 for r in group[rb]:
@@ -819,7 +838,7 @@ def _reassign_kernel(points, normals, e1, e2, label, band, fit_points, fit_norma
 BAND_RADII = 0.0
 #: A band point moves when the other face's score (offset² / σ² + slope² / σθ²) is lower by this.
 REASSIGN_MARGIN = 4.0
-#: ... between faces that turn by at most this (radians) over the fit's reach.
+#: A face that turns by more than this (radians) over the fit's reach is not fitted.
 MAX_BEND = 0.6
 #: A score below this (χ² of two degrees of freedom, 99 %) is a point the surface explains.
 EXPLAINED = 9.2
@@ -829,7 +848,8 @@ REASSIGN_PASSES = 3
 FIT_RADII = 2.0
 #: The slope rows' weight in the fit: (σ / σθ)² with σθ = 2σ/ρ, times this.
 SLOPE_WEIGHT = 1.0
-#: The smallest normal noise the score assumes, as a share of 2σ/ρ.
+#: The smallest normal noise the score assumes, as a share of 2σ/ρ (the fit's own slope
+#: error; on the test pocket 0.05 left its fillets at IoU 0.94–0.96, 1.0 at 0.89–0.91).
 MIN_ANGLE = 0.2
 
 
@@ -944,7 +964,7 @@ def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
     cos_grow = math.cos(math.radians(GROW_ANGLE_DEG))
     angle_ok = _angle_mask(normals, idx, near, cos_grow, signed)
     label = _merge(points, normals, label, curv, idx, near, angle_ok, min_points, radius,
-                   spacing, tree=tree)
+                   spacing, tree=tree, sigma=sigma)
     label = _absorb(label, idx, angle_ok)
     label = _merge(points, normals, label, curv, idx, near, angle_ok, 1, radius, spacing,
                    strips_only=True)
