@@ -110,6 +110,20 @@ def test_a_fine_scan_keeps_its_faces():
         assert best_match(part, seg, part.face(name).id)[1] >= 0.95, name
 
 
+def test_a_fine_pocket_keeps_its_tangent_edges():
+    """At 0.25 mm the curvature radius is smaller (1.6 mm against 2.0): the cubic that joins
+    a bump's flank to its top is fitted over a width set by the noise, not by that radius,
+    so the pocket's cone corners stay apart from the walls they are tangent to (with three
+    curvature radii they joined them: corners at IoU 0.15), and every face above 1 % of the
+    area keeps the target."""
+    part = parts.pocket(spacing=0.25)
+    seg = segment_cloud(Cloud(part.points, part.normals))
+    total = sum(f.area_mm2 for f in part.faces)
+    for f in part.faces:
+        if f.area_mm2 > 0.01 * total:
+            assert best_match(part, seg, f.id)[1] >= 0.95, f.name
+
+
 def test_a_scan_without_normals_is_oriented_face_by_face():
     """Without the scanner's normals the PCA normals have no sign; the growth orients each
     face, and the large faces of the pocket and of the free-form part come out as with
