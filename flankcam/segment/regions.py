@@ -509,9 +509,13 @@ def _cubic_rms(points, normal):
     e1, e2 = _tangent_frames(normal[None, :])
     q = points - points.mean(axis=0)
     x, y, h = q @ e1[0], q @ e2[0], q @ normal
+    scale = max(float(np.max(np.abs(x))), float(np.max(np.abs(y))), 1e-12)
+    x, y = x / scale, y / scale  # unit coordinates: well-conditioned normal equations
     a = np.stack([x**3, x * x * y, x * y * y, y**3, x * x, x * y, y * y, x, y,
                   np.ones_like(x)], axis=1)
-    coef, *_ = np.linalg.lstsq(a, h, rcond=None)
+    # the 10 x 10 normal equations: lstsq's SVD of the (n, 10) design took 20 ms a patch
+    ata = a.T @ a
+    coef = np.linalg.solve(ata + 1e-12 * np.trace(ata) * np.eye(10), a.T @ h)
     r = h - a @ coef
     return float(np.sqrt(r @ r / max(len(h) - 10, 1)))
 
@@ -734,18 +738,25 @@ def _surface_at(points, normals, e1, e2, i, p, fit_points, fit_normals, fit_labe
             atb[a] += row[a] * h
             for b in range(a, 6):
                 ata[a, b] += row[a] * row[b]
-        # dh/dx = 2a x + b y + d, dh/dy = b x + 2c y + e
-        for r in range(2):
-            if r == 0:
-                row[0], row[1], row[2], row[3], row[4], row[5] = 2 * x, y, 0.0, 1.0, 0.0, 0.0
-                g = gx
-            else:
-                row[0], row[1], row[2], row[3], row[4], row[5] = 0.0, x, 2 * y, 0.0, 1.0, 0.0
-                g = gy
-            for a in range(6):
-                atb[a] += slope_weight * row[a] * g
-                for b in range(a, 6):
-                    ata[a, b] += slope_weight * row[a] * row[b]
+        # the rows dh/dx = 2a x + b y + d = gx and dh/dy = b x + 2c y + e = gy, their nonzero
+        # products written out (the upper triangle)
+        w = slope_weight
+        ata[0, 0] += w * 4 * x * x
+        ata[0, 1] += w * 2 * x * y
+        ata[0, 3] += w * 2 * x
+        ata[1, 1] += w * (x * x + y * y)
+        ata[1, 2] += w * 2 * x * y
+        ata[1, 3] += w * y
+        ata[1, 4] += w * x
+        ata[2, 2] += w * 4 * y * y
+        ata[2, 4] += w * 2 * y
+        ata[3, 3] += w
+        ata[4, 4] += w
+        atb[0] += w * 2 * x * gx
+        atb[1] += w * (y * gx + x * gy)
+        atb[2] += w * 2 * y * gy
+        atb[3] += w * gx
+        atb[4] += w * gy
         xs[m], ys[m], gxs[m], gys[m] = x, y, gx, gy
         m += 1
     if m < 6:
