@@ -46,7 +46,8 @@ every point (``scipy.spatial.cKDTree``):
    (σ/σθ)², σθ = 2σ/ρ), scored by its offset at the point (/σ) and the angle between its
    normal and the point's, squared and added. The angle is scored against how well the
    face's own normals follow the fitted surface (their RMS slope residual: the scan's normal
-   noise and the quadric's misfit, measured, kept within [``MIN_ANGLE``, 1] × 2σ/ρ): a
+   noise and the quadric's misfit, measured, kept within [``MIN_ANGLE``, 1] × 2σ/ρ; at
+   2σ/ρ without the scan's normals, since PCA normals are smoothed across an edge): a
    tangent edge is placed by where the normals start to turn, which the scan's normals see
    long before the offsets leave the noise. A move needs ``REASSIGN_MARGIN`` over the face
    the point is on; ``REASSIGN_PASSES`` passes. A face that turns by more than ``MAX_BEND``
@@ -865,11 +866,13 @@ MIN_ANGLE = 0.2
 
 
 def _reassign_band(points, normals, label, curv, idx, angle_ok, spacing, radius, sigma,
-                   fit_index=None):
+                   fit_index=None, scan_normals=True):
     """Module docstring, step 5: the points along a smooth boundary, each to the face whose
     surface (a quadric fitted to the face's points beyond the band, within ``FIT_RADII``
     curvature radii) passes nearest it, in offset and in normal. ``fit_index``: the points
-    the surfaces are fitted to (a fine scan: the thinned ones), default all."""
+    the surfaces are fitted to (a fine scan: the thinned ones), default all;
+    ``scan_normals``: the normals are the scan's (else PCA normals, smoothed across an edge:
+    their angle is scored at 2σ/ρ whatever the fit's own normals show)."""
     # a ring of 12 neighbours is about two spacings wide
     rings = max(0, int(round(BAND_RADII * radius / (2.0 * spacing))))
     band = _band_kernel(label, idx, angle_ok, rings)
@@ -898,7 +901,8 @@ def _reassign_band(points, normals, label, curv, idx, angle_ok, spacing, radius,
     return _reassign_kernel(points, normals, e1, e2, label, at, points[fit], normals[fit],
                             label[fit], nidx, ndist, reach, fitted,
                             math.cos(math.radians(FIT_ANGLE_DEG)), sigma, sigma_angle,
-                            MIN_ANGLE * sigma_angle, 20, REASSIGN_MARGIN, EXPLAINED,
+                            (MIN_ANGLE if scan_normals else 1.0) * sigma_angle, 20,
+                            REASSIGN_MARGIN, EXPLAINED,
                             SLOPE_WEIGHT * (sigma / sigma_angle) ** 2)
 
 
@@ -981,7 +985,7 @@ def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
                    strips_only=True)
     for _ in range(REASSIGN_PASSES):
         label = _reassign_band(points, normals, label, curv, idx, angle_ok, spacing, radius,
-                               sigma, keep)
+                               sigma, keep, signed)
     if not signed:
         # the absorbed points take their face's side: the sign that agrees with most of
         # their neighbours on it, then each face as a whole toward the viewpoint
