@@ -19,20 +19,6 @@ from flankcam.model import Cloud  # noqa: E402
 from flankcam.recognize.recognition import recognize  # noqa: E402
 from flankcam.segment import segment_cloud  # noqa: E402
 
-#: Faces of the test parts that the segmentation does not yet cut to the issue's target
-#: (IoU ≥ 0.95 for faces above 1 % of the part's area), with the IoU measured now.
-SHORT = {
-    ("pocket", "corner +x+y"): "tangent cone corner beside a plane: 0.89",
-    ("pocket", "corner -x+y"): "tangent cone corner beside a plane: 0.90",
-    ("pocket", "corner -x-y"): "tangent cone corner beside a plane: 0.948",
-    ("pocket", "corner +x-y"): "tangent cone corner beside a plane: 0.90",
-    ("pocket", "fillet end wall +x"): "r 3 fillet at σ 0.02: 0.87",
-    ("pocket", "fillet long wall +y"): "r 3 fillet at σ 0.02: 0.87",
-    ("pocket", "fillet end wall -x"): "r 3 fillet at σ 0.02: 0.90",
-    ("pocket", "fillet long wall -y"): "r 3 fillet at σ 0.02: 0.88",
-    ("freeform_part", "bump"): "its curvature changes fast near the base, split in rings: 0.85",
-}
-
 
 @pytest.fixture(scope="module")
 def segmented():
@@ -65,27 +51,13 @@ def large_faces():
 
 @pytest.mark.parametrize("name,face", large_faces())
 def test_every_face_over_one_percent_is_found(segmented, name, face):
-    if (name, face) in SHORT:
-        pytest.xfail(SHORT[(name, face)])
+    """The issue's target, IoU ≥ 0.95, on every face above 1 % of the part's area: the
+    pocket's tangent cone corners and r 3 fillets (0.87–0.95 before the boundary placement
+    fitted the normals and explained the fillets' edges from their neighbours), the free-form
+    part's bump (0.85 before its flank was joined to its top by one cubic)."""
     part, seg = segmented[name]
     _, iou, _, _ = best_match(part, seg, part.face(face).id)
     assert iou >= 0.95, f"{name} {face}: IoU {iou:.3f}"
-
-
-def test_the_short_list_is_still_short(segmented):
-    """The faces listed as short are below the target (when one reaches it, it leaves the
-    list) and no worse than measured (the figure after the colon, less 0.01 for the noise of
-    a change elsewhere): the list is a measurement, not an excuse. It stays short."""
-    assert len(SHORT) <= 9
-    reached, worse = [], []
-    for (name, face), why in SHORT.items():
-        part, seg = segmented[name]
-        iou = best_match(part, seg, part.face(face).id)[1]
-        if iou >= 0.95:
-            reached.append((name, face, iou))
-        if iou < float(why.rsplit(": ", 1)[1]) - 0.01:
-            worse.append((name, face, iou))
-    assert not reached and not worse
 
 
 def test_each_ruled_face_is_one_segment(segmented):
@@ -161,6 +133,20 @@ def test_a_fine_scan_keeps_its_faces():
     assert seg.meta["curvature_spacing_mm"] > 1.25 * seg.spacing
     for name in ("base", "twisted wall +y", "cone wall -y"):
         assert best_match(part, seg, part.face(name).id)[1] >= 0.95, name
+
+
+def test_a_fine_pocket_keeps_its_tangent_edges():
+    """At 0.25 mm the curvature radius is smaller (1.6 mm against 2.0): the cubic that joins
+    a bump's flank to its top is fitted over a width set by the noise, not by that radius,
+    so the pocket's cone corners stay apart from the walls they are tangent to (with three
+    curvature radii they joined them: corners at IoU 0.15), and every face above 1 % of the
+    area keeps the target."""
+    part = parts.pocket(spacing=0.25)
+    seg = segment_cloud(Cloud(part.points, part.normals))
+    total = sum(f.area_mm2 for f in part.faces)
+    for f in part.faces:
+        if f.area_mm2 > 0.01 * total:
+            assert best_match(part, seg, f.id)[1] >= 0.95, f.name
 
 
 def test_a_scan_without_normals_is_oriented_face_by_face():
