@@ -7,6 +7,7 @@ before and after — and every input byte-for-byte untouched. The cloud and post
 checks themselves are those of tests/test_reliability.py (filter/recognize/posts), reused.
 """
 
+import importlib.util
 import os
 import re
 import shutil
@@ -33,7 +34,7 @@ from flankcam.post import load_post
 ROOT = Path(__file__).resolve().parents[1]
 CONE = ROOT / "samples" / "drafted_cone.xyz"
 PLAN_FILES = (".ngc", ".report.json", ".report.html", ".deviation.png", ".surface.stl",
-              ".surface.json")
+              ".surface.json") + ((".surface.step",) if importlib.util.find_spec("OCP") else ())
 
 
 def refused(capsys, folder, args, code, message, inputs, outputs=()):
@@ -344,7 +345,7 @@ def test_verify_tool_radius_not_positive(tmp_path, capsys, files, radius):
 
 
 def _html_undated(data):
-    return re.sub(rb"\d{4}-\d{2}-\d{2}", b"DATE", data)
+    return re.sub(rb"\d{4}-\d{2}-\d{2}(T\d{2}:\d{2}:\d{2})?", b"DATE", data)
 
 
 def test_sigkill_of_plan_never_leaves_a_partial_program_or_report(tmp_path):
@@ -374,7 +375,7 @@ def test_sigkill_of_plan_never_leaves_a_partial_program_or_report(tmp_path):
         present = [s for s in PLAN_FILES if (folder / f"cone{s}").exists()]
         for s in present:
             data = (folder / f"cone{s}").read_bytes()
-            if s == ".report.html":
+            if s in (".report.html", ".surface.step"):  # dated: the HTML, the STEP header
                 assert _html_undated(data) == _html_undated(full[s]), s
             else:
                 assert data == full[s], s
