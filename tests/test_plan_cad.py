@@ -54,6 +54,17 @@ def blade_points(nu=201, nv=21):
     return ((1.0 - v) * a[:, None] + v * b[:, None]).reshape(-1, 3)
 
 
+def cone_points(angle_deg, n):
+    """Exact points of the sector's (and the frustum's) cone, from the solid's dimensions:
+    ``n`` generators over ``angle_deg`` from +x, 21 points along each."""
+    s = cadparts.SECTOR
+    theta = np.radians(np.linspace(0.0, angle_deg, n))
+    z = np.linspace(0.0, s["height"], 21)
+    r = s["r_bottom"] + (s["r_top"] - s["r_bottom"]) * z / s["height"]
+    return np.stack([np.outer(np.cos(theta), r), np.outer(np.sin(theta), r),
+                     np.broadcast_to(z, (len(theta), len(z)))], axis=-1).reshape(-1, 3)
+
+
 def test_a_twisted_bspline_blade_flank_from_step_within_tolerance(tmp_path, capsys):
     cadparts.write_step_shape(cadparts.blade_face(knot=True), tmp_path / "blade.step")
     code, out, err = run_in(tmp_path, ["plan", "blade.step", "--face", "0", "--tool-radius",
@@ -115,12 +126,7 @@ def test_a_cone_face_of_a_solid_clear_of_its_other_faces(tmp_path, capsys):
     assert all(rows[f]["status"] == "obstacle" for f in (1, 2, 3, 4))
     motion, cutter = motion_of(tmp_path, "sector", report)
     # the cone face, exactly (its apex, draft and radius from the solid's dimensions)
-    s = cadparts.SECTOR
-    theta = np.radians(np.linspace(0.0, s["angle_deg"], 181))
-    z = np.linspace(0.0, s["height"], 21)
-    r = s["r_bottom"] + (s["r_top"] - s["r_bottom"]) * z / s["height"]
-    cone = np.stack([np.outer(np.cos(theta), r), np.outer(np.sin(theta), r),
-                     np.broadcast_to(z, (len(theta), len(z)))], axis=-1).reshape(-1, 3)
+    cone = cone_points(cadparts.SECTOR["angle_deg"], 181)
     tips, axes = dense_motion(motion.tips, motion.axes)
     gap = flat_cylinder_gap(cone, tips, axes, cutter.radius, cutter.flute_length)
     assert max(0.0, -gap.min()) <= 0.01
@@ -202,12 +208,7 @@ def test_a_whole_frustum_wall_all_round_in_one_pass(tmp_path, capsys):
     rows = {r["face"]: r for r in report["faces"]}
     assert rows[0]["kind"] == "cone" and rows[0]["status"] == "planned"
     motion, cutter = motion_of(tmp_path, "frustum", report)
-    s = cadparts.SECTOR
-    theta = np.radians(np.linspace(0.0, 360.0, 1441))
-    z = np.linspace(0.0, s["height"], 21)
-    r = s["r_bottom"] + (s["r_top"] - s["r_bottom"]) * z / s["height"]
-    cone = np.stack([np.outer(np.cos(theta), r), np.outer(np.sin(theta), r),
-                     np.broadcast_to(z, (len(theta), len(z)))], axis=-1).reshape(-1, 3)
+    cone = cone_points(360.0, 1441)
     tips, axes = dense_motion(motion.tips, motion.axes)
     gap = flat_cylinder_gap(cone, tips, axes, cutter.radius, cutter.flute_length)
     assert max(0.0, -gap.min()) <= 0.01

@@ -106,6 +106,19 @@ def _share_at(shares, knots, mults, degree, t):
     return float(curve.Value(float(t)).X())
 
 
+def _orientation(patch, pu, pv, exact, normals, tol):
+    """The patch's normal sign that agrees with the face's normals, checking on the way that
+    its points at (pu, pv) are the face's ``exact`` points within ``tol`` mm; None when they
+    are not (or no normal is defined)."""
+    if np.max(np.linalg.norm(patch.point(pu, pv) - exact, axis=1)) > tol:
+        return None
+    mine = patch.normal(pu, pv)
+    ok = np.isfinite(normals).all(axis=1) & np.isfinite(mine).all(axis=1)
+    if not ok.any():
+        return None
+    return 1.0 if float(np.sum(mine[ok] * normals[ok])) > 0 else -1.0
+
+
 def exact_patch(face, statistics=None, source=""):
     """The face as an exact RuledPatch, or None when it is not ruled along a parameter line.
 
@@ -191,13 +204,9 @@ def exact_patch(face, statistics=None, source=""):
     exact, normals = face.evaluate(fu, fv)
     l0, l1 = (_share_at(shares, *rule_knots, x) for x in (s0, s1))
     pv = (np.array([_share_at(shares, *rule_knots, x) for x in rule_t]) - l0) / (l1 - l0)
-    if np.max(np.linalg.norm(patch.point(pu, pv) - exact, axis=1)) > EXACT_TOL_MM:
+    sign = _orientation(patch, pu, pv, exact, normals, EXACT_TOL_MM)
+    if sign is None:
         return None
-    mine = patch.normal(pu, pv)
-    ok = np.isfinite(normals).all(axis=1) & np.isfinite(mine).all(axis=1)
-    if not ok.any():
-        return None
-    sign = 1.0 if float(np.sum(mine[ok] * normals[ok])) > 0 else -1.0
     stats = dict(statistics or {})
     # developable when the normal turns by at most TWIST_TOL_RAD along every rule: the
     # face's own geometry, not a fit (the statistical test of a scan has no noise to weigh
@@ -277,13 +286,9 @@ def generator_patch(face, developable, statistics=None, source=""):
                                               indexing="ij"))
     pu = np.clip(pu, 0.0, 1.0)
     exact, normals = face.evaluate(u0 + pu * (u1 - u0), v0 + pv * (v1 - v0))
-    if np.max(np.linalg.norm(patch.point(pu, pv) - exact, axis=1)) > GENERATOR_TOL_MM:
+    sign = _orientation(patch, pu, pv, exact, normals, GENERATOR_TOL_MM)
+    if sign is None:
         return None
-    mine = patch.normal(pu, pv)
-    ok = np.isfinite(normals).all(axis=1) & np.isfinite(mine).all(axis=1)
-    if not ok.any():
-        return None
-    sign = 1.0 if float(np.sum(mine[ok] * normals[ok])) > 0 else -1.0
     stats = dict(statistics or {})
     stats["cad_rails"] = {"source": "generators", "note": "cubic B-splines through the face's "
                       f"iso-curves every {GENERATOR_RAIL_STEP_MM} mm at most, within "
