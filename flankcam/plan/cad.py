@@ -25,11 +25,12 @@ from scipy.spatial import cKDTree
 from flankcam.cad.read import read_part, sample_part
 from flankcam.cad.ruled import exact_patch, generator_patch
 from flankcam.errors import UsageError
-from flankcam.model import Cloud, RuledPatch, Segmentation
+from flankcam.model import Cloud, Recognition, RuledPatch, Segmentation
 from flankcam.plan.faces import describe_faces, face_kind, plane_rms
 from flankcam.plan.flank import DEVIATION_SAMPLES
 from flankcam.plan.verdict import r6
 from flankcam.recognize.output import patch_to_dict
+from flankcam.recognize.recognition import recognize
 from flankcam.recognize.verdicts import SIGMA_FLOOR_MM
 from flankcam.toolpath import DeviationMap, swept_distance
 
@@ -64,8 +65,52 @@ class ExactFaces:
     def __init__(self, part, turned=()):
         self.part = part
         self.turned = set(turned)
-        self.gaps = {}
-        self.recognize_points = RECOGNIZE_POINTS
+
+    def notes(self, seg, viewpoint):
+        """The plan's first notes on a CAD part: how its faces were read, and what decides
+        their tool side."""
+        notes = [f"a CAD part: {seg.faces} face(s) read with OpenCascade and sampled exactly "
+                 f"(obstacles at {seg.meta['spacing_mm']:.3f} mm or finer), each face "
+                 "recognised on its exact points (no filter), its deviation measured on the "
+                 "exact face; the other faces are obstacles for the flute, the shank and the "
+                 "holder"]
+        loose = [f.index for f in self.part.faces if not f.closed_solid]
+        if viewpoint is not None:
+            notes.append("the tool side of every face is the side of --viewpoint"
+                         + (f" (faces {', '.join(map(str, sorted(self.turned)))} turned: their "
+                            "normals in the file point away from it)" if self.turned else ""))
+        elif loose:
+            notes.append(f"face(s) {', '.join(map(str, loose))} belong to no closed solid: "
+                         "the tool side is taken to be where the file's normals point (out "
+                         "of the material for a face flankcam wrote); give --viewpoint X,Y,Z "
+                         "(a point on the tool side) if the material is on that side")
+        return notes
+
+    def recognise(self, face, cloud, method, viewpoint, seed):
+        """Face ``face`` from its exact samples ``cloud``: (patch, points, Recognition, kind,
+        None), or (None, None, None, kind, why it is not planned).
+
+        No filter (the points are exact), at most ``RECOGNIZE_POINTS`` of them; a closed face
+        judged from its pieces and rebuilt on its generators (a whole cylinder or cone), an
+        open one recognised and, where its geometry allows, rebuilt on its own rails
+        (:meth:`rebuild`)."""
+        if len(cloud) > RECOGNIZE_POINTS:
+            cloud = cloud.subset(np.sort(np.random.default_rng(seed).choice(
+                len(cloud), RECOGNIZE_POINTS, replace=False)))
+        closed = self.closed(face)
+        if closed is not None:
+            patch = closed["patch"]
+            if patch is None:
+                return None, None, None, closed["kind"], closed["reason"]
+            rec = Recognition((patch,), "closed face", cloud.source, {},
+                              {"closed": patch.statistics["closed"]})
+            return patch, cloud, rec, closed["kind"], None
+        rec = recognize(cloud, method=method, viewpoint=viewpoint, require_tool_side=False,
+                        seed=seed)
+        patch = self.rebuild(face, rec.patches[0])
+        rec = Recognition((patch,) + tuple(rec.patches[1:]), rec.method, rec.source,
+                          rec.timings, rec.meta)
+        return patch, cloud, rec, cad_kind(patch, cloud.points), None
 
     def rebuild(self, face, patch):
         """The face's patch: its own rails when it is ruled along a parameter line, its
@@ -84,9 +129,6 @@ class ExactFaces:
         return RuledPatch(patch.rails, -patch.normal_sign, patch.ruled, patch.developable,
                           patch.statistics, patch.source)
 
-    def kind(self, patch, points):
-        return cad_kind(patch, points)
-
     def closed(self, face):
         """None for an open face; for a closed one (a full cylinder or cone) {"kind", "reason"}:
         its kind from its pieces, and why it is not planned."""
@@ -94,7 +136,7 @@ class ExactFaces:
         direction = cad.closed_direction()
         if direction is None:
             return None
-        verdict = closed_piece_verdicts(cad, direction, self.recognize_points)
+        verdict = closed_piece_verdicts(cad, direction, RECOGNIZE_POINTS)
         patch = None
         if verdict["ruled"]:
             patch = generator_patch(cad, verdict["developable"],
@@ -111,8 +153,7 @@ class ExactFaces:
         """The deviation map of ``face`` on the controller's ``motion``, measured at exact
         points of the CAD face (the feet of the patch's (u, v) grid: ``DEVIATION_SAMPLES``,
         or a sample rule every ``RULE_STEP_MM`` along the longer rail where that is more, up
-        to ``MAX_RULES``); the largest distance from the patch to the face is kept in
-        ``self.gaps[face]``, mm."""
+        to ``MAX_RULES``)."""
         cad = self.part.faces[face]
         t = np.linspace(0.0, 1.0, 401)
         rail = max(float(np.linalg.norm(np.diff(r(t), axis=0), axis=1).sum())
@@ -129,7 +170,6 @@ class ExactFaces:
         if not ok.all():
             samples = cad.sample(NEAREST_POINTS)[0]
             feet[~ok] = samples[cKDTree(samples).query(grid[~ok])[1]]
-        self.gaps[face] = float(np.max(np.linalg.norm(feet - grid, axis=1)))
         dev = swept_distance(feet, motion)
         return DeviationMap(uu, vv, dev.reshape(nu, nv), feet.reshape(nu, nv, 3),
                             "envelope, exact CAD face")

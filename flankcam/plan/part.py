@@ -116,42 +116,29 @@ def prepare_face(row, raw, mask, opts, viewpoint, warn, asked=False, exact=None)
         row.set("not recognised", "left",
                 f"{len(cloud)} points, fewer than the {MIN_POINTS} a fit needs")
         return None
-    closed = None if exact is None else exact.closed(row.face)
-    if closed is not None and closed["patch"] is None:  # no one ruled patch to follow
-        row.set(closed["kind"], "not planned", closed["reason"])
-        return None
     try:
-        if closed is not None:  # a whole cylinder or cone: judged from its pieces
-            fres, pts = None, cloud.subset(np.sort(np.random.default_rng(opts.seed).choice(
-                len(cloud), min(len(cloud), exact.recognize_points), replace=False)))
-            patch = closed["patch"]
-            rec = Recognition((patch,), "closed face", raw.source, {},
-                              {"closed": patch.statistics["closed"]})
-        elif exact is None:
+        if exact is None:
             fres = screen_and_filter(cloud, use_filter=opts.use_filter, accuracy=opts.accuracy,
                                      seed=opts.seed,
                                      warn=lambda line: warn(f"face {row.face}: {line}"))
-        else:  # exact samples of a CAD face: nothing to filter; a fit needs no more
-            fres = None
-            if len(cloud) > exact.recognize_points:
-                cloud = cloud.subset(np.sort(np.random.default_rng(opts.seed).choice(
-                    len(cloud), exact.recognize_points, replace=False)))
-        if closed is None:
             pts = cloud if fres is None else fres.cloud
             if fres is not None:
                 row.filter_radius_mm = r6(fres.radius)
             rec = recognize(pts, method=opts.method, viewpoint=viewpoint,
                             require_tool_side=False, seed=opts.seed)
             patch = rec.patches[0]
-        if exact is not None and closed is None:
-            patch = exact.rebuild(row.face, patch)
-            rec = Recognition((patch,) + tuple(rec.patches[1:]), rec.method, rec.source,
-                              rec.timings, rec.meta)
+            kind = face_kind(patch, pts.points)
+        else:  # exact samples of a CAD face
+            fres = None
+            patch, pts, rec, kind, why = exact.recognise(row.face, cloud, opts.method,
+                                                         viewpoint, opts.seed)
+            if patch is None:
+                row.set(kind, "not planned", why)
+                return None
     except (RecognitionError, InputError) as exc:
         row.set("not recognised", "left", str(exc))
         return None
-    row.kind = (closed["kind"] if closed is not None else
-                (face_kind if exact is None else exact.kind)(patch, pts.points))
+    row.kind = kind
     row.patch, row.cloud, row.recognition, row.raw = patch, pts, rec, cloud
     row.filter = None if fres is None else strip_timings(fres.to_dict())
     if not patch.ruled:

@@ -125,7 +125,7 @@ def plan(cloud, options=None, *, progress=False, warn=None, **changes):
     post_def = load_post(opts.post)  # a bad post name fails before the long stages
 
     t = time.perf_counter()
-    exact = None
+    exact = seg = None
     if isinstance(cloud, Cloud):
         raw, source = cloud, cloud.source or "<cloud>"
     elif is_cad_file(cloud):
@@ -171,8 +171,6 @@ def plan(cloud, options=None, *, progress=False, warn=None, **changes):
 
     # a whole part (--faces, or a cloud the segmentation finds two faces or more in, each at
     # least 1 % of its area): every face on its own, in one program
-    if exact is None:
-        seg = None
     t = time.perf_counter()
     if exact is None and (opts.faces is not None or len(raw) >= 2 * MIN_POINTS):
         check_spread(raw)  # coincident or collinear points are refused before anything else
@@ -183,21 +181,7 @@ def plan(cloud, options=None, *, progress=False, warn=None, **changes):
             seg = None
     timings["segment_s"] = time.perf_counter() - t
     if exact is not None:
-        notes = [f"a CAD part: {seg.faces} face(s) read with OpenCascade and sampled exactly "
-                 f"(obstacles at {seg.meta['spacing_mm']:.3f} mm or finer), each face "
-                 "recognised on its exact points (no filter), its deviation measured on the "
-                 "exact face; the other faces are obstacles for the flute, the shank and the "
-                 "holder"]
-        loose = [f.index for f in part.faces if not f.closed_solid]
-        if viewpoint is not None:
-            notes.append("the tool side of every face is the side of --viewpoint"
-                         + (f" (faces {', '.join(map(str, sorted(turned)))} turned: their "
-                            "normals in the file point away from it)" if turned else ""))
-        elif loose:
-            notes.append(f"face(s) {', '.join(map(str, loose))} belong to no closed solid: "
-                         "the tool side is taken to be where the file's normals point (out "
-                         "of the material for a face flankcam wrote); give --viewpoint X,Y,Z "
-                         "(a point on the tool side) if the material is on that side")
+        notes = exact.notes(seg, viewpoint)
     elif seg is not None:
         notes = [f"a whole part: {seg.faces} faces (flankcam segment, at the scan's spacing "
                  f"{seg.spacing:.3f} mm), each face filtered and recognised on its own; the "
