@@ -91,8 +91,9 @@ def test_a_twisted_bspline_blade_flank_from_step_within_tolerance(tmp_path, caps
     assert "surface_step" in report["files"]
 
 
-def _mesh_points(shape, skip, deflection=0.02):
-    """OpenCascade's triangulation nodes of the faces of ``shape`` but face ``skip``."""
+def _mesh_points(shape, skip, deflection=0.02, only=None):
+    """OpenCascade's triangulation nodes of the faces of ``shape`` but face ``skip`` (of
+    the faces ``only``, when given)."""
     from OCP.BRep import BRep_Tool
     from OCP.BRepMesh import BRepMesh_IncrementalMesh
     from OCP.TopAbs import TopAbs_FACE
@@ -107,7 +108,7 @@ def _mesh_points(shape, skip, deflection=0.02):
     while explorer.More():
         face = kernel.as_face(explorer.Current())
         explorer.Next()
-        if k != skip:
+        if k != skip and (only is None or k in only):
             tri = BRep_Tool.Triangulation_s(face, TopLoc_Location())
             out += [tri.Node(i).Coord() for i in range(1, tri.NbNodes() + 1)]
         k += 1
@@ -136,6 +137,30 @@ def test_a_cone_face_of_a_solid_clear_of_its_other_faces(tmp_path, capsys):
     others = _mesh_points(solid, skip=0)
     depth = deepest(others, motion, range(len(motion)), 0.0, cutter.radius,
                     cutter.flute_length)
+    assert depth <= 0.01 + 1e-3
+
+
+def test_every_flank_face_of_a_solid_in_one_program(tmp_path, capsys):
+    """The sector solid with no --face: its cone and its two side planes in one program
+    (the top seen from above and the bottom left, saying why), each face within tolerance
+    of its exact points and no move into the top or the bottom (the side planes meet the
+    cone and each other at edges the flute runs along: nothing there to lift for)."""
+    solid = cadparts.cone_sector_solid()
+    cadparts.write_step_shape(solid, tmp_path / "sector.step")
+    code, out, err = run_in(tmp_path, ["plan", "sector.step", "--tool-radius", "3"], capsys)
+    assert code == 0, out + err
+    report = json.loads((tmp_path / "sector.report.json").read_text())
+    rows = {r["face"]: r for r in report["faces"]}
+    assert [f for f in rows if rows[f]["status"] == "planned"] == [0, 3, 4]
+    assert rows[1]["status"] == rows[2]["status"] == "left"
+    motion, cutter = motion_of(tmp_path, "sector", report)
+    tips, axes = dense_motion(motion.tips, motion.axes)
+    walls = np.vstack([cone_points(cadparts.SECTOR["angle_deg"], 181),
+                       _mesh_points(solid, skip=None, only=(3, 4))])
+    gap = flat_cylinder_gap(walls, tips, axes, cutter.radius, cutter.flute_length)
+    assert max(0.0, -gap.min()) <= 0.01
+    depth = deepest(_mesh_points(solid, skip=None, only=(1, 2)), motion, range(len(motion)),
+                    0.0, cutter.radius, cutter.flute_length)
     assert depth <= 0.01 + 1e-3
 
 
