@@ -283,3 +283,46 @@ def test_a_face_id_the_part_does_not_have_is_refused_in_one_line(freeform, capsy
     assert code == 2 and not (folder / "none.ngc").exists()
     assert len(err.strip().splitlines()) == 1
     assert re.search(r"part\.xyz: no face 99: the cloud has \d+ faces", err)
+
+
+def test_the_pocket_walls_and_corners_in_one_program_within_tolerance(tmp_path, capsys):
+    """The drafted pocket at Ø10: its two long walls (planes), two end walls and four corners
+    (cones), tangent to each other all round, each its own operation. Each pass stops where
+    it would run on into the face beyond its end (its over-travel, and its last stations
+    where they would overcut the next face's rebuilt surface); the floor and the rim are
+    left for face milling, the fillets (their rules lie flat) for another operation. The
+    oracle: the generator's exact walls, on a 161 × 61 grid each, lie inside no cutter
+    position of the whole program deeper than the tolerance and the scan's noise, and the
+    other faces' points not deeper than that either (:func:`assert_clear`)."""
+    part = parts.pocket()
+    parts.write_part(tmp_path / "pocket.xyz", part)
+    ids = segment_ids(part)
+    code, out, err = run_in(tmp_path, ["plan", "pocket.xyz", "--tool-radius", "5",
+                                       "--no-compare"], capsys)
+    r = json.loads((tmp_path / "pocket.report.json").read_text())
+    rows = {q["face"]: q for q in r["faces"]}
+    walls = [f.name for f in part.faces if f.name.startswith(("long wall", "end wall",
+                                                                "corner"))]
+    assert len(walls) == 8
+    assert code == 0, err
+    for name in walls:
+        q = rows[ids[name]]
+        assert q["status"] == "planned", (name, q["reason"])
+        assert q["kind"] == ("plane" if name.startswith("long") else "cone"), name
+        assert q["within_tolerance"] and q["max_overcut_mm"] <= 0.01 + 1e-9
+        assert q["max_undercut_mm"] <= 0.2
+    assert rows[ids["floor"]]["status"] == "left" and rows[ids["rim"]]["status"] == "left"
+    text = (tmp_path / "pocket.ngc").read_text()
+    assert sorted(f for _ln, f in operation_faces(text)) == sorted(ids[n] for n in walls)
+    assert_clear(text, r, part, ids)
+    # what the machine cuts on the true walls, over every move of the program
+    t = r["tool"]
+    motion = parse_program(text, r["post"]["name"],
+                           cutter=Cutter(t["radius_mm"], t["flute_length_mm"],
+                                         t["gauge_length_mm"])).motion()
+    u, v = np.meshgrid(np.linspace(0, 1, 161), np.linspace(0, 1, 61), indexing="ij")
+    exact = np.vstack([next(f for f in part.faces if f.name == name).surface(u, v)
+                       .reshape(-1, 3) for name in walls])
+    every = np.arange(len(motion.tips))
+    assert deepest(exact, motion, every, 0.0, t["radius_mm"], t["flute_length_mm"]) <= (
+        r["overcut_tol_mm"] + NOISE)

@@ -70,6 +70,7 @@ from flankcam.plan.verdict import (
 )
 from flankcam.post import parse_program
 from flankcam.progress import Progress, stage
+from flankcam.recognize.analytic import recognize_analytic
 from flankcam.recognize.output import patch_mesh
 from flankcam.recognize.recognition import MIN_POINTS, recognize
 from flankcam.report import build_report
@@ -124,8 +125,22 @@ def prepare_face(row, raw, mask, opts, viewpoint, warn, asked=False, exact=None)
             pts = cloud if fres is None else fres.cloud
             if fres is not None:
                 row.filter_radius_mm = r6(fres.radius)
-            rec = recognize(pts, method=opts.method, viewpoint=viewpoint,
-                            require_tool_side=False, seed=opts.seed)
+            rec = None
+            if opts.method == "auto" and viewpoint is None:
+                # a cylinder or cone by a direct fit of it, as `flankcam segment` names the
+                # face (flankcam.plan.faces): the full recognizer's developable test misses
+                # a wide cone (the pocket's drafted end walls). Taken only when the face's
+                # kind from it is that model: a narrow twisted strip passes for a cylinder
+                # that a plane fits as well on the hundred points a coarse filter leaves;
+                # it, and the rest, go to the full recognizer
+                quick = recognize_analytic(pts, seed=opts.seed)
+                if (quick.patch is not None and quick.kind in ("cylinder", "cone")
+                        and face_kind(quick.patch, pts.points) == quick.kind):
+                    rec = Recognition((quick.patch,), "analytic", raw.source,
+                                      dict(quick.timings), {"tests": quick.tests})
+            if rec is None:
+                rec = recognize(pts, method=opts.method, viewpoint=viewpoint,
+                                require_tool_side=False, seed=opts.seed)
             patch = rec.patches[0]
             kind = face_kind(patch, pts.points)
         else:  # exact samples of a CAD face
@@ -166,6 +181,12 @@ def prepare_face(row, raw, mask, opts, viewpoint, warn, asked=False, exact=None)
                 "its fit is not trusted for a tool path")
         return None
     a, b = patch.rule(np.linspace(0.0, 1.0, 101))
+    rail = max(float(np.linalg.norm(np.diff(r, axis=0), axis=1).sum()) for r in (a, b))
+    if not asked and rail < 2.0 * opts.tool_radius:
+        row.set(row.kind, "left", f"its rails are {rail:.1f} mm long, shorter than the tool's "
+                f"diameter ({2.0 * opts.tool_radius:g} mm): a pass along it would be all "
+                f"over-travel into the faces beside it (plan it with --faces {row.face})")
+        return None
     dz = np.abs(b[:, 2] - a[:, 2]) / np.linalg.norm(b - a, axis=1)
     tilt = math.degrees(math.acos(min(1.0, float(dz.min()))))
     if not asked and tilt > MAX_RULE_TILT_DEG:
@@ -187,12 +208,35 @@ LIFT_MARGIN_MM = 0.02
 EDGE_ROUNDING_MM = 1e-6
 
 
-def lift_clear(tp, tree, points, faces, face, safe_z):
+def surface_samples(patch, spacing, most=(2001, 401)):
+    """Points of a rebuilt surface on a (u, v) grid about ``spacing`` mm apart (at most
+    ``most`` = (rules, points a rule)), (m, 3)."""
+    uu = np.linspace(0.0, 1.0, 201)
+    a, b = patch.rule(uu)
+    rail = max(float(np.linalg.norm(np.diff(r, axis=0), axis=1).sum()) for r in (a, b))
+    rule = float(np.linalg.norm(b - a, axis=1).max())
+    nu = int(np.clip(math.ceil(rail / spacing) + 1, 2, most[0]))
+    nv = int(np.clip(math.ceil(rule / spacing) + 1, 2, most[1]))
+    u, v = np.meshgrid(np.linspace(0.0, 1.0, nu), np.linspace(0.0, 1.0, nv), indexing="ij")
+    return patch.point(u, v).reshape(-1, 3)
+
+
+def face_noise(patch):
+    """The scan's noise the obstacle measures allow on a face's rest, mm: three fit RMS of its
+    rebuilt surface (0 on a CAD face's exact points)."""
+    return 3.0 * float(patch.statistics.get("fit", {}).get("rms") or 0.0)
+
+
+def lift_clear(tp, tree, points, faces, face, safe_z, allowed):
     """The path with each pass raised along the tool axis where the flute's lower half would
     enter another face of the part (a floor under a tilted wall: the end face of the cutter
-    dips R·sin(tilt) below its tip): per cut station the lift that puts every such point
-    ``LIFT_MARGIN_MM`` below the end face, the largest of the station and its two neighbours
-    on either side, carried to the approach, retract and the axial rapids of its pass.
+    dips R·sin(tilt) below its tip): per cut station on the face the lift that puts every
+    point inside the flute by more than its ``allowed`` depth (mm, per point of ``points``:
+    the overcut tolerance of a neighbouring face and the scan's noise, as the obstacle check
+    allows them) ``LIFT_MARGIN_MM`` below the end face, the largest of the station and its
+    two neighbours on either side, carried to the approach, retract and the axial rapids of
+    its pass. The over-travel stations past the face's ends are not lifted: where they enter
+    another face, :func:`trim_clear` drops them.
     Returns (ToolPath, {lifted face: max lift mm}, per-station lift mm) — the path unchanged
     when nothing is in the way. The strip of the face below a lifted end face is left
     (:func:`left_strip`)."""
@@ -205,17 +249,21 @@ def lift_clear(tp, tree, points, faces, face, safe_z):
     reach = math.hypot(R + LIFT_MARGIN_MM, LIFT_SHARE * L)
     by_face = {}
     for i in cut:
+        if not 0.0 <= tp.u[i] <= 1.0:  # over-travel
+            continue
         tip, a = tp.tips[i], tp.axes[i]
         near = tree.query_ball_point(tip + 0.5 * LIFT_SHARE * L * a, reach)
-        near = [j for j in near if faces[j] != face]
-        if not near:
+        near = np.array([j for j in near if faces[j] != face], dtype=np.int64)
+        if not len(near):
             continue
         d = points[near] - tip
         h = d @ a
         rho = np.linalg.norm(d - h[:, None] * a, axis=1)
         # within the radius only: a point beside the flute (on a shared edge the tool runs
-        # along, to rounding) is not under its end face, and lifting would not clear it
-        inside = (rho < R - EDGE_ROUNDING_MM) & (h > -LIFT_MARGIN_MM) & (h < LIFT_SHARE * L)
+        # along, to rounding, or the noise of a tangent neighbour) is not under its end
+        # face, and lifting would not clear it
+        depth = np.maximum(allowed[near], EDGE_ROUNDING_MM)
+        inside = (rho < R - depth) & (h > -LIFT_MARGIN_MM) & (h < LIFT_SHARE * L)
         if np.any(inside):
             k = int(np.argmax(np.where(inside, h, -np.inf)))
             lift[i] = float(h[k]) + LIFT_MARGIN_MM
@@ -239,30 +287,42 @@ def lift_clear(tp, tree, points, faces, face, safe_z):
                     meta), by_face, lift
 
 
-#: A pass is trimmed at its ends only, within this share of its stations at either end.
+#: A pass is trimmed at its ends only: its over-travel, and within this share of its stations
+#: on the face at either end.
 TRIM_SHARE = 0.25
 
 
-def trim_clear(tp, tree, points, faces, face, safe_z, clearance, tol):
+def trim_clear(tp, tree, points, faces, face, safe_z, clearance, allowed, above=None):
     """The path with each pass shortened at its ends where the flute, beside the face, would
-    enter another face by more than ``tol`` (the lead-in of a wall running on into the corner
-    beyond its end): the stations from the pass's end to the last such one within
-    ``TRIM_SHARE`` of the pass are dropped, and the pass relinked down and up its new end
-    stations' axes as before. Returns (ToolPath, the index in ``tp`` of each station kept,
-    −1 for the new links); ``meta["trimmed_stations"]`` counts the stations dropped."""
+    enter another face by more than its ``allowed`` depth (mm, per point of ``points``), or
+    where its over-travel past the face's end would touch another face at all (a wall's
+    over-travel running on into the corner beyond its end): the stations from the pass's
+    end to the last such one within ``TRIM_SHARE`` of the pass are dropped, and the pass
+    relinked down and up its new end stations' axes as before. A point counts from
+    ``above`` mm up the flute (per point; default its allowed depth: a point at the tip is
+    under the end face, which :func:`lift_clear` clears). Returns (ToolPath, the index in
+    ``tp`` of each station kept, −1 for the new links); ``meta["trimmed_stations"]``
+    counts the stations dropped."""
     R, L = float(tp.cutter.radius), float(tp.cutter.flute_length)
     kinds = list(tp.kinds)
     reach = math.hypot(R, 0.5 * L)
 
     def enters(i):
         tip, a = tp.tips[i], tp.axes[i]
-        near = [j for j in tree.query_ball_point(tip + 0.5 * L * a, reach) if faces[j] != face]
-        if not near:
+        near = np.array([j for j in tree.query_ball_point(tip + 0.5 * L * a, reach)
+                         if faces[j] != face], dtype=np.int64)
+        if not len(near):
             return False
         d = points[near] - tip
         h = d @ a
         rho = np.linalg.norm(d - h[:, None] * a, axis=1)
-        return bool(np.any((h > tol) & (h < L - tol) & (rho < R - tol)))
+        # an over-travel station past the face's end is there for a clean entry only: it
+        # goes where it would touch another face at all (a wall's over-travel runs on along
+        # the tangent, into the corner the wall meets)
+        on_face = 0.0 <= tp.u[i] <= 1.0
+        depth = np.maximum(allowed[near] if on_face else 0.0, EDGE_ROUNDING_MM)
+        low = depth if above is None else above[near]
+        return bool(np.any((h > low) & (h < L - depth) & (rho < R - depth)))
 
     tips, axes, out_kinds, feeds, us, origin = [], [], [], [], [], []
     dropped = 0
@@ -285,11 +345,14 @@ def trim_clear(tp, tree, points, faces, face, safe_z, clearance, tol):
         stations = np.arange(i, r)
         bad = np.array([enters(k) for k in stations])
         m = len(stations)
-        edge = max(1, int(TRIM_SHARE * m))
-        head = np.flatnonzero(bad[:edge])
-        tail = np.flatnonzero(bad[m - edge:])
+        # the share of the stations on the face, and all the over-travel past either end
+        on = np.flatnonzero((tp.u[stations] >= 0.0) & (tp.u[stations] <= 1.0))
+        first, last = (int(on[0]), int(on[-1])) if len(on) else (0, m - 1)
+        edge = max(1, int(TRIM_SHARE * len(on)))
+        head = np.flatnonzero(bad[:first + edge])
+        tail = np.flatnonzero(bad[last + 1 - edge:])
         k0 = int(head[-1]) + 1 if len(head) else 0
-        k1 = m - edge + int(tail[0]) if len(tail) else m
+        k1 = last + 1 - edge + int(tail[0]) if len(tail) else m
         keep = stations[k0:k1]
         if len(keep) < 3 or (k0 == 0 and k1 == m) or r >= n or kinds[r] != "retract":
             keep = stations
@@ -552,6 +615,22 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
         sin_tilt = max(sin_tilt, float(np.sqrt(np.maximum(1.0 - d[:, 2] ** 2, 0.0)).max()))
     safe_z = float(hi[2]) + opts.clearance + R * min(1.0, 1.1 * sin_tilt) + 0.1
 
+    neighbours = {f: set() for f in rows}
+    tangent = {f: set() for f in rows}
+    for a, b, _len, edge in seg.adjacency:
+        neighbours[a].add(b)
+        neighbours[b].add(a)
+        if edge == "smooth":
+            tangent[a].add(b)
+            tangent[b].add(a)
+    # the rebuilt surfaces of the faces planned, where their own points are (a rebuilt
+    # patch may run past its face: a CAD face's untrimmed rectangle)
+    rebuilt = {}
+    for f, p in patches.items():
+        grid = surface_samples(p, obstacle_cell(R))
+        own = cKDTree(thin_pts[thin_faces == f])
+        rebuilt[f] = grid[own.query(grid, distance_upper_bound=2.0 * obstacle_cell(R))[0]
+                          < np.inf]
     t = time.perf_counter()
     tree = cKDTree(thin_pts)
     paths, reports, lifts = [], {}, {}
@@ -593,9 +672,33 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
             notes.append(f"face {f}: the optimized strategy failed ({exc}); planned with dpo "
                          "(double-point offset) instead")
         rows[f].strategy = rep["strategy"]
-        tp, lifted, lift = lift_clear(tp, tree, thin_pts, thin_faces, f, common["safe_z"])
-        tp, origin_of = trim_clear(tp, tree, thin_pts, thin_faces, f, common["safe_z"],
-                                   opts.clearance, tol)
+        # what the obstacle check allows each point of the rest (obstacle_clearance)
+        allowed = np.where(np.isin(thin_faces, list(neighbours[f])), tol, 0.0) + face_noise(
+            patches[f])
+        tp, lifted, lift = lift_clear(tp, tree, thin_pts, thin_faces, f, common["safe_z"],
+                                      allowed)
+        # the ends are also trimmed where they would overcut the rebuilt surface of a
+        # planned face it meets at a tangent edge (what that face's deviation is measured
+        # on) beyond the tolerance: two faces rebuilt apart from their own noisy points
+        # disagree by about the noise along a tangent edge, and the cut of one would
+        # overcut the other there
+        near_rebuilt = [g for g in sorted(tangent[f]) if g in rebuilt]
+        if near_rebuilt:
+            t_pts = np.vstack([thin_pts] + [rebuilt[g] for g in near_rebuilt])
+            t_faces = np.concatenate([thin_faces] + [np.full(len(rebuilt[g]), g)
+                                                     for g in near_rebuilt])
+            extra = len(t_pts) - len(thin_pts)
+            t_allowed = np.concatenate([allowed, np.full(extra, tol)])
+            # a rebuilt wall's points count down to the tip: the rim of the end face
+            # overcuts the foot of the neighbour it runs along
+            t_above = np.concatenate([np.maximum(allowed, EDGE_ROUNDING_MM),
+                                      np.full(extra, -tol)])
+            t_tree = cKDTree(t_pts)
+        else:
+            t_pts, t_faces, t_allowed, t_above, t_tree = (thin_pts, thin_faces, allowed, None,
+                                                          tree)
+        tp, origin_of = trim_clear(tp, t_tree, t_pts, t_faces, f, common["safe_z"],
+                                   opts.clearance, t_allowed, t_above)
         lifts[f] = np.where(origin_of >= 0, lift[np.maximum(origin_of, 0)], 0.0)
         dropped = int(tp.meta.get("trimmed_stations", 0))
         if dropped:
@@ -621,10 +724,6 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
     # post, measure each operation against the rest of the part, take out what collides
     t = time.perf_counter()
     name = program_name(source)
-    neighbours = {f: set() for f in rows}
-    for a, b, _len, _edge in seg.adjacency:
-        neighbours[a].add(b)
-        neighbours[b].add(a)
     clear = {}
     while True:
         with stage("post", progress):
@@ -644,8 +743,7 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
                 rest = thin_faces != f
                 obs = Obstacles(thin_pts[rest], thin_faces[rest], frozenset(neighbours[f]), f,
                                 seg.faces)
-                noise = 3.0 * float(patches[f].statistics.get("fit", {}).get("rms") or 0.0)
-                clear[f] = obstacle_clearance(moved[f], stack, obs, tol, noise)
+                clear[f] = obstacle_clearance(moved[f], stack, obs, tol, face_noise(patches[f]))
                 if clear[f]["collision"]:
                     hit.append(f)
         if not hit:
