@@ -69,6 +69,9 @@ class Cloud:
     def __len__(self):
         return len(self.points)
 
+    def __reduce__(self):  # unpickled (from a worker process) through __init__: frozen again
+        return (Cloud, (self.points, self.normals, self.source))
+
     def subset(self, index, source=None):
         """The cloud restricted to ``index`` (boolean mask or integer indices)."""
         normals = None if self.normals is None else self.normals[index]
@@ -223,6 +226,9 @@ class Rail:
                     f"{len(cp) + self.degree + 1} knots, got {len(knots)}"
                 )
             object.__setattr__(self, "knots", knots)
+
+    def __reduce__(self):  # unpickled (from a worker process) through __init__: frozen again
+        return (Rail, (self.kind, self.control_points, self.degree, self.knots))
 
     def __call__(self, u, der=0):
         """Point (der=0) or derivative d^der a/du^der at parameters u.

@@ -190,6 +190,63 @@ def test_face_sample_keeps_each_face_and_its_area(segmented):
     assert sub.adjacency == seg.adjacency
 
 
+def test_faces_classified_in_parallel_are_those_classified_one_after_another(
+        segmented, monkeypatch):
+    """describe_faces over two processes gives the very records and patches of the serial
+    run (the pocket's planes, cylinders, cones and fillets, 600 points a face), in the
+    same order; it did run in the pool (the serial path is not called)."""
+    from flankcam.plan import faces
+    from flankcam.recognize.output import patch_to_dict
+    from flankcam.segment import face_sample
+
+    part, seg = segmented["pocket"]
+    sub_cloud, sub = face_sample(Cloud(part.points, part.normals), seg, max_points=600)
+    records, patches = faces.describe_faces(sub_cloud, sub, workers=1)
+    kinds = {r["kind"] for r in records}
+    assert {"plane", "cone", "cylinder"} <= kinds and len(kinds) >= 4, kinds
+
+    def serial(*args):
+        raise AssertionError("the serial path ran")
+
+    monkeypatch.setattr(faces, "classify_serial", serial)
+    records2, patches2 = faces.describe_faces(sub_cloud, sub, workers=2)
+    assert records2 == records
+    assert [None if p is None else patch_to_dict(p) for p in patches2] == [
+        None if p is None else patch_to_dict(p) for p in patches]
+    assert all(p2.rails[0].control_points.flags.writeable is False
+               for p2 in patches2 if p2 is not None)
+
+
+def test_a_worker_refusal_is_a_reason_and_a_bug_propagates(segmented, monkeypatch):
+    """In the pool as in the serial run: a face the recognizers refuse is "not recognised"
+    with the refusal as its reason; any other exception in a worker reaches the caller."""
+    from flankcam.errors import RecognitionError
+    from flankcam.plan import faces
+    from flankcam.segment import face_sample
+
+    part, seg = segmented["pocket"]
+    sub_cloud, sub = face_sample(Cloud(part.points, part.normals), seg, max_points=200)
+
+    def refuse(fit, seed=0):
+        raise RecognitionError(f"{fit.source}: not a four-sided sheet")
+
+    monkeypatch.setattr(faces, "recognize_analytic", refuse)
+    for workers in (1, 2):
+        records, _ = faces.describe_faces(sub_cloud, sub, workers=workers)
+        assert [r["reason"] for r in records] == [
+            f"face {r['id']}: not a four-sided sheet" if r["points"] >= faces.MIN_POINTS
+            else f"{r['points']} points, fewer than the {faces.MIN_POINTS} a fit needs"
+            for r in records]
+
+    def bug(fit, seed=0):
+        raise ZeroDivisionError("a bug")
+
+    monkeypatch.setattr(faces, "recognize_analytic", bug)
+    for workers in (1, 2):
+        with pytest.raises(ZeroDivisionError, match="a bug"):
+            faces.describe_faces(sub_cloud, sub, workers=workers)
+
+
 def test_outliers_are_left_unassigned(segmented):
     part, seg = segmented["pocket"]
     outliers = part.labels < 0
