@@ -10,6 +10,7 @@ parameters (u, v) of the points are fixed. :class:`RailBasis` gives the basis ma
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache
 from math import comb
 
 import numpy as np
@@ -32,6 +33,12 @@ def bernstein_rows(degree, u):
     a face, and pow on every entry cost 3–10× more. Equal to it to rounding (a few ulp), so
     the rails of a patch (:class:`~flankcam.model.Rail`, which the toolpath evaluates) keep
     the one evaluation bit for bit."""
+    return bernstein_rows_down(degree, u, 1)[0]
+
+
+def bernstein_rows_down(degree, u, count):
+    """[:func:`bernstein_rows` of ``degree``, ``degree`` − 1, …], ``count`` of them (down to
+    degree 0), from one set of powers: the bases a Bézier's derivatives are made of."""
     u = np.asarray(u, dtype=np.float64).reshape(-1)
     n = degree + 1
     pu, pw = np.empty((n, len(u))), np.empty((n, len(u)))
@@ -40,25 +47,42 @@ def bernstein_rows(degree, u):
     for k in range(1, n):
         np.multiply(pu[k - 1], u, out=pu[k])
         np.multiply(pw[k - 1], w, out=pw[k])
-    pu *= pw[::-1]
-    pu *= np.array([comb(degree, k) for k in range(n)], dtype=np.float64)[:, None]
-    return pu.T.copy()
+    out = []
+    for d in range(degree, max(degree - count, -1), -1):
+        rows = pu[:d + 1] * pw[d::-1]
+        rows *= np.array([comb(d, k) for k in range(d + 1)], dtype=np.float64)[:, None]
+        out.append(rows.T.copy())
+    return out
 
 
-def bezier_basis(degree, u, der=0):
-    """Bernstein basis of ``degree`` or its ``der``-th derivative at ``u``; (m, degree + 1).
-
-    d/du Σ B_{i,n} c_i = n Σ B_{i,n−1} (c_{i+1} − c_i), applied ``der`` times.
-    """
-    u = np.asarray(u, dtype=np.float64).ravel()
-    if der > degree:
-        return np.zeros((len(u), degree + 1))
+@cache
+def derivative_transform(degree, der):
+    """(degree − der + 1, degree + 1) matrix T with B⁽ᵈᵉʳ⁾_degree(u) = B_(degree − der)(u) · T:
+    d/du Σ B_{i,n} c_i = n Σ B_{i,n−1} (c_{i+1} − c_i), applied ``der`` times (read-only)."""
     transform = np.eye(degree + 1)
     n = degree
     for _ in range(der):
         transform = _difference_matrix(n) @ transform
         n -= 1
-    return bernstein_rows(n, u) @ transform
+    transform.setflags(write=False)
+    return transform
+
+
+def bezier_basis(degree, u, der=0):
+    """Bernstein basis of ``degree`` or its ``der``-th derivative at ``u``; (m, degree + 1)."""
+    u = np.asarray(u, dtype=np.float64).ravel()
+    if der > degree:
+        return np.zeros((len(u), degree + 1))
+    return bernstein_rows(degree - der, u) @ derivative_transform(degree, der)
+
+
+def bezier_derivatives(degree, u, up_to=2):
+    """[:func:`bezier_basis` (u, der) for der = 0 … ``up_to``], the same arrays, from one set
+    of powers."""
+    u = np.asarray(u, dtype=np.float64).ravel()
+    rows = bernstein_rows_down(degree, u, up_to + 1)
+    return [rows[k] @ derivative_transform(degree, k) if k <= degree
+            else np.zeros((len(u), degree + 1)) for k in range(up_to + 1)]
 
 
 def _basis_spline(knots, degree):
@@ -150,7 +174,7 @@ class RailBasis:
         """[basis(u), basis(u, 1), …, basis(u, up_to)]."""
         u = np.asarray(u, dtype=np.float64).ravel()
         if self.kind == "bezier":
-            return [bezier_basis(self.degree, u, k) for k in range(up_to + 1)]
+            return bezier_derivatives(self.degree, u, up_to)
         return bspline_derivatives(np.asarray(self.knots), self.degree, u, up_to)
 
     def rail(self, control_points):
