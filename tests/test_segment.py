@@ -190,11 +190,32 @@ def test_face_sample_keeps_each_face_and_its_area(segmented):
     assert sub.adjacency == seg.adjacency
 
 
+def assert_same(a, b, where="records"):
+    """``a`` and ``b`` (JSON-like) alike: keys, lengths, strings, booleans, integers and None
+    equal, floats to 1e-9 relative."""
+    assert type(a) is type(b), (where, a, b)
+    if isinstance(a, dict):
+        assert list(a) == list(b), where
+        for k in a:
+            assert_same(a[k], b[k], f"{where}.{k}")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            assert_same(x, y, f"{where}[{i}]")
+    elif isinstance(a, float):
+        assert a == pytest.approx(b, rel=1e-9, abs=1e-15, nan_ok=True), (where, a, b)
+    else:
+        assert a == b, (where, a, b)
+
+
 def test_faces_classified_in_parallel_are_those_classified_one_after_another(
         segmented, monkeypatch):
-    """describe_faces over two processes gives the very records and patches of the serial
-    run (the pocket's planes, cylinders, cones and fillets, 600 points a face), in the
-    same order; it did run in the pool (the serial path is not called)."""
+    """describe_faces over two processes gives the records and patches of the serial run (the
+    pocket's planes, cylinders, cones and fillets, 600 points a face), in the same order: the
+    same kinds, verdicts, reasons, counts and keys, every figure to 1e-9 relative (the last
+    bits of a badly conditioned rejected fit, a cone tried on a cylinder, follow the heap's
+    alignment: two fresh processes running the same serial code differ there at 1e-10);
+    it did run in the pool (the serial path is not called)."""
     from flankcam.plan import faces
     from flankcam.recognize.output import patch_to_dict
     from flankcam.segment import face_sample
@@ -210,9 +231,9 @@ def test_faces_classified_in_parallel_are_those_classified_one_after_another(
 
     monkeypatch.setattr(faces, "classify_serial", serial)
     records2, patches2 = faces.describe_faces(sub_cloud, sub, workers=2)
-    assert records2 == records
-    assert [None if p is None else patch_to_dict(p) for p in patches2] == [
-        None if p is None else patch_to_dict(p) for p in patches]
+    assert_same(records2, records)
+    assert_same([None if p is None else patch_to_dict(p) for p in patches2],
+                [None if p is None else patch_to_dict(p) for p in patches])
     assert all(p2.rails[0].control_points.flags.writeable is False
                for p2 in patches2 if p2 is not None)
 

@@ -40,9 +40,14 @@ FACE_KINDS = ("plane", "cylinder", "cone", "general developable", "ruled non-dev
 
 
 def plane_rms(points):
-    """RMS distance of points to their least-squares plane, mm."""
+    """RMS distance of points to their least-squares plane, mm: the plane's normal is the
+    least eigenvector of the points' scatter matrix (3 × 3), the distances measured along it
+    (the least singular value / √n, to 1e-14 relative, without the SVD of an n × 3 matrix:
+    a whole face of a fine scan has 10⁵ points)."""
     q = points - points.mean(axis=0)
-    return float(np.linalg.svd(q, compute_uv=False)[-1] / np.sqrt(len(points)))
+    _, axes = np.linalg.eigh(q.T @ q)
+    d = q @ axes[:, 0]
+    return float(np.sqrt(np.mean(d * d)))
 
 
 def face_kind(patch, points, plane_rms_mm=None):
