@@ -7,8 +7,9 @@
 2. The impeller sector and the pocket at about 1M points (a finer spacing), each in a
    subprocess of its own: the time of ``segment_cloud``, of classifying every face
    (``flankcam.plan.faces.describe_faces`` on at most 5000 points a face,
-   ``flankcam.segment.face_sample``), the peak memory of the process (``ru_maxrss``: loading
-   the points included), the IoU of the faces above 1 %.
+   ``flankcam.segment.face_sample``, over one process per core: its CPU time counts theirs),
+   the peak memory of the process (``ru_maxrss``: loading the points included, not the
+   workers'), the IoU of the faces above 1 %.
 3. ``--compare PYTHON``: the same steps in Open3D and CGAL, run by PYTHON (an environment of
    the benchmark's own: they are not flankcam's dependencies, and CGAL's bindings are GPL)::
 
@@ -94,6 +95,12 @@ def make_whole_part(name, points, folder):
     return part, path
 
 
+def children_cpu():
+    """CPU time of the ended child processes (describe_faces's workers), s."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
 def run_case(path, out, classify):
     """One whole part in this (fresh) process: segment, classify, peak memory."""
     from flankcam.plan.faces import describe_faces
@@ -116,11 +123,11 @@ def run_case(path, out, classify):
     pca_normals(pts, cKDTree(pts, balanced_tree=False, compact_nodes=False))
     result["normals_s"] = time.perf_counter() - t
     if classify:
-        t, cpu = time.perf_counter(), time.process_time()
+        t, cpu = time.perf_counter(), time.process_time() + children_cpu()
         sub_cloud, sub_seg = face_sample(cloud, seg)
         records, _ = describe_faces(sub_cloud, sub_seg)
         result["classify_s"] = time.perf_counter() - t
-        result["classify_cpu_s"] = time.process_time() - cpu
+        result["classify_cpu_s"] = time.process_time() + children_cpu() - cpu
         kinds = {}
         for r in records:
             kinds[r["kind"]] = kinds.get(r["kind"], 0) + 1
