@@ -87,8 +87,8 @@ def face_members(labels, faces):
 def fit_face(fit, seed, full):
     """(patch, reason) for one face's points ``fit``: the direct plane / cylinder / cone fit
     (``full`` False; patch None when none of them passes) or the full recognizer (``full``
-    True). A face either refuses (RecognitionError, InputError) has the refusal as its reason;
-    any other exception is a bug and propagates."""
+    True). A refusal of either (RecognitionError, InputError) is the face's reason; any other
+    exception is a bug and propagates."""
     try:
         if full:
             return recognize(fit, require_tool_side=False, seed=seed).patches[0], None
