@@ -286,3 +286,23 @@ def test_segment_of_the_impeller_recognises_every_face_quietly(tmp_path, capsys)
     faces = json.loads((tmp_path / "f.json").read_text())["faces"]
     flanks = [f for f in faces if f["kind"] == "ruled non-developable" and f["area_mm2"] > 700]
     assert len(flanks) == 6
+
+
+def _assert_on_target(part, seg):
+    """The issue's target on ``part``: IoU ≥ 0.95 on every face above 1 % of the area, and
+    each ruled one (above 2 %) in one segment (≥ 95 % of its points, no other over 3 %)."""
+    total = sum(f.area_mm2 for f in part.faces)
+    for f in part.faces:
+        if f.area_mm2 > 0.01 * total:
+            assert best_match(part, seg, f.id)[1] >= 0.95, f.name
+        if f.ruled and f.area_mm2 >= 0.02 * total:
+            _, _, share, other = best_match(part, seg, f.id)
+            assert share >= 0.95 and other <= 0.03, (f.name, share, other)
+
+
+def test_two_fillets_joined_along_a_torus_corner_are_split():
+    """The pocket at seed 6: two r 3 fillets grew into one region along the floor edge of
+    the torus corner between them, where its second curvature vanishes (IoU 0.46 and 0.52);
+    the region's core falls into two pieces there, one per fillet."""
+    part = parts.pocket(seed=6)
+    _assert_on_target(part, segment_cloud(Cloud(part.points, part.normals)))

@@ -15,7 +15,12 @@ every point (``scipy.spatial.cKDTree``):
    neighbour whose normal is within 20° of the point it comes from and whose curvatures are
    within ``0.03 + 0.25·|k|`` (1/mm) of the region's mean curvatures: a plane does not grow into
    a fillet, nor a cone corner into the plane beside it. A face whose curvature drifts (a
-   twisted blade flank, a bump) may come out in several regions.
+   twisted blade flank, a bump) may come out in several regions. Two faces of one curvature
+   that a third one's edge joins (two r 3 fillets along the floor edge of the torus corner
+   between them, where its second curvature vanishes) may come out in one: a region whose
+   core (its points with no compatible neighbour on another region of ``min_face_points``
+   or more) falls into two or more pieces that large is split, each point to the piece
+   nearest it over the region.
 3. **Merging.** Two large regions that touch are one face when each one's curvature,
    extrapolated to their shared boundary (a line in the distance to the other region, fitted
    between one and four neighbourhood radii from it, outside the band where the curvature
@@ -26,7 +31,9 @@ every point (``scipy.spatial.cKDTree``):
    a curvature to extrapolate, are one face when one quadric height field fits the points of
    both within three curvature radii of their boundary within ``JOINT_FIT_RATIO`` of each
    side's own fit (not a band along a tangent edge: it fits both faces it lies between, and
-   would chain them). Two regions whose extrapolated curvatures disagree are still one face
+   would chain them). Two pieces of one grown region (step 2) are one face only by the
+   cubic test below (two faces of one curvature joined through a neck are not one surface
+   across it). Two regions whose extrapolated curvatures disagree are still one face
    when, in patches along their smooth boundary, one cubic height field fits both sides
    within ``CUBIC_FIT_RATIO`` of each side's own (a curvature that changes too fast to
    extrapolate across a narrow region: a bump's flank near the base); a tangent edge of
@@ -342,6 +349,108 @@ def _grow_kernel(curv, normals, order, idx, near, cos_grow, a_tol, r_tol, signed
     return label
 
 
+@njit(cache=True)
+def _neck_kernel(label, idx, ok, min_points):
+    # module docstring, step 2: a region's core (its points none of whose compatible
+    # neighbours is on another region of `min_points` or more), the core's connected pieces,
+    # and in a region of two or more pieces of at least `min_points` points each point to
+    # the piece nearest it over the region's compatible pairs (rings from the pieces, all at
+    # once; a point no ring reaches to none, -1)
+    n, k = idx.shape
+    regions = label.max() + 1
+    big = np.zeros(max(regions, 1), np.int64)
+    for p in range(n):
+        if label[p] >= 0:
+            big[label[p]] += 1
+    core = np.zeros(n, np.bool_)
+    for p in range(n):
+        if label[p] < 0:
+            continue
+        core[p] = True
+        for jj in range(k):
+            v = label[idx[p, jj]]
+            if ok[p, jj] and v >= 0 and v != label[p] and big[v] >= min_points:
+                core[p] = False
+                break
+    piece = np.full(n, -1, np.int64)
+    stack = np.empty(n, np.int64)
+    sizes = np.zeros(n, np.int64)
+    count = 0
+    for s in range(n):
+        if not core[s] or piece[s] >= 0:
+            continue
+        piece[s] = count
+        stack[0] = s
+        top = 1
+        size = 0
+        while top > 0:
+            top -= 1
+            p = stack[top]
+            size += 1
+            for jj in range(k):
+                q = idx[p, jj]
+                if ok[p, jj] and core[q] and piece[q] < 0:
+                    piece[q] = count
+                    stack[top] = q
+                    top += 1
+        sizes[count] = size
+        count += 1
+    anchors = np.zeros(max(regions, 1), np.int64)
+    first = np.full(count, -1, np.int64)
+    for p in range(n):
+        c = piece[p]
+        if c >= 0 and first[c] < 0:
+            first[c] = p
+    for c in range(count):
+        if sizes[c] >= min_points:
+            anchors[label[first[c]]] += 1
+    out = label.copy()
+    split = np.zeros(n, np.bool_)
+    for p in range(n):
+        split[p] = label[p] >= 0 and anchors[label[p]] >= 2
+    if not split.any():
+        return out
+    owner = np.full(n, -1, np.int64)
+    front = np.empty(n, np.int64)
+    nf = 0
+    for p in range(n):
+        if split[p] and piece[p] >= 0 and sizes[piece[p]] >= min_points:
+            owner[p] = piece[p]
+            front[nf] = p
+            nf += 1
+    nxt = np.empty(n, np.int64)
+    while nf > 0:
+        nn = 0
+        for i in range(nf):
+            p = front[i]
+            for jj in range(k):
+                q = idx[p, jj]
+                if ok[p, jj] and split[q] and label[q] == label[p] and owner[q] < 0:
+                    owner[q] = owner[p]
+                    nxt[nn] = q
+                    nn += 1
+        front[:nn] = nxt[:nn]
+        nf = nn
+    for p in range(n):
+        if split[p]:
+            out[p] = regions + owner[p] if owner[p] >= 0 else -1
+    return out
+
+
+def _split_necks(label, idx, angle_ok, min_points):
+    """(labels, the grown region each label comes from): module docstring, step 2, a region
+    whose core (the points with no compatible neighbour on another region) falls into two
+    or more pieces of ``min_points`` or more split, each point to the nearest piece."""
+    if not np.any(label >= 0):
+        return label, np.zeros(0, np.int64)
+    out = _neck_kernel(label, idx, angle_ok, min_points)
+    # regions numbered 0.. again, each with the region it was grown in
+    ids, first, inv = np.unique(out[out >= 0], return_index=True, return_inverse=True)
+    res = np.full(len(out), -1, np.int64)
+    res[out >= 0] = inv.ravel()
+    return res, label[out >= 0][first]
+
+
 def _grow(curv, normals, rms, idx, near, signed, rank=None):
     """Region labels; ``signed``: the normals are oriented (the scan's) and a neighbour must
     agree in sign; else ``curv`` and ``normals`` are oriented per region in place. Seeds in
@@ -557,7 +666,7 @@ def _one_cubic(points, normals, tree, label, a, b, mids, radius, sigma, cap=1500
 
 
 def _merge(points, normals, label, curv, idx, near, angle_ok, min_points, radius, spacing,
-           strips_only=False, tree=None, sigma=0.0):
+           strips_only=False, tree=None, sigma=0.0, grown_in=None):
     """Large touching regions joined when their curvatures agree at the boundary (module
     docstring, step 3). A region whose normals face the other way along the boundary (an
     estimated normal field, a vertical face) is turned with its whole group before the
@@ -603,6 +712,13 @@ def _merge(points, normals, label, curv, idx, near, angle_ok, min_points, radius
             agree = same and _one_surface(points, normals, members[a], members[b], radius)
         elif strips_only:
             continue
+        elif grown_in is not None and grown_in[a] == grown_in[b] and tree is not None:
+            # two pieces of one grown region, split at a neck: one face only when one cubic
+            # fits both across the neck (two faces that a neck through a third one joined
+            # are not one surface there)
+            ends = np.flatnonzero(e)[sel]
+            mids = 0.5 * (points[src[ends]] + points[dst[ends]])
+            agree = same and _one_cubic(points, normals, tree, label, a, b, mids, radius, sigma)
         else:
             va = _boundary_value(points, curv, members[a], members[b], radius)
             vb = _boundary_value(points, curv, members[b], members[a], radius)
@@ -978,8 +1094,9 @@ def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
         curv[flip] = -curv[flip][:, ::-1]
     cos_grow = math.cos(math.radians(GROW_ANGLE_DEG))
     angle_ok = _angle_mask(normals, idx, near, cos_grow, signed)
+    label, grown_in = _split_necks(label, idx, angle_ok, min_points)
     label = _merge(points, normals, label, curv, idx, near, angle_ok, min_points, radius,
-                   spacing, tree=tree, sigma=sigma)
+                   spacing, tree=tree, sigma=sigma, grown_in=grown_in)
     label = _absorb(label, idx, angle_ok)
     label = _merge(points, normals, label, curv, idx, near, angle_ok, 1, radius, spacing,
                    strips_only=True)
