@@ -306,3 +306,11 @@ def test_two_fillets_joined_along_a_torus_corner_are_split():
     the region's core falls into two pieces there, one per fillet."""
     part = parts.pocket(seed=6)
     _assert_on_target(part, segment_cloud(Cloud(part.points, part.normals)))
+
+
+def test_a_band_region_along_the_bumps_edge_joins_the_bump():
+    """The free-form part at seed 10: a region grown in the band along the bump's edge with
+    the base (no point of it a curvature radius clear of the two) stood as a face of its own,
+    and the ring inside it with it (bump IoU 0.67); its points are absorbed instead."""
+    part = parts.freeform_part(seed=10)
+    _assert_on_target(part, segment_cloud(Cloud(part.points, part.normals)))

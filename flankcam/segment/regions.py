@@ -41,7 +41,12 @@ every point (``scipy.spatial.cKDTree``):
    half-width L, which is made the noise σ for Δk = ``CUBIC_JUMP``; a patch counts only
    where each side reaches a curvature radius beyond the other (a piece of the band along a
    tangent edge fits both faces beside it).
-4. **Absorption.** Points in regions too small to be a face (under ``min_face_points``) take,
+   A region merged with none, not a strip, touching two others only and with no point a
+   curvature radius clear of them (a grown piece of the band along their smooth boundary, too
+   narrow for a curvature to extrapolate: a bump's edge with the base) is not a face either;
+   its points go to the absorption.
+4. **Absorption.** Points in regions too small to be a face (under ``min_face_points``) or
+   along a boundary (step 3) take,
    ring by ring from the faces, the label most of their normal-compatible neighbours carry;
    points that reach no face stay −1 (noise). The strips are joined again after it (the
    pieces too small to be regions have joined one of their neighbours by then).
@@ -745,6 +750,17 @@ def _merge(points, normals, label, curv, idx, near, angle_ok, min_points, radius
     roots = np.array([root(i) for i in range(len(sizes))])
     out = np.where(label >= 0, roots[np.maximum(label, 0)], -1)
     out[(label >= 0) & ~big[np.maximum(label, 0)]] = -1
+    if not strips_only:
+        # a region none of whose points lies a curvature radius clear of the others, merged
+        # with none, not a strip, between two regions only: the band along their boundary,
+        # its points to the absorption
+        big_label = np.where(label >= 0, np.where(big[np.maximum(label, 0)], label, -1), -1)
+        clear = ~_band_kernel(big_label, idx, angle_ok, rings)
+        inner = np.bincount(label[label >= 0], clear[label >= 0], minlength=len(sizes))
+        alone = np.bincount(roots, minlength=len(sizes))[roots] == 1
+        touching = np.bincount(pairs.ravel(), minlength=len(sizes))
+        band_only = big & alone & (inner < 10) & (strip < STRIP_SHARE) & (touching <= 2)
+        out[(label >= 0) & band_only[np.maximum(label, 0)]] = -1
     return out
 
 
