@@ -314,3 +314,12 @@ def test_a_band_region_along_the_bumps_edge_joins_the_bump():
     and the ring inside it with it (bump IoU 0.67); its points are absorbed instead."""
     part = parts.freeform_part(seed=10)
     _assert_on_target(part, segment_cloud(Cloud(part.points, part.normals)))
+
+
+def test_a_bumps_flank_whose_curvature_drifts_through_a_boundary_is_one_face():
+    """The free-form part at seed 1: the bump's flank grew in two regions whose curvatures,
+    extrapolated to their boundary, missed each other by more than the merge's tolerance
+    (bump IoU 0.64); the curvature drifts through it, and is allowed what it drifts over
+    the band between the two fits."""
+    part = parts.freeform_part(seed=1)
+    _assert_on_target(part, segment_cloud(Cloud(part.points, part.normals)))

@@ -25,7 +25,11 @@ every point (``scipy.spatial.cKDTree``):
    extrapolated to their shared boundary (a line in the distance to the other region, fitted
    between one and four neighbourhood radii from it, outside the band where the curvature
    estimate mixes both faces), agrees with the other's within ``0.02 + 0.15·|k|``: a curvature
-   that drifts continues across the boundary, a tangent edge jumps.
+   that drifts continues across the boundary, a tangent edge jumps. Where it drifts through
+   the boundary (falling away from it on one side as it rises on the other: a bump's flank),
+   the tolerance grows by what the slower side's fitted slope drifts over ``MERGE_DRIFT``
+   curvature radii, the band between the two fits; a face of constant curvature beside a
+   tangent edge has no slope to give.
    Two strips between sharp edges (a region of which ``STRIP_SHARE`` of the points lie
    next to a sharp edge: a blade's trailing edge or tip, five points across), too narrow for
    a curvature to extrapolate, are one face when one quadric height field fits the points of
@@ -92,6 +96,9 @@ FIT_ANGLE_DEG = 35.0
 #: Curvature tolerances (1/mm): absolute, and relative to the curvature, of growth and merge.
 GROW_TOL = (0.03, 0.25)
 MERGE_TOL = (0.02, 0.15)
+#: A curvature that drifts through a boundary is allowed, on top of ``MERGE_TOL``, what the
+#: slower side's slope drifts over this many curvature radii (the band between the fits).
+MERGE_DRIFT = 2.0
 
 
 def point_spacing(points, tree=None):
@@ -469,8 +476,9 @@ def _grow(curv, normals, rms, idx, near, signed, rank=None):
 
 
 def _boundary_value(points, curv, inside, other, radius):
-    """The curvature of region ``inside`` extrapolated to its boundary with ``other``
-    (indices), or None when too few points lie one to four radii from it."""
+    """(The curvature of region ``inside`` extrapolated to its boundary with ``other``
+    (indices), its slope per mm away from it), or None when too few points lie one to four
+    radii from it."""
     d, _ = cKDTree(points[other]).query(points[inside], distance_upper_bound=4 * radius,
                                          workers=-1)
     m = np.isfinite(d) & (d > radius)
@@ -478,7 +486,7 @@ def _boundary_value(points, curv, inside, other, radius):
         return None
     design = np.stack([np.ones(m.sum()), d[m]], axis=1)
     coef, *_ = np.linalg.lstsq(design, curv[inside[m]], rcond=None)
-    return coef[0]
+    return coef[0], coef[1]
 
 
 @njit(cache=True)
@@ -730,9 +738,17 @@ def _merge(points, normals, label, curv, idx, near, angle_ok, min_points, radius
             if va is None or vb is None:
                 agree = False
             else:
+                (va, sa), (vb, sb) = va, vb
                 if not same:
-                    vb = -vb[::-1]
-                agree = np.all(np.abs(va - vb) <= a_tol + r_tol * np.abs(0.5 * (va + vb)))
+                    vb, sb = -vb[::-1], -sb[::-1]
+                # a curvature that drifts through the boundary (falling away from it on one
+                # side as it rises on the other): what the slower side's drifts over the band
+                # between the two fits
+                through = np.sign(sa) == -np.sign(sb)
+                drift = np.where(through, MERGE_DRIFT * radius
+                                 * np.minimum(np.abs(sa), np.abs(sb)), 0.0)
+                agree = np.all(np.abs(va - vb)
+                               <= a_tol + r_tol * np.abs(0.5 * (va + vb)) + drift)
             if not agree and same and tree is not None:
                 # a curvature that changes too fast to extrapolate across a narrow region
                 # (a bump's flank near the base): one cubic across the boundary
