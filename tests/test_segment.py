@@ -364,3 +364,40 @@ def test_segment_of_the_impeller_recognises_every_face_quietly(tmp_path, capsys)
     faces = json.loads((tmp_path / "f.json").read_text())["faces"]
     flanks = [f for f in faces if f["kind"] == "ruled non-developable" and f["area_mm2"] > 700]
     assert len(flanks) == 6
+
+
+def _assert_on_target(part, seg):
+    """The issue's target on ``part``: IoU ≥ 0.95 on every face above 1 % of the area, and
+    each ruled one (above 2 %) in one segment (≥ 95 % of its points, no other over 3 %)."""
+    total = sum(f.area_mm2 for f in part.faces)
+    for f in part.faces:
+        if f.area_mm2 > 0.01 * total:
+            assert best_match(part, seg, f.id)[1] >= 0.95, f.name
+        if f.ruled and f.area_mm2 >= 0.02 * total:
+            _, _, share, other = best_match(part, seg, f.id)
+            assert share >= 0.95 and other <= 0.03, (f.name, share, other)
+
+
+def test_two_fillets_joined_along_a_torus_corner_are_split():
+    """The pocket at seed 6: two r 3 fillets grew into one region along the floor edge of
+    the torus corner between them, where its second curvature vanishes (IoU 0.46 and 0.52);
+    the region's core falls into two pieces there, one per fillet."""
+    part = parts.pocket(seed=6)
+    _assert_on_target(part, segment_cloud(Cloud(part.points, part.normals)))
+
+
+def test_a_band_region_along_the_bumps_edge_joins_the_bump():
+    """The free-form part at seed 10: a region grown in the band along the bump's edge with
+    the base (no point of it a curvature radius clear of the two) stood as a face of its own,
+    and the ring inside it with it (bump IoU 0.67); its points are absorbed instead."""
+    part = parts.freeform_part(seed=10)
+    _assert_on_target(part, segment_cloud(Cloud(part.points, part.normals)))
+
+
+def test_a_bumps_flank_whose_curvature_drifts_through_a_boundary_is_one_face():
+    """The free-form part at seed 1: the bump's flank grew in two regions whose curvatures,
+    extrapolated to their boundary, missed each other by more than the merge's tolerance
+    (bump IoU 0.64); the curvature drifts through it, and is allowed what it drifts over
+    the band between the two fits."""
+    part = parts.freeform_part(seed=1)
+    _assert_on_target(part, segment_cloud(Cloud(part.points, part.normals)))
