@@ -62,7 +62,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 from scipy.sparse.csgraph import minimum_spanning_tree
 from scipy.spatial import cKDTree
 
@@ -231,19 +231,20 @@ def _solve_normal_equations(ata, atb, coef):
         coef[i] = acc / ata[i, i]
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _quadric_kernel(all_points, all_normals, centres, normals, e1, e2, idx, dist, cos_fit,
                     signed):
     # compiled, one point at a time: 5.4 s -> 0.4 s on 129k points x 64 neighbours (the
-    # numpy version built (chunk, 64, 6) design arrays and batched 6 x 6 solves)
+    # numpy version built (chunk, 64, 6) design arrays and batched 6 x 6 solves); the points
+    # over the threads (numba hoists the scratch arrays: one set a thread)
     n, kmax = idx.shape
     k1, k2, rms = np.zeros(n), np.zeros(n), np.full(n, np.inf)
-    ata = np.empty((6, 6))
-    atb = np.empty(6)
-    row = np.empty(6)
-    coef = np.empty(6)
-    xs, ys, hs = np.empty(kmax), np.empty(kmax), np.empty(kmax)
-    for p in range(n):
+    for p in prange(n):
+        ata = np.empty((6, 6))
+        atb = np.empty(6)
+        row = np.empty(6)
+        coef = np.empty(6)
+        xs, ys, hs = np.empty(kmax), np.empty(kmax), np.empty(kmax)
         ata[:] = 0.0
         atb[:] = 0.0
         m = 0
@@ -367,12 +368,12 @@ def _boundary_value(points, curv, inside, other, radius):
     return coef[0]
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _neighbour_masks(points, normals, idx, dist, max_dist):
     # one pass instead of (n, k, 3) offset arrays (300 MB and ~2 s at 1M points, measured)
     n, k = idx.shape
     near = np.zeros((n, k), np.bool_)
-    for p in range(n):
+    for p in prange(n):
         for jj in range(k):
             d = dist[p, jj]
             if d > max_dist:
@@ -385,11 +386,11 @@ def _neighbour_masks(points, normals, idx, dist, max_dist):
     return near
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _angle_mask(normals, idx, near, cos_min, signed):
     n, k = idx.shape
     ok = np.zeros((n, k), np.bool_)
-    for p in range(n):
+    for p in prange(n):
         for jj in range(k):
             if not near[p, jj]:
                 continue
@@ -400,24 +401,30 @@ def _angle_mask(normals, idx, near, cos_min, signed):
     return ok
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _boundary_edges(label, idx, mask):
-    # the neighbour pairs (p, q) of two different faces: a few % of the 12 n pairs
+    # the neighbour pairs (p, q) of two different faces: a few % of the 12 n pairs, in the
+    # order of p, then of the neighbours (each point's count over the threads, their running
+    # sum, then each point writes its own pairs)
     n, k = idx.shape
-    count = 0
-    for p in range(n):
+    start = np.zeros(n + 1, np.int64)
+    for p in prange(n):
         if label[p] < 0:
             continue
+        count = 0
         for jj in range(k):
             q = idx[p, jj]
             if mask[p, jj] and label[q] >= 0 and label[q] != label[p]:
                 count += 1
-    src = np.empty(count, np.int64)
-    dst = np.empty(count, np.int64)
-    i = 0
+        start[p + 1] = count
     for p in range(n):
+        start[p + 1] += start[p]
+    src = np.empty(start[n], np.int64)
+    dst = np.empty(start[n], np.int64)
+    for p in prange(n):
         if label[p] < 0:
             continue
+        i = start[p]
         for jj in range(k):
             q = idx[p, jj]
             if mask[p, jj] and label[q] >= 0 and label[q] != label[p]:
@@ -427,13 +434,13 @@ def _boundary_edges(label, idx, mask):
     return src, dst
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _dilate(mask, idx, ok, rings):
     # `mask` grown by `rings` rings over the neighbour pairs that are `ok`
     n, k = idx.shape
     for _ in range(rings):
         grown = mask.copy()
-        for p in range(n):
+        for p in prange(n):
             if mask[p]:
                 continue
             for jj in range(k):
@@ -677,13 +684,13 @@ def _absorb(label, idx, angle_ok):
     return _absorb_kernel(label, idx, angle_ok)
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _band_kernel(label, idx, angle_ok, rings):
     # the points with a compatible neighbour on another face (a smooth boundary; a sharp one
     # is decided by the normals), then `rings` rings more over compatible neighbours
     n, k = idx.shape
     band = np.zeros(n, np.bool_)
-    for p in range(n):
+    for p in prange(n):
         if label[p] < 0:
             continue
         for jj in range(k):
@@ -693,7 +700,7 @@ def _band_kernel(label, idx, angle_ok, rings):
                 break
     for _ in range(rings):
         grown = band.copy()
-        for p in range(n):
+        for p in prange(n):
             if band[p] or label[p] < 0:
                 continue
             for jj in range(k):
@@ -772,21 +779,22 @@ def _surface_at(points, normals, e1, e2, i, p, fit_points, fit_normals, fit_labe
     return m, math.sqrt(rss / (2 * m))
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _reassign_kernel(points, normals, e1, e2, label, band, fit_points, fit_normals,
                      fit_label, nidx, ndist, reach, fitted, cos_fit, sigma, sigma_angle,
                      min_angle, min_fit, margin, explained, slope_weight):
     # each band point to the face whose surface, fitted beyond the band around it, passes
     # nearest to it and with the normal nearest its own (module docstring, step 5)
+    # (the band points over the threads; numba hoists the scratch arrays: one set a thread)
     out = label.copy()
     kmax = nidx.shape[1]
-    cands = np.empty(kmax, np.int64)
-    ata = np.empty((6, 6))
-    atb = np.empty(6)
-    row = np.empty(6)
-    coef = np.empty(6)
-    xs, ys, gxs, gys = np.empty(kmax), np.empty(kmax), np.empty(kmax), np.empty(kmax)
-    for i in range(len(band)):
+    for i in prange(len(band)):
+        cands = np.empty(kmax, np.int64)
+        ata = np.empty((6, 6))
+        atb = np.empty(6)
+        row = np.empty(6)
+        coef = np.empty(6)
+        xs, ys, gxs, gys = np.empty(kmax), np.empty(kmax), np.empty(kmax), np.empty(kmax)
         p = band[i]
         nc = 0
         for jj in range(kmax):
