@@ -347,7 +347,12 @@ def _grow(curv, normals, rms, idx, near, signed, rank=None):
     """Region labels; ``signed``: the normals are oriented (the scan's) and a neighbour must
     agree in sign; else ``curv`` and ``normals`` are oriented per region in place. Seeds in
     order of ``rms``, ties (points sharing a thinned point's fit) by ``rank``."""
-    order = np.argsort(rms, kind="stable") if rank is None else np.lexsort((rank, rms))
+    if rank is None:
+        order = np.argsort(rms, kind="stable")
+    else:  # np.lexsort((rank, rms)) in half the time: a stable sort of rms in rank order
+        by_rank = np.empty(len(rank), np.int64)
+        by_rank[rank] = np.arange(len(rank))
+        order = by_rank[np.argsort(rms[by_rank], kind="stable")]
     order = order[np.isfinite(rms[order])]
     return _grow_kernel(curv, normals, order.astype(np.int64),
                         np.ascontiguousarray(idx, dtype=np.int64), np.ascontiguousarray(near),
@@ -355,11 +360,19 @@ def _grow(curv, normals, rms, idx, near, signed, rank=None):
                         signed)
 
 
-def _boundary_value(points, curv, inside, other, radius):
+def _distance_tree(points):
+    """A tree for nearest-distance queries: the distances, unlike the order of tied
+    neighbours, do not depend on how it is built, and unbalanced it builds in half the time
+    (250k points of the 1M-point pocket: 0.16 s -> 0.08 s)."""
+    return cKDTree(points, balanced_tree=False, compact_nodes=False)
+
+
+def _boundary_value(points, curv, inside, other, radius, other_tree=None):
     """The curvature of region ``inside`` extrapolated to its boundary with ``other``
-    (indices), or None when too few points lie one to four radii from it."""
-    d, _ = cKDTree(points[other]).query(points[inside], distance_upper_bound=4 * radius,
-                                         workers=-1)
+    (indices), or None when too few points lie one to four radii from it. ``other_tree``:
+    a tree of ``points[other]`` (:func:`_distance_tree`)."""
+    other_tree = _distance_tree(points[other]) if other_tree is None else other_tree
+    d, _ = other_tree.query(points[inside], distance_upper_bound=4 * radius, workers=-1)
     m = np.isfinite(d) & (d > radius)
     if m.sum() < 10:
         return None
@@ -479,14 +492,16 @@ STRIP_SHARE = 0.5
 JOINT_FIT_RATIO = 1.2
 
 
-def _one_surface(points, normals, inside, other, radius, cap=1500, seed=0):
+def _one_surface(points, normals, inside, other, radius, cap=1500, seed=0, trees=None):
     """Whether the points of two regions within 3 curvature radii of each other lie on one
-    quadric (module docstring, step 3): its RMS within ``JOINT_FIT_RATIO`` of each side's."""
+    quadric (module docstring, step 3): its RMS within ``JOINT_FIT_RATIO`` of each side's.
+    ``trees``: trees of ``points[inside]`` and ``points[other]`` (:func:`_distance_tree`)."""
     rng = np.random.default_rng(seed)
     sides = []
-    for mine, theirs in ((inside, other), (other, inside)):
-        d, _ = cKDTree(points[theirs]).query(points[mine], distance_upper_bound=3 * radius,
-                                             workers=-1)
+    trees = trees or (None, None)
+    for mine, theirs, tree in ((inside, other, trees[1]), (other, inside, trees[0])):
+        tree = _distance_tree(points[theirs]) if tree is None else tree
+        d, _ = tree.query(points[mine], distance_upper_bound=3 * radius, workers=-1)
         near = mine[np.isfinite(d)]
         if len(near) < 12:
             return False
@@ -550,8 +565,8 @@ def _one_cubic(points, normals, tree, label, a, b, mids, radius, sigma, cap=1500
             continue
         # each side reaching a curvature radius beyond the other: not a piece of the band
         # along a tangent edge, which fits both faces beside it and would chain them
-        d_ab, _ = cKDTree(points[sides[1]]).query(points[sides[0]], workers=-1)
-        d_ba, _ = cKDTree(points[sides[0]]).query(points[sides[1]], workers=-1)
+        d_ab, _ = _distance_tree(points[sides[1]]).query(points[sides[0]], workers=-1)
+        d_ba, _ = _distance_tree(points[sides[0]]).query(points[sides[1]], workers=-1)
         if min(np.sum(d_ab > radius), np.sum(d_ba > radius)) < 20:
             continue
         sides = [m if len(m) <= cap else rng.choice(m, cap, replace=False) for m in sides]
@@ -589,6 +604,13 @@ def _merge(points, normals, label, curv, idx, near, angle_ok, min_points, radius
         return i
 
     members = _members(label)
+    trees = {}
+
+    def tree_of(r):  # each region's tree built once, for every pair it is in
+        if r not in trees:
+            trees[r] = _distance_tree(points[members[r]])
+        return trees[r]
+
     # the share of each region's points within a curvature radius of a sharp edge (a ring of
     # 12 neighbours is about two spacings wide)
     rings = max(0, int(round(radius / (2.0 * spacing))) - 1)
@@ -607,12 +629,13 @@ def _merge(points, normals, label, curv, idx, near, angle_ok, min_points, radius
             # across), too narrow for a curvature to extrapolate: one face when one quadric
             # fits both sides of the boundary as well as each side's own. Not a band along a
             # tangent edge (no sharp edge beside it), which fits both faces it lies between
-            agree = same and _one_surface(points, normals, members[a], members[b], radius)
+            agree = same and _one_surface(points, normals, members[a], members[b], radius,
+                                          trees=(tree_of(a), tree_of(b)))
         elif strips_only:
             continue
         else:
-            va = _boundary_value(points, curv, members[a], members[b], radius)
-            vb = _boundary_value(points, curv, members[b], members[a], radius)
+            va = _boundary_value(points, curv, members[a], members[b], radius, tree_of(b))
+            vb = _boundary_value(points, curv, members[b], members[a], radius, tree_of(a))
             if va is None or vb is None:
                 agree = False
             else:
