@@ -565,8 +565,13 @@ def _one_cubic(points, normals, tree, label, a, b, mids, radius, sigma, cap=1500
             continue
         # each side reaching a curvature radius beyond the other: not a piece of the band
         # along a tangent edge, which fits both faces beside it and would chain them
-        d_ab, _ = _distance_tree(points[sides[1]]).query(points[sides[0]], workers=-1)
-        d_ba, _ = _distance_tree(points[sides[0]]).query(points[sides[1]], workers=-1)
+        # (farther than the radius is all the test reads: the search bounded just beyond it,
+        # the distances within it as they were, the others inf)
+        bound = radius * (1.0 + 1e-9)
+        d_ab, _ = _distance_tree(points[sides[1]]).query(points[sides[0]], workers=-1,
+                                                         distance_upper_bound=bound)
+        d_ba, _ = _distance_tree(points[sides[0]]).query(points[sides[1]], workers=-1,
+                                                         distance_upper_bound=bound)
         if min(np.sum(d_ab > radius), np.sum(d_ba > radius)) < 20:
             continue
         sides = [m if len(m) <= cap else rng.choice(m, cap, replace=False) for m in sides]
@@ -912,7 +917,8 @@ def _reassign_band(points, normals, label, curv, idx, angle_ok, spacing, radius,
     faces = label >= 0
     count = label.max() + 1 if faces.any() else 1
     sizes = np.bincount(label[faces], minlength=count)
-    bend = np.bincount(label[faces], np.abs(curv[faces]).max(axis=1), minlength=count)
+    bend = np.bincount(label[faces], np.maximum(np.abs(curv[faces, 0]), np.abs(curv[faces, 1])),
+                       minlength=count)
     bend = bend / np.maximum(sizes, 1) * FIT_RADII * radius
     fitted = bend <= MAX_BEND
     at = np.flatnonzero(band)
@@ -974,7 +980,7 @@ def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
     dist, idx = tree.query(points, k=NEIGHBOURS + 1, workers=-1)
     # the point areas (π d₈² / 8) come from the same query as the neighbour graph
     area = np.pi * dist[:, 8] ** 2 / 8
-    dist, idx = np.ascontiguousarray(dist[:, 1:]), np.ascontiguousarray(idx[:, 1:])
+    dist, idx = dist[:, 1:], np.ascontiguousarray(idx[:, 1:])  # (dist read twice: no copy)
     spacing = float(spacing) if spacing else float(np.sqrt(np.median(area)))
     normals = scan_normals if scan_normals is not None else pca_normals(points, tree)
     signed = scan_normals is not None
@@ -990,7 +996,13 @@ def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
         sub = cKDTree(points[keep], balanced_tree=False, compact_nodes=False)
         k1, k2, rms = principal_curvatures(points[keep], normals[keep], sub, radius,
                                            signed=signed)
-        _, near = sub.query(points, workers=-1)
+        # a thinned point is its own nearest (alone in its cube, so no other at distance 0):
+        # only the others are looked up
+        near = np.empty(n, np.int64)
+        near[keep] = np.arange(len(keep))
+        rest = np.ones(n, np.bool_)
+        rest[keep] = False
+        near[rest] = sub.query(points[rest], workers=-1)[1]
         k1, k2, rms = k1[near], k2[near], rms[near]
     else:
         k1, k2, rms = principal_curvatures(points, normals, tree, radius, signed=signed)
@@ -1028,7 +1040,9 @@ def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
         flip = _orientation_flips(points, normals, label, viewpoint)
         normals[flip] = -normals[flip]
     # faces numbered by size, largest first
-    ids, counts = np.unique(label[label >= 0], return_counts=True)
+    counts = np.bincount(label[label >= 0])  # np.unique's ids and counts, without a sort
+    ids = np.flatnonzero(counts)
+    counts = counts[ids]
     by_size = ids[np.argsort(-counts, kind="stable")]
     renumber = np.full(label.max() + 2 if len(ids) else 1, -1)
     renumber[by_size] = np.arange(len(by_size))
@@ -1069,6 +1083,17 @@ def point_areas(points, tree, k=8):
     return np.pi * d[:, k] ** 2 / k
 
 
+def _lexicographic_keys(keys):
+    """One int64 per row of the (n, 3) int64 ``keys`` that orders as the rows do
+    (lexicographically: np.unique(keys, axis=0)'s order), or None when they do not fit."""
+    lo = keys.min(axis=0)
+    dims = keys.max(axis=0) - lo + 1
+    if float(dims[0]) * float(dims[1]) * float(dims[2]) >= 2.0**62:
+        return None
+    shifted = keys - lo
+    return (shifted[:, 0] * dims[1] + shifted[:, 1]) * dims[2] + shifted[:, 2]
+
+
 def boundary_length(midpoints, spacing):
     """Length of the curve a band of points traces, mm: the points averaged per cube of four
     spacings (wider than the band, so the averages line up along it), then the total length
@@ -1076,7 +1101,11 @@ def boundary_length(midpoints, spacing):
     length on the free-form test part's straight, sine and elliptic edges."""
     cell = 4.0 * spacing
     keys = np.floor(midpoints / cell).astype(np.int64)
-    _, inv = np.unique(keys, axis=0, return_inverse=True)
+    flat = _lexicographic_keys(keys)
+    if flat is None:
+        _, inv = np.unique(keys, axis=0, return_inverse=True)
+    else:  # the same cubes in the same order, without sorting rows
+        _, inv = np.unique(flat, return_inverse=True)
     inv = inv.ravel()
     count = np.bincount(inv)
     centres = np.stack([np.bincount(inv, midpoints[:, j]) / count for j in range(3)], axis=1)
