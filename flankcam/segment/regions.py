@@ -60,9 +60,11 @@ every point (``scipy.spatial.cKDTree``):
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 
+import numba
 import numpy as np
-from numba import njit, prange
+from numba import njit
 from scipy.sparse.csgraph import minimum_spanning_tree
 from scipy.spatial import cKDTree
 
@@ -197,8 +199,26 @@ def principal_curvatures(points, normals, tree, radius, max_neighbours=64, at=No
     centres, normals = points[at], normals[at]
     dist, idx = tree.query(centres, k=max_neighbours, distance_upper_bound=radius, workers=-1)
     e1, e2 = _tangent_frames(normals)
-    return _quadric_kernel(all_points, all_normals, centres, normals, e1, e2, idx, dist,
-                           math.cos(math.radians(FIT_ANGLE_DEG)), signed)
+    cos_fit = math.cos(math.radians(FIT_ANGLE_DEG))
+    pieces = _on_threads(lambda a, b: _quadric_kernel(
+        all_points, all_normals, centres[a:b], normals[a:b], e1[a:b], e2[a:b], idx[a:b],
+        dist[a:b], cos_fit, signed), len(centres), min_rows=20_000)
+    return tuple(np.concatenate(column) for column in zip(*pieces, strict=True))
+
+
+def _on_threads(call, n, min_rows):
+    """[call(a, b) for the consecutive pieces a:b of range(n)], the pieces on threads (one
+    piece under ``min_rows``): ``call`` runs a compiled kernel that releases the GIL
+    (``nogil=True``) on rows a:b. Python threads rather than a parallel (``prange``) kernel:
+    numba's threading layer is never started (a process pool may fork after segmenting),
+    and the kernels compile as fast as serial ones (prange: the reassignment's 4.4 s ->
+    17 s, the quadric fits' 4.3 s -> 8.2 s, measured)."""
+    threads = max(1, int(numba.config.NUMBA_NUM_THREADS))
+    if threads == 1 or n < min_rows:
+        return [call(0, n)]
+    bounds = np.linspace(0, n, 4 * threads + 1).astype(np.int64)  # 4 a thread: load balance
+    with ThreadPoolExecutor(threads) as pool:
+        return list(pool.map(call, bounds[:-1], bounds[1:]))
 
 
 @njit(cache=True)
@@ -231,20 +251,19 @@ def _solve_normal_equations(ata, atb, coef):
         coef[i] = acc / ata[i, i]
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True)
 def _quadric_kernel(all_points, all_normals, centres, normals, e1, e2, idx, dist, cos_fit,
                     signed):
     # compiled, one point at a time: 5.4 s -> 0.4 s on 129k points x 64 neighbours (the
-    # numpy version built (chunk, 64, 6) design arrays and batched 6 x 6 solves); the points
-    # over the threads (numba hoists the scratch arrays: one set a thread)
+    # numpy version built (chunk, 64, 6) design arrays and batched 6 x 6 solves)
     n, kmax = idx.shape
     k1, k2, rms = np.zeros(n), np.zeros(n), np.full(n, np.inf)
-    for p in prange(n):
-        ata = np.empty((6, 6))
-        atb = np.empty(6)
-        row = np.empty(6)
-        coef = np.empty(6)
-        xs, ys, hs = np.empty(kmax), np.empty(kmax), np.empty(kmax)
+    ata = np.empty((6, 6))
+    atb = np.empty(6)
+    row = np.empty(6)
+    coef = np.empty(6)
+    xs, ys, hs = np.empty(kmax), np.empty(kmax), np.empty(kmax)
+    for p in range(n):
         ata[:] = 0.0
         atb[:] = 0.0
         m = 0
@@ -381,12 +400,12 @@ def _boundary_value(points, curv, inside, other, radius, other_tree=None):
     return coef[0]
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def _neighbour_masks(points, normals, idx, dist, max_dist):
     # one pass instead of (n, k, 3) offset arrays (300 MB and ~2 s at 1M points, measured)
     n, k = idx.shape
     near = np.zeros((n, k), np.bool_)
-    for p in prange(n):
+    for p in range(n):
         for jj in range(k):
             d = dist[p, jj]
             if d > max_dist:
@@ -399,11 +418,11 @@ def _neighbour_masks(points, normals, idx, dist, max_dist):
     return near
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def _angle_mask(normals, idx, near, cos_min, signed):
     n, k = idx.shape
     ok = np.zeros((n, k), np.bool_)
-    for p in prange(n):
+    for p in range(n):
         for jj in range(k):
             if not near[p, jj]:
                 continue
@@ -414,30 +433,24 @@ def _angle_mask(normals, idx, near, cos_min, signed):
     return ok
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def _boundary_edges(label, idx, mask):
-    # the neighbour pairs (p, q) of two different faces: a few % of the 12 n pairs, in the
-    # order of p, then of the neighbours (each point's count over the threads, their running
-    # sum, then each point writes its own pairs)
+    # the neighbour pairs (p, q) of two different faces: a few % of the 12 n pairs
     n, k = idx.shape
-    start = np.zeros(n + 1, np.int64)
-    for p in prange(n):
+    count = 0
+    for p in range(n):
         if label[p] < 0:
             continue
-        count = 0
         for jj in range(k):
             q = idx[p, jj]
             if mask[p, jj] and label[q] >= 0 and label[q] != label[p]:
                 count += 1
-        start[p + 1] = count
+    src = np.empty(count, np.int64)
+    dst = np.empty(count, np.int64)
+    i = 0
     for p in range(n):
-        start[p + 1] += start[p]
-    src = np.empty(start[n], np.int64)
-    dst = np.empty(start[n], np.int64)
-    for p in prange(n):
         if label[p] < 0:
             continue
-        i = start[p]
         for jj in range(k):
             q = idx[p, jj]
             if mask[p, jj] and label[q] >= 0 and label[q] != label[p]:
@@ -447,13 +460,13 @@ def _boundary_edges(label, idx, mask):
     return src, dst
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def _dilate(mask, idx, ok, rings):
     # `mask` grown by `rings` rings over the neighbour pairs that are `ok`
     n, k = idx.shape
     for _ in range(rings):
         grown = mask.copy()
-        for p in prange(n):
+        for p in range(n):
             if mask[p]:
                 continue
             for jj in range(k):
@@ -712,13 +725,13 @@ def _absorb(label, idx, angle_ok):
     return _absorb_kernel(label, idx, angle_ok)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def _band_kernel(label, idx, angle_ok, rings):
     # the points with a compatible neighbour on another face (a smooth boundary; a sharp one
     # is decided by the normals), then `rings` rings more over compatible neighbours
     n, k = idx.shape
     band = np.zeros(n, np.bool_)
-    for p in prange(n):
+    for p in range(n):
         if label[p] < 0:
             continue
         for jj in range(k):
@@ -728,7 +741,7 @@ def _band_kernel(label, idx, angle_ok, rings):
                 break
     for _ in range(rings):
         grown = band.copy()
-        for p in prange(n):
+        for p in range(n):
             if band[p] or label[p] < 0:
                 continue
             for jj in range(k):
@@ -807,22 +820,21 @@ def _surface_at(points, normals, e1, e2, i, p, fit_points, fit_normals, fit_labe
     return m, math.sqrt(rss / (2 * m))
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True)
 def _reassign_kernel(points, normals, e1, e2, label, band, fit_points, fit_normals,
                      fit_label, nidx, ndist, reach, fitted, cos_fit, sigma, sigma_angle,
                      min_angle, min_fit, margin, explained, slope_weight):
     # each band point to the face whose surface, fitted beyond the band around it, passes
     # nearest to it and with the normal nearest its own (module docstring, step 5)
-    # (the band points over the threads; numba hoists the scratch arrays: one set a thread)
     out = label.copy()
     kmax = nidx.shape[1]
-    for i in prange(len(band)):
-        cands = np.empty(kmax, np.int64)
-        ata = np.empty((6, 6))
-        atb = np.empty(6)
-        row = np.empty(6)
-        coef = np.empty(6)
-        xs, ys, gxs, gys = np.empty(kmax), np.empty(kmax), np.empty(kmax), np.empty(kmax)
+    cands = np.empty(kmax, np.int64)
+    ata = np.empty((6, 6))
+    atb = np.empty(6)
+    row = np.empty(6)
+    coef = np.empty(6)
+    xs, ys, gxs, gys = np.empty(kmax), np.empty(kmax), np.empty(kmax), np.empty(kmax)
+    for i in range(len(band)):
         p = band[i]
         nc = 0
         for jj in range(kmax):
@@ -935,12 +947,20 @@ def _reassign_band(points, normals, label, curv, idx, angle_ok, spacing, radius,
     sigma = max(sigma, 1e-4)
     sigma_angle = 2.0 * sigma / radius
     reach = np.full(count, FIT_RADII * radius)
-    return _reassign_kernel(points, normals, e1, e2, label, at, points[fit], normals[fit],
-                            label[fit], nidx, ndist, reach, fitted,
-                            math.cos(math.radians(FIT_ANGLE_DEG)), sigma, sigma_angle,
-                            (MIN_ANGLE if scan_normals else 1.0) * sigma_angle, 20,
-                            REASSIGN_MARGIN, EXPLAINED,
-                            SLOPE_WEIGHT * (sigma / sigma_angle) ** 2)
+    fit_points, fit_normals, fit_label = points[fit], normals[fit], label[fit]
+    pieces = _on_threads(lambda a, b: (at[a:b], _reassign_kernel(
+        points, normals, e1[a:b], e2[a:b], label, at[a:b], fit_points, fit_normals,
+        fit_label, nidx[a:b], ndist[a:b], reach, fitted,
+        math.cos(math.radians(FIT_ANGLE_DEG)), sigma, sigma_angle,
+        (MIN_ANGLE if scan_normals else 1.0) * sigma_angle, 20,
+        REASSIGN_MARGIN, EXPLAINED,
+        SLOPE_WEIGHT * (sigma / sigma_angle) ** 2)), len(at), min_rows=2_000)
+    if len(pieces) == 1:
+        return pieces[0][1]
+    out = label.copy()
+    for band, piece in pieces:  # each piece changes its own band points only
+        out[band] = piece[band]
+    return out
 
 
 def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
