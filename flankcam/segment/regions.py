@@ -823,10 +823,11 @@ def _surface_at(points, normals, e1, e2, i, p, fit_points, fit_normals, fit_labe
 @njit(cache=True, nogil=True)
 def _reassign_kernel(points, normals, e1, e2, label, band, fit_points, fit_normals,
                      fit_label, nidx, ndist, reach, fitted, cos_fit, sigma, sigma_angle,
-                     min_angle, min_fit, margin, explained, slope_weight):
+                     min_angle, min_fit, margin, explained, slope_weight, out):
     # each band point to the face whose surface, fitted beyond the band around it, passes
-    # nearest to it and with the normal nearest its own (module docstring, step 5)
-    out = label.copy()
+    # nearest to it and with the normal nearest its own (module docstring, step 5); `out`
+    # (a copy of `label`) takes the moves: the pieces on threads share it, each writing its
+    # own band points
     kmax = nidx.shape[1]
     cands = np.empty(kmax, np.int64)
     ata = np.empty((6, 6))
@@ -948,18 +949,14 @@ def _reassign_band(points, normals, label, curv, idx, angle_ok, spacing, radius,
     sigma_angle = 2.0 * sigma / radius
     reach = np.full(count, FIT_RADII * radius)
     fit_points, fit_normals, fit_label = points[fit], normals[fit], label[fit]
-    pieces = _on_threads(lambda a, b: (at[a:b], _reassign_kernel(
+    out = label.copy()
+    _on_threads(lambda a, b: _reassign_kernel(
         points, normals, e1[a:b], e2[a:b], label, at[a:b], fit_points, fit_normals,
         fit_label, nidx[a:b], ndist[a:b], reach, fitted,
         math.cos(math.radians(FIT_ANGLE_DEG)), sigma, sigma_angle,
         (MIN_ANGLE if scan_normals else 1.0) * sigma_angle, 20,
         REASSIGN_MARGIN, EXPLAINED,
-        SLOPE_WEIGHT * (sigma / sigma_angle) ** 2)), len(at), min_rows=2_000)
-    if len(pieces) == 1:
-        return pieces[0][1]
-    out = label.copy()
-    for band, piece in pieces:  # each piece changes its own band points only
-        out[band] = piece[band]
+        SLOPE_WEIGHT * (sigma / sigma_angle) ** 2, out), len(at), min_rows=2_000)
     return out
 
 
