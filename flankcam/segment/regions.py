@@ -76,7 +76,9 @@ every point (``scipy.spatial.cKDTree``):
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 
+import numba
 import numpy as np
 from numba import njit
 from scipy.sparse.csgraph import minimum_spanning_tree
@@ -216,8 +218,26 @@ def principal_curvatures(points, normals, tree, radius, max_neighbours=64, at=No
     centres, normals = points[at], normals[at]
     dist, idx = tree.query(centres, k=max_neighbours, distance_upper_bound=radius, workers=-1)
     e1, e2 = _tangent_frames(normals)
-    return _quadric_kernel(all_points, all_normals, centres, normals, e1, e2, idx, dist,
-                           math.cos(math.radians(FIT_ANGLE_DEG)), signed)
+    cos_fit = math.cos(math.radians(FIT_ANGLE_DEG))
+    pieces = _on_threads(lambda a, b: _quadric_kernel(
+        all_points, all_normals, centres[a:b], normals[a:b], e1[a:b], e2[a:b], idx[a:b],
+        dist[a:b], cos_fit, signed), len(centres), min_rows=20_000)
+    return tuple(np.concatenate(column) for column in zip(*pieces, strict=True))
+
+
+def _on_threads(call, n, min_rows):
+    """[call(a, b) for the consecutive pieces a:b of range(n)], the pieces on threads (one
+    piece under ``min_rows``): ``call`` runs a compiled kernel that releases the GIL
+    (``nogil=True``) on rows a:b. Python threads rather than a parallel (``prange``) kernel:
+    numba's threading layer is never started (a process pool may fork after segmenting),
+    and the kernels compile as fast as serial ones (prange: the reassignment's 4.4 s ->
+    17 s, the quadric fits' 4.3 s -> 8.2 s, measured)."""
+    threads = max(1, int(numba.config.NUMBA_NUM_THREADS))
+    if threads == 1 or n < min_rows:
+        return [call(0, n)]
+    bounds = np.linspace(0, n, 4 * threads + 1).astype(np.int64)  # 4 a thread: load balance
+    with ThreadPoolExecutor(threads) as pool:
+        return list(pool.map(call, bounds[:-1], bounds[1:]))
 
 
 @njit(cache=True)
@@ -250,7 +270,7 @@ def _solve_normal_equations(ata, atb, coef):
         coef[i] = acc / ata[i, i]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _quadric_kernel(all_points, all_normals, centres, normals, e1, e2, idx, dist, cos_fit,
                     signed):
     # compiled, one point at a time: 5.4 s -> 0.4 s on 129k points x 64 neighbours (the
@@ -467,7 +487,12 @@ def _grow(curv, normals, rms, idx, near, signed, rank=None):
     """Region labels; ``signed``: the normals are oriented (the scan's) and a neighbour must
     agree in sign; else ``curv`` and ``normals`` are oriented per region in place. Seeds in
     order of ``rms``, ties (points sharing a thinned point's fit) by ``rank``."""
-    order = np.argsort(rms, kind="stable") if rank is None else np.lexsort((rank, rms))
+    if rank is None:
+        order = np.argsort(rms, kind="stable")
+    else:  # np.lexsort((rank, rms)) in half the time: a stable sort of rms in rank order
+        by_rank = np.empty(len(rank), np.int64)
+        by_rank[rank] = np.arange(len(rank))
+        order = by_rank[np.argsort(rms[by_rank], kind="stable")]
     order = order[np.isfinite(rms[order])]
     return _grow_kernel(curv, normals, order.astype(np.int64),
                         np.ascontiguousarray(idx, dtype=np.int64), np.ascontiguousarray(near),
@@ -475,12 +500,19 @@ def _grow(curv, normals, rms, idx, near, signed, rank=None):
                         signed)
 
 
-def _boundary_value(points, curv, inside, other, radius):
+def _distance_tree(points):
+    """A tree for nearest-distance queries: the distances, unlike the order of tied
+    neighbours, do not depend on how it is built, and unbalanced it builds in half the time
+    (250k points of the 1M-point pocket: 0.16 s -> 0.08 s)."""
+    return cKDTree(points, balanced_tree=False, compact_nodes=False)
+
+
+def _boundary_value(points, curv, inside, other, radius, other_tree=None):
     """(The curvature of region ``inside`` extrapolated to its boundary with ``other``
     (indices), its slope per mm away from it), or None when too few points lie one to four
-    radii from it."""
-    d, _ = cKDTree(points[other]).query(points[inside], distance_upper_bound=4 * radius,
-                                         workers=-1)
+    radii from it. ``other_tree``: a tree of ``points[other]`` (:func:`_distance_tree`)."""
+    other_tree = _distance_tree(points[other]) if other_tree is None else other_tree
+    d, _ = other_tree.query(points[inside], distance_upper_bound=4 * radius, workers=-1)
     m = np.isfinite(d) & (d > radius)
     if m.sum() < 10:
         return None
@@ -594,14 +626,16 @@ STRIP_SHARE = 0.5
 JOINT_FIT_RATIO = 1.2
 
 
-def _one_surface(points, normals, inside, other, radius, cap=1500, seed=0):
+def _one_surface(points, normals, inside, other, radius, cap=1500, seed=0, trees=None):
     """Whether the points of two regions within 3 curvature radii of each other lie on one
-    quadric (module docstring, step 3): its RMS within ``JOINT_FIT_RATIO`` of each side's."""
+    quadric (module docstring, step 3): its RMS within ``JOINT_FIT_RATIO`` of each side's.
+    ``trees``: trees of ``points[inside]`` and ``points[other]`` (:func:`_distance_tree`)."""
     rng = np.random.default_rng(seed)
     sides = []
-    for mine, theirs in ((inside, other), (other, inside)):
-        d, _ = cKDTree(points[theirs]).query(points[mine], distance_upper_bound=3 * radius,
-                                             workers=-1)
+    trees = trees or (None, None)
+    for mine, theirs, tree in ((inside, other, trees[1]), (other, inside, trees[0])):
+        tree = _distance_tree(points[theirs]) if tree is None else tree
+        d, _ = tree.query(points[mine], distance_upper_bound=3 * radius, workers=-1)
         near = mine[np.isfinite(d)]
         if len(near) < 12:
             return False
@@ -665,8 +699,13 @@ def _one_cubic(points, normals, tree, label, a, b, mids, radius, sigma, cap=1500
             continue
         # each side reaching a curvature radius beyond the other: not a piece of the band
         # along a tangent edge, which fits both faces beside it and would chain them
-        d_ab, _ = cKDTree(points[sides[1]]).query(points[sides[0]], workers=-1)
-        d_ba, _ = cKDTree(points[sides[0]]).query(points[sides[1]], workers=-1)
+        # (farther than the radius is all the test reads: the search bounded just beyond it,
+        # the distances within it as they were, the others inf)
+        bound = radius * (1.0 + 1e-9)
+        d_ab, _ = _distance_tree(points[sides[1]]).query(points[sides[0]], workers=-1,
+                                                         distance_upper_bound=bound)
+        d_ba, _ = _distance_tree(points[sides[0]]).query(points[sides[1]], workers=-1,
+                                                         distance_upper_bound=bound)
         if min(np.sum(d_ab > radius), np.sum(d_ba > radius)) < 20:
             continue
         sides = [m if len(m) <= cap else rng.choice(m, cap, replace=False) for m in sides]
@@ -704,6 +743,13 @@ def _merge(points, normals, label, curv, idx, near, angle_ok, min_points, radius
         return i
 
     members = _members(label)
+    trees = {}
+
+    def tree_of(r):  # each region's tree built once, for every pair it is in
+        if r not in trees:
+            trees[r] = _distance_tree(points[members[r]])
+        return trees[r]
+
     # the share of each region's points within a curvature radius of a sharp edge (a ring of
     # 12 neighbours is about two spacings wide)
     rings = max(0, int(round(radius / (2.0 * spacing))) - 1)
@@ -722,7 +768,8 @@ def _merge(points, normals, label, curv, idx, near, angle_ok, min_points, radius
             # across), too narrow for a curvature to extrapolate: one face when one quadric
             # fits both sides of the boundary as well as each side's own. Not a band along a
             # tangent edge (no sharp edge beside it), which fits both faces it lies between
-            agree = same and _one_surface(points, normals, members[a], members[b], radius)
+            agree = same and _one_surface(points, normals, members[a], members[b], radius,
+                                          trees=(tree_of(a), tree_of(b)))
         elif strips_only:
             continue
         elif grown_in is not None and grown_in[a] == grown_in[b] and tree is not None:
@@ -733,8 +780,8 @@ def _merge(points, normals, label, curv, idx, near, angle_ok, min_points, radius
             mids = 0.5 * (points[src[ends]] + points[dst[ends]])
             agree = same and _one_cubic(points, normals, tree, label, a, b, mids, radius, sigma)
         else:
-            va = _boundary_value(points, curv, members[a], members[b], radius)
-            vb = _boundary_value(points, curv, members[b], members[a], radius)
+            va = _boundary_value(points, curv, members[a], members[b], radius, tree_of(b))
+            vb = _boundary_value(points, curv, members[b], members[a], radius, tree_of(a))
             if va is None or vb is None:
                 agree = False
             else:
@@ -920,13 +967,14 @@ def _surface_at(points, normals, e1, e2, i, p, fit_points, fit_normals, fit_labe
     return m, math.sqrt(rss / (2 * m))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _reassign_kernel(points, normals, e1, e2, label, band, fit_points, fit_normals,
                      fit_label, nidx, ndist, reach, fitted, cos_fit, sigma, sigma_angle,
-                     min_angle, min_fit, margin, explained, slope_weight):
+                     min_angle, min_fit, margin, explained, slope_weight, out):
     # each band point to the face whose surface, fitted beyond the band around it, passes
-    # nearest to it and with the normal nearest its own (module docstring, step 5)
-    out = label.copy()
+    # nearest to it and with the normal nearest its own (module docstring, step 5); `out`
+    # (a copy of `label`) takes the moves: the pieces on threads share it, each writing its
+    # own band points
     kmax = nidx.shape[1]
     cands = np.empty(kmax, np.int64)
     ata = np.empty((6, 6))
@@ -1029,7 +1077,8 @@ def _reassign_band(points, normals, label, curv, idx, angle_ok, spacing, radius,
     faces = label >= 0
     count = label.max() + 1 if faces.any() else 1
     sizes = np.bincount(label[faces], minlength=count)
-    bend = np.bincount(label[faces], np.abs(curv[faces]).max(axis=1), minlength=count)
+    bend = np.bincount(label[faces], np.maximum(np.abs(curv[faces, 0]), np.abs(curv[faces, 1])),
+                       minlength=count)
     bend = bend / np.maximum(sizes, 1) * FIT_RADII * radius
     fitted = bend <= MAX_BEND
     at = np.flatnonzero(band)
@@ -1046,12 +1095,16 @@ def _reassign_band(points, normals, label, curv, idx, angle_ok, spacing, radius,
     sigma = max(sigma, 1e-4)
     sigma_angle = 2.0 * sigma / radius
     reach = np.full(count, FIT_RADII * radius)
-    return _reassign_kernel(points, normals, e1, e2, label, at, points[fit], normals[fit],
-                            label[fit], nidx, ndist, reach, fitted,
-                            math.cos(math.radians(FIT_ANGLE_DEG)), sigma, sigma_angle,
-                            (MIN_ANGLE if scan_normals else 1.0) * sigma_angle, 20,
-                            REASSIGN_MARGIN, EXPLAINED,
-                            SLOPE_WEIGHT * (sigma / sigma_angle) ** 2)
+    fit_points, fit_normals, fit_label = points[fit], normals[fit], label[fit]
+    out = label.copy()
+    _on_threads(lambda a, b: _reassign_kernel(
+        points, normals, e1[a:b], e2[a:b], label, at[a:b], fit_points, fit_normals,
+        fit_label, nidx[a:b], ndist[a:b], reach, fitted,
+        math.cos(math.radians(FIT_ANGLE_DEG)), sigma, sigma_angle,
+        (MIN_ANGLE if scan_normals else 1.0) * sigma_angle, 20,
+        REASSIGN_MARGIN, EXPLAINED,
+        SLOPE_WEIGHT * (sigma / sigma_angle) ** 2, out), len(at), min_rows=2_000)
+    return out
 
 
 def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
@@ -1091,7 +1144,7 @@ def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
     dist, idx = tree.query(points, k=NEIGHBOURS + 1, workers=-1)
     # the point areas (π d₈² / 8) come from the same query as the neighbour graph
     area = np.pi * dist[:, 8] ** 2 / 8
-    dist, idx = np.ascontiguousarray(dist[:, 1:]), np.ascontiguousarray(idx[:, 1:])
+    dist, idx = dist[:, 1:], np.ascontiguousarray(idx[:, 1:])  # (dist read twice: no copy)
     spacing = float(spacing) if spacing else float(np.sqrt(np.median(area)))
     normals = scan_normals if scan_normals is not None else pca_normals(points, tree)
     signed = scan_normals is not None
@@ -1107,7 +1160,13 @@ def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
         sub = cKDTree(points[keep], balanced_tree=False, compact_nodes=False)
         k1, k2, rms = principal_curvatures(points[keep], normals[keep], sub, radius,
                                            signed=signed)
-        _, near = sub.query(points, workers=-1)
+        # a thinned point is its own nearest (alone in its cube, so no other at distance 0):
+        # only the others are looked up
+        near = np.empty(n, np.int64)
+        near[keep] = np.arange(len(keep))
+        rest = np.ones(n, np.bool_)
+        rest[keep] = False
+        near[rest] = sub.query(points[rest], workers=-1)[1]
         k1, k2, rms = k1[near], k2[near], rms[near]
     else:
         k1, k2, rms = principal_curvatures(points, normals, tree, radius, signed=signed)
@@ -1146,7 +1205,9 @@ def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
         flip = _orientation_flips(points, normals, label, viewpoint)
         normals[flip] = -normals[flip]
     # faces numbered by size, largest first
-    ids, counts = np.unique(label[label >= 0], return_counts=True)
+    counts = np.bincount(label[label >= 0])  # np.unique's ids and counts, without a sort
+    ids = np.flatnonzero(counts)
+    counts = counts[ids]
     by_size = ids[np.argsort(-counts, kind="stable")]
     renumber = np.full(label.max() + 2 if len(ids) else 1, -1)
     renumber[by_size] = np.arange(len(by_size))
@@ -1187,6 +1248,17 @@ def point_areas(points, tree, k=8):
     return np.pi * d[:, k] ** 2 / k
 
 
+def _lexicographic_keys(keys):
+    """One int64 per row of the (n, 3) int64 ``keys`` that orders as the rows do
+    (lexicographically: np.unique(keys, axis=0)'s order), or None when they do not fit."""
+    lo = keys.min(axis=0)
+    dims = keys.max(axis=0) - lo + 1
+    if float(dims[0]) * float(dims[1]) * float(dims[2]) >= 2.0**62:
+        return None
+    shifted = keys - lo
+    return (shifted[:, 0] * dims[1] + shifted[:, 1]) * dims[2] + shifted[:, 2]
+
+
 def boundary_length(midpoints, spacing):
     """Length of the curve a band of points traces, mm: the points averaged per cube of four
     spacings (wider than the band, so the averages line up along it), then the total length
@@ -1194,7 +1266,11 @@ def boundary_length(midpoints, spacing):
     length on the free-form test part's straight, sine and elliptic edges."""
     cell = 4.0 * spacing
     keys = np.floor(midpoints / cell).astype(np.int64)
-    _, inv = np.unique(keys, axis=0, return_inverse=True)
+    flat = _lexicographic_keys(keys)
+    if flat is None:
+        _, inv = np.unique(keys, axis=0, return_inverse=True)
+    else:  # the same cubes in the same order, without sorting rows
+        _, inv = np.unique(flat, return_inverse=True)
     inv = inv.ravel()
     count = np.bincount(inv)
     centres = np.stack([np.bincount(inv, midpoints[:, j]) / count for j in range(3)], axis=1)
