@@ -301,14 +301,16 @@ def trim_clear(tp, tree, points, faces, face, safe_z, clearance, allowed, above=
     relinked down and up its new end stations' axes as before. A point counts from
     ``above`` mm up the flute (per point; default its allowed depth: a point at the tip is
     under the end face, which :func:`lift_clear` clears). Returns (ToolPath, the index in
-    ``tp`` of each station kept, −1 for the new links); ``meta["trimmed_stations"]``
+    ``tp`` of each station kept (of the station kept next to it for a new end station), −1
+    for the new links); ``meta["trimmed_stations"]``
     counts the stations dropped."""
     R, L = float(tp.cutter.radius), float(tp.cutter.flute_length)
     kinds = list(tp.kinds)
     reach = math.hypot(R, 0.5 * L)
 
-    def enters(i):
-        tip, a = tp.tips[i], tp.axes[i]
+    def enters(i, tip=None, a=None):
+        if tip is None:
+            tip, a = tp.tips[i], tp.axes[i]
         near = np.array([j for j in tree.query_ball_point(tip + 0.5 * L * a, reach)
                          if faces[j] != face], dtype=np.int64)
         if not len(near):
@@ -319,8 +321,10 @@ def trim_clear(tp, tree, points, faces, face, safe_z, clearance, allowed, above=
         # an over-travel station past the face's end is there for a clean entry only: it
         # goes where it would touch another face at all (a wall's over-travel runs on along
         # the tangent, into the corner the wall meets)
-        on_face = 0.0 <= tp.u[i] <= 1.0
+        on_face = i is None or 0.0 <= tp.u[i] <= 1.0
         depth = np.maximum(allowed[near] if on_face else 0.0, EDGE_ROUNDING_MM)
+        if i is None:  # a new end station: a fifth of the allowance kept in hand
+            depth = np.maximum(0.8 * depth, EDGE_ROUNDING_MM)
         low = depth if above is None else above[near]
         return bool(np.any((h > low) & (h < L - depth) & (rho < R - depth)))
 
@@ -357,7 +361,21 @@ def trim_clear(tp, tree, points, faces, face, safe_z, clearance, allowed, above=
         if len(keep) < 3 or (k0 == 0 and k1 == m) or r >= n or kinds[r] != "retract":
             keep = stations
         dropped += m - len(keep)
-        pt, pa = tp.tips[keep], tp.axes[keep]
+        pt, pa, pu = tp.tips[keep], tp.axes[keep], tp.u[keep]
+        origin_keep = list(keep)
+        # a station dropped on the face: the pass ends as far toward it as the motion
+        # between the two (what the controller interpolates) stays clear
+        if len(keep) < m and keep[0] > stations[0] and 0.0 <= tp.u[keep[0] - 1] <= 1.0:
+            end = ends_clear(enters, keep[0], keep[0] - 1, tp)
+            if end is not None:
+                pt, pa, pu = np.vstack([end[0], pt]), np.vstack([end[1], pa]), np.r_[end[2], pu]
+                origin_keep.insert(0, keep[0])
+        if len(keep) < m and keep[-1] < stations[-1] and 0.0 <= tp.u[keep[-1] + 1] <= 1.0:
+            end = ends_clear(enters, keep[-1], keep[-1] + 1, tp)
+            if end is not None:
+                pt, pa, pu = np.vstack([pt, end[0]]), np.vstack([pa, end[1]]), np.r_[pu, end[2]]
+                origin_keep.append(keep[-1])
+        keep = np.asarray(origin_keep)
         first_clear = pt[0] + clearance * pa[0]
         last_clear = pt[-1] + clearance * pa[-1]
         above_first = first_clear + (safe_z - first_clear[2]) / pa[0, 2] * pa[0]
@@ -370,7 +388,7 @@ def trim_clear(tp, tree, points, faces, face, safe_z, clearance, allowed, above=
         out_kinds += ["rapid", "rapid", "approach"] + ["cut"] * (len(keep) - 1) + [
             "retract", "rapid"]
         feeds += [0.0, 0.0, plunge] + [feed] * (len(keep) - 1) + [tp.feeds[r], 0.0]
-        us += [np.nan, np.nan, *tp.u[keep], np.nan, np.nan]
+        us += [np.nan, np.nan, *pu, np.nan, np.nan]
         origin += [-1, -1, *keep, -1, -1]
         i = r + 2  # past the retract and the rapid up
     if not dropped:
@@ -378,6 +396,28 @@ def trim_clear(tp, tree, points, faces, face, safe_z, clearance, allowed, above=
     return ToolPath(np.array(tips), np.array(axes), tuple(out_kinds), np.array(feeds),
                     tp.cutter, tp.rpm, np.array(us), tp.strategy,
                     dict(tp.meta, trimmed_stations=int(dropped))), np.array(origin)
+
+
+def ends_clear(enters, good, bad, tp, steps=8):
+    """The point of the motion from station ``good`` toward ``bad`` farthest from ``good``
+    at which ``enters`` (of a tip and an axis, four fifths of the allowance) is still
+    false, by bisection over the interpolated (tip, axis, u); None when it is not past
+    ``good`` by a hundredth of the way."""
+    lo, hi = 0.0, 1.0
+    for _ in range(steps):
+        t = 0.5 * (lo + hi)
+        tip = (1.0 - t) * tp.tips[good] + t * tp.tips[bad]
+        a = (1.0 - t) * tp.axes[good] + t * tp.axes[bad]
+        a /= np.linalg.norm(a)
+        if enters(None, tip, a):
+            hi = t
+        else:
+            lo = t
+    if lo < 0.01:
+        return None
+    a = (1.0 - lo) * tp.axes[good] + lo * tp.axes[bad]
+    return ((1.0 - lo) * tp.tips[good] + lo * tp.tips[bad], a / np.linalg.norm(a),
+            (1.0 - lo) * tp.u[good] + lo * tp.u[bad])
 
 
 def left_strip(dev, tp, lift):
