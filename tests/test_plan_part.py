@@ -285,7 +285,8 @@ def test_a_face_id_the_part_does_not_have_is_refused_in_one_line(freeform, capsy
     assert re.search(r"part\.xyz: no face 99: the cloud has \d+ faces", err)
 
 
-def test_the_pocket_walls_and_corners_in_one_program_within_tolerance(tmp_path, capsys):
+@pytest.mark.parametrize("seed", [1, 2])
+def test_the_pocket_walls_and_corners_in_one_program_within_tolerance(tmp_path, capsys, seed):
     """The drafted pocket at Ø10: its two long walls (planes), two end walls and four corners
     (cones), tangent to each other all round, each its own operation. Each pass stops where
     it would run on into the face beyond its end (its over-travel, and its last stations
@@ -293,8 +294,10 @@ def test_the_pocket_walls_and_corners_in_one_program_within_tolerance(tmp_path, 
     left for face milling, the fillets (their rules lie flat) for another operation. The
     oracle: the generator's exact walls, on a 161 × 61 grid each, lie inside no cutter
     position of the whole program deeper than the tolerance and the scan's noise, and the
-    other faces' points not deeper than that either (:func:`assert_clear`)."""
-    part = parts.pocket()
+    other faces' points not deeper than that either (:func:`assert_clear`). Seed 2 has a
+    plane wall's end stations 6.5 mm apart where one is dropped: the pass ends between them
+    (1 mm of wall was left at its end before)."""
+    part = parts.pocket(seed=seed)
     parts.write_part(tmp_path / "pocket.xyz", part)
     ids = segment_ids(part)
     code, out, err = run_in(tmp_path, ["plan", "pocket.xyz", "--tool-radius", "5",
