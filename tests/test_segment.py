@@ -401,3 +401,12 @@ def test_a_bumps_flank_whose_curvature_drifts_through_a_boundary_is_one_face():
     the band between the two fits."""
     part = parts.freeform_part(seed=1)
     _assert_on_target(part, segment_cloud(Cloud(part.points, part.normals)))
+
+
+def test_a_band_region_the_reassignment_leaves_too_small_is_absorbed():
+    """The pocket at seed 8: a region grown in the band along the floor edge of a fillet and
+    of the torus corner beside it lost most of its points to the floor in the boundary
+    placement and stood as a face of seven points, under ``min_face_points`` (fillet end
+    wall -x IoU 0.948); what is left of it is absorbed."""
+    part = parts.pocket(seed=8)
+    _assert_on_target(part, segment_cloud(Cloud(part.points, part.normals)))

@@ -70,7 +70,10 @@ every point (``scipy.spatial.cKDTree``):
    over the fit's reach (an r 3 fillet) is not fitted (a quadric's bias there would pull
    its edges in): its band points go to a neighbour whose surface explains them
    (score under ``EXPLAINED``, χ² of two degrees of freedom at 99 %), and a neighbour's
-   point that no fitted surface explains goes to it.
+   point that no fitted surface explains goes to it. A face a pass leaves under
+   ``min_face_points`` (a region grown in the band along a smooth boundary, most of whose
+   points went to the faces beside it) is not a face: what is left of it is absorbed as in
+   step 4.
 """
 
 from __future__ import annotations
@@ -1194,6 +1197,13 @@ def segment_cloud(cloud, spacing=None, viewpoint=None, min_face_points=None):
     for _ in range(REASSIGN_PASSES):
         label = _reassign_band(points, normals, label, curv, idx, angle_ok, spacing, radius,
                                sigma, keep, signed)
+        # a face the reassignment left under min_face_points (a piece of the band along a
+        # smooth boundary, most of whose points went to the faces beside it) is not a face:
+        # the rest of it is absorbed
+        sizes = np.bincount(label[label >= 0])
+        small = (sizes > 0) & (sizes < min_points)
+        if small.any():
+            label = _absorb(np.where(small[np.maximum(label, 0)], -1, label), idx, angle_ok)
     if not signed:
         # the absorbed points take their face's side: the sign that agrees with most of
         # their neighbours on it, then each face as a whole toward the viewpoint
