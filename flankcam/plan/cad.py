@@ -27,7 +27,7 @@ from flankcam.cad.ruled import exact_patch, generator_patch
 from flankcam.errors import UsageError
 from flankcam.model import Cloud, Recognition, RuledPatch, Segmentation
 from flankcam.plan.faces import describe_faces, face_kind, plane_rms
-from flankcam.plan.flank import DEVIATION_SAMPLES
+from flankcam.plan.flank import DEVIATION_SAMPLES, longest_rail
 from flankcam.plan.verdict import r6
 from flankcam.recognize.output import patch_to_dict
 from flankcam.recognize.recognition import recognize
@@ -155,9 +155,7 @@ class ExactFaces:
         or a sample rule every ``RULE_STEP_MM`` along the longer rail where that is more, up
         to ``MAX_RULES``)."""
         cad = self.part.faces[face]
-        t = np.linspace(0.0, 1.0, 401)
-        rail = max(float(np.linalg.norm(np.diff(r(t), axis=0), axis=1).sum())
-                   for r in patch.rails)
+        rail = longest_rail(patch)
         nu = int(np.clip(np.ceil(rail / RULE_STEP_MM) + 1, DEVIATION_SAMPLES[0], MAX_RULES))
         uu, vv = np.linspace(0.0, 1.0, nu), np.linspace(0.0, 1.0, nv)
         grid = patch.point(uu[:, None], vv[None, :]).reshape(-1, 3)

@@ -40,6 +40,12 @@ def longest_rule(patch, n=1001):
     return float(np.linalg.norm(b - a, axis=1).max())
 
 
+def longest_rail(patch, n=401):
+    """Length of the longer rail, mm (polylines of n points)."""
+    t = np.linspace(0.0, 1.0, n)
+    return max(float(np.linalg.norm(np.diff(r(t), axis=0), axis=1).sum()) for r in patch.rails)
+
+
 def default_flute(patch):
     """A flute just long enough for the longest rule, rounded up to 0.1 mm."""
     return math.ceil(longest_rule(patch) * 10.0 - 1e-9) / 10.0

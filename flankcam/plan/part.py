@@ -46,6 +46,7 @@ from flankcam.plan.faces import face_kind, not_ruled_evidence
 from flankcam.plan.flank import (
     DEVIATION_SAMPLES,
     face_box,
+    longest_rail,
     longest_rule,
     machining_section,
     program_cutter,
@@ -76,6 +77,7 @@ from flankcam.recognize.recognition import MIN_POINTS, recognize
 from flankcam.report import build_report
 from flankcam.segment import thin
 from flankcam.toolpath import DeviationMap, envelope_deviation, plan_toolpath
+from flankcam.toolpath.deviation import interpolate_motion
 from flankcam.toolpath.path import relink_lateral
 
 #: By default, faces smaller than this share of the part's area are listed, not planned.
@@ -180,13 +182,13 @@ def prepare_face(row, raw, mask, opts, viewpoint, warn, asked=False, exact=None)
                 f"(rules up to {reach:.1f} mm on a face {across:.1f} mm across): "
                 "its fit is not trusted for a tool path")
         return None
-    a, b = patch.rule(np.linspace(0.0, 1.0, 101))
-    rail = max(float(np.linalg.norm(np.diff(r, axis=0), axis=1).sum()) for r in (a, b))
+    rail = longest_rail(patch)
     if not asked and rail < 2.0 * opts.tool_radius:
         row.set(row.kind, "left", f"its rails are {rail:.1f} mm long, shorter than the tool's "
                 f"diameter ({2.0 * opts.tool_radius:g} mm): a pass along it would be all "
                 f"over-travel into the faces beside it (plan it with --faces {row.face})")
         return None
+    a, b = patch.rule(np.linspace(0.0, 1.0, 101))
     dz = np.abs(b[:, 2] - a[:, 2]) / np.linalg.norm(b - a, axis=1)
     tilt = math.degrees(math.acos(min(1.0, float(dz.min()))))
     if not asked and tilt > MAX_RULE_TILT_DEG:
@@ -211,14 +213,15 @@ EDGE_ROUNDING_MM = 1e-6
 def surface_samples(patch, spacing, most=(2001, 401)):
     """Points of a rebuilt surface on a (u, v) grid about ``spacing`` mm apart (at most
     ``most`` = (rules, points a rule)), (m, 3)."""
-    uu = np.linspace(0.0, 1.0, 201)
-    a, b = patch.rule(uu)
-    rail = max(float(np.linalg.norm(np.diff(r, axis=0), axis=1).sum()) for r in (a, b))
-    rule = float(np.linalg.norm(b - a, axis=1).max())
-    nu = int(np.clip(math.ceil(rail / spacing) + 1, 2, most[0]))
-    nv = int(np.clip(math.ceil(rule / spacing) + 1, 2, most[1]))
+    nu = int(np.clip(math.ceil(longest_rail(patch) / spacing) + 1, 2, most[0]))
+    nv = int(np.clip(math.ceil(longest_rule(patch) / spacing) + 1, 2, most[1]))
     u, v = np.meshgrid(np.linspace(0.0, 1.0, nu), np.linspace(0.0, 1.0, nv), indexing="ij")
     return patch.point(u, v).reshape(-1, 3)
+
+
+def on_face(u):
+    """Whether a station's rail parameter is on the face (not its over-travel)."""
+    return 0.0 <= u <= 1.0
 
 
 def face_noise(patch):
@@ -249,7 +252,7 @@ def lift_clear(tp, tree, points, faces, face, safe_z, allowed):
     reach = math.hypot(R + LIFT_MARGIN_MM, LIFT_SHARE * L)
     by_face = {}
     for i in cut:
-        if not 0.0 <= tp.u[i] <= 1.0:  # over-travel
+        if not on_face(tp.u[i]):  # over-travel
             continue
         tip, a = tp.tips[i], tp.axes[i]
         near = tree.query_ball_point(tip + 0.5 * LIFT_SHARE * L * a, reach)
@@ -308,9 +311,7 @@ def trim_clear(tp, tree, points, faces, face, safe_z, clearance, allowed, above=
     kinds = list(tp.kinds)
     reach = math.hypot(R, 0.5 * L)
 
-    def enters(i, tip=None, a=None):
-        if tip is None:
-            tip, a = tp.tips[i], tp.axes[i]
+    def enters(tip, a, over_travel=False, in_hand=False):
         near = np.array([j for j in tree.query_ball_point(tip + 0.5 * L * a, reach)
                          if faces[j] != face], dtype=np.int64)
         if not len(near):
@@ -320,11 +321,10 @@ def trim_clear(tp, tree, points, faces, face, safe_z, clearance, allowed, above=
         rho = np.linalg.norm(d - h[:, None] * a, axis=1)
         # an over-travel station past the face's end is there for a clean entry only: it
         # goes where it would touch another face at all (a wall's over-travel runs on along
-        # the tangent, into the corner the wall meets)
-        on_face = i is None or 0.0 <= tp.u[i] <= 1.0
-        depth = np.maximum(allowed[near] if on_face else 0.0, EDGE_ROUNDING_MM)
-        if i is None:  # a new end station: a fifth of the allowance kept in hand
-            depth = np.maximum(0.8 * depth, EDGE_ROUNDING_MM)
+        # the tangent, into the corner the wall meets); a new end station keeps a fifth of
+        # the allowance in hand
+        depth = np.maximum((0.0 if over_travel else 0.8 if in_hand else 1.0) * allowed[near],
+                           EDGE_ROUNDING_MM)
         low = depth if above is None else above[near]
         return bool(np.any((h > low) & (h < L - depth) & (rho < R - depth)))
 
@@ -347,10 +347,11 @@ def trim_clear(tp, tree, points, faces, face, safe_z, clearance, allowed, above=
         while r < n and kinds[r] == "cut":
             r += 1
         stations = np.arange(i, r)
-        bad = np.array([enters(k) for k in stations])
+        bad = np.array([enters(tp.tips[k], tp.axes[k], not on_face(tp.u[k]))
+                        for k in stations])
         m = len(stations)
         # the share of the stations on the face, and all the over-travel past either end
-        on = np.flatnonzero((tp.u[stations] >= 0.0) & (tp.u[stations] <= 1.0))
+        on = np.flatnonzero([on_face(x) for x in tp.u[stations]])
         first, last = (int(on[0]), int(on[-1])) if len(on) else (0, m - 1)
         edge = max(1, int(TRIM_SHARE * len(on)))
         head = np.flatnonzero(bad[:first + edge])
@@ -364,13 +365,14 @@ def trim_clear(tp, tree, points, faces, face, safe_z, clearance, allowed, above=
         pt, pa, pu = tp.tips[keep], tp.axes[keep], tp.u[keep]
         origin_keep = list(keep)
         # a station dropped on the face: the pass ends as far toward it as the motion
-        # between the two (what the controller interpolates) stays clear
-        if len(keep) < m and keep[0] > stations[0] and 0.0 <= tp.u[keep[0] - 1] <= 1.0:
+        # between the two (tip linear, axis on the great circle) stays clear; the
+        # controller's own motion is measured after the post
+        if len(keep) < m and keep[0] > stations[0] and on_face(tp.u[keep[0] - 1]):
             end = ends_clear(enters, keep[0], keep[0] - 1, tp)
             if end is not None:
                 pt, pa, pu = np.vstack([end[0], pt]), np.vstack([end[1], pa]), np.r_[end[2], pu]
                 origin_keep.insert(0, keep[0])
-        if len(keep) < m and keep[-1] < stations[-1] and 0.0 <= tp.u[keep[-1] + 1] <= 1.0:
+        if len(keep) < m and keep[-1] < stations[-1] and on_face(tp.u[keep[-1] + 1]):
             end = ends_clear(enters, keep[-1], keep[-1] + 1, tp)
             if end is not None:
                 pt, pa, pu = np.vstack([pt, end[0]]), np.vstack([pa, end[1]]), np.r_[pu, end[2]]
@@ -398,26 +400,43 @@ def trim_clear(tp, tree, points, faces, face, safe_z, clearance, allowed, above=
                     dict(tp.meta, trimmed_stations=int(dropped))), np.array(origin)
 
 
+def trim_obstacles(tree, points, faces, allowed, surfaces, tol):
+    """What :func:`trim_clear` measures a face's path against: (tree, points, faces, allowed,
+    above) — the rest of the part's points with their allowance, and the samples of the
+    rebuilt ``surfaces`` ({face: samples}) allowed ``tol``, counting from ``tol`` below the
+    tip (the rim of the end face overcuts the foot of the neighbour it runs along); the
+    points alone (``above`` None) when there are no surfaces."""
+    if not surfaces:
+        return tree, points, faces, allowed, None
+    pts = np.vstack([points, *surfaces.values()])
+    extra = len(pts) - len(points)
+    return (cKDTree(pts), pts,
+            np.concatenate([faces] + [np.full(len(v), g) for g, v in surfaces.items()]),
+            np.concatenate([allowed, np.full(extra, tol)]),
+            np.concatenate([np.maximum(allowed, EDGE_ROUNDING_MM), np.full(extra, -tol)]))
+
+
 def ends_clear(enters, good, bad, tp, steps=8):
-    """The point of the motion from station ``good`` toward ``bad`` farthest from ``good``
-    at which ``enters`` (of a tip and an axis, four fifths of the allowance) is still
-    false, by bisection over the interpolated (tip, axis, u); None when it is not past
-    ``good`` by a hundredth of the way."""
+    """The pose (tip, axis, u) of the motion from station ``good`` toward ``bad`` farthest
+    from ``good`` at which ``enters`` (with a fifth of the allowance in hand) is still
+    false, by bisection over :func:`flankcam.toolpath.deviation.interpolate_motion`; None
+    when it is not past ``good`` by a hundredth of the way."""
+    ends = [good, bad]
+
+    def pose(t):
+        tip, a = interpolate_motion(tp.tips[ends], tp.axes[ends], [t])
+        return tip[0], a[0]
+
     lo, hi = 0.0, 1.0
     for _ in range(steps):
         t = 0.5 * (lo + hi)
-        tip = (1.0 - t) * tp.tips[good] + t * tp.tips[bad]
-        a = (1.0 - t) * tp.axes[good] + t * tp.axes[bad]
-        a /= np.linalg.norm(a)
-        if enters(None, tip, a):
+        if enters(*pose(t), in_hand=True):
             hi = t
         else:
             lo = t
     if lo < 0.01:
         return None
-    a = (1.0 - lo) * tp.axes[good] + lo * tp.axes[bad]
-    return ((1.0 - lo) * tp.tips[good] + lo * tp.tips[bad], a / np.linalg.norm(a),
-            (1.0 - lo) * tp.u[good] + lo * tp.u[bad])
+    return (*pose(lo), (1.0 - lo) * tp.u[good] + lo * tp.u[bad])
 
 
 def left_strip(dev, tp, lift):
@@ -722,21 +741,9 @@ def plan_part(raw, seg, opts, *, source, viewpoint, post_def, params, notes, tim
         # on) beyond the tolerance: two faces rebuilt apart from their own noisy points
         # disagree by about the noise along a tangent edge, and the cut of one would
         # overcut the other there
-        near_rebuilt = [g for g in sorted(tangent[f]) if g in rebuilt]
-        if near_rebuilt:
-            t_pts = np.vstack([thin_pts] + [rebuilt[g] for g in near_rebuilt])
-            t_faces = np.concatenate([thin_faces] + [np.full(len(rebuilt[g]), g)
-                                                     for g in near_rebuilt])
-            extra = len(t_pts) - len(thin_pts)
-            t_allowed = np.concatenate([allowed, np.full(extra, tol)])
-            # a rebuilt wall's points count down to the tip: the rim of the end face
-            # overcuts the foot of the neighbour it runs along
-            t_above = np.concatenate([np.maximum(allowed, EDGE_ROUNDING_MM),
-                                      np.full(extra, -tol)])
-            t_tree = cKDTree(t_pts)
-        else:
-            t_pts, t_faces, t_allowed, t_above, t_tree = (thin_pts, thin_faces, allowed, None,
-                                                          tree)
+        t_tree, t_pts, t_faces, t_allowed, t_above = trim_obstacles(
+            tree, thin_pts, thin_faces, allowed,
+            {g: rebuilt[g] for g in sorted(tangent[f]) if g in rebuilt}, tol)
         tp, origin_of = trim_clear(tp, t_tree, t_pts, t_faces, f, common["safe_z"],
                                    opts.clearance, t_allowed, t_above)
         lifts[f] = np.where(origin_of >= 0, lift[np.maximum(origin_of, 0)], 0.0)
